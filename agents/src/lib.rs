@@ -1,0 +1,1 @@
+//! `taps-agents`: reference controllers for the TAPS full car.

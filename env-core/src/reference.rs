@@ -1,0 +1,302 @@
+//! Attitude references y_d(t) = [z, z̈, θ, θ̈, φ, φ̈] (DESIGN §4).
+//!
+//! Each reference carries the exact second derivatives of its position
+//! references, so the acceleration terms of the cost track the motion the
+//! position references imply rather than penalizing it.
+
+use std::f64::consts::PI;
+use std::sync::Arc;
+
+use crate::error::{EnvError, Result};
+use crate::model::NY;
+
+/// A user-supplied reference sampled at the env's dt.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CustomReference {
+    /// Rows of [z, θ, φ] positions, one per step from t = 0.
+    pub positions: Vec<[f64; 3]>,
+    /// Rows of [z̈, θ̈, φ̈]; by default the central second difference of `positions`.
+    pub accelerations: Vec<[f64; 3]>,
+}
+
+impl CustomReference {
+    /// Builds a custom reference; accelerations default to second differences at `dt`.
+    pub fn new(
+        positions: Vec<[f64; 3]>,
+        accelerations: Option<Vec<[f64; 3]>>,
+        dt: f64,
+    ) -> Result<Self> {
+        if positions.is_empty() {
+            return Err(EnvError::invalid(
+                "reference.positions",
+                "[]",
+                "at least one row of [z, theta, phi]",
+            ));
+        }
+        if let Some((i, _)) = positions
+            .iter()
+            .enumerate()
+            .find(|(_, r)| r.iter().any(|v| !v.is_finite()))
+        {
+            return Err(EnvError::invalid(
+                format!("reference.positions[{i}]"),
+                "non-finite",
+                "finite numbers",
+            ));
+        }
+        let accelerations = match accelerations {
+            Some(acc) => {
+                if acc.len() != positions.len() {
+                    return Err(EnvError::Shape {
+                        field: "reference.accelerations",
+                        expected: format!("({}, 3)", positions.len()),
+                        got: format!("({}, 3)", acc.len()),
+                    });
+                }
+                if acc.iter().flatten().any(|v| !v.is_finite()) {
+                    return Err(EnvError::invalid(
+                        "reference.accelerations",
+                        "non-finite",
+                        "finite numbers",
+                    ));
+                }
+                acc
+            }
+            None => {
+                let n = positions.len();
+                (0..n)
+                    .map(|i| {
+                        if n < 3 || i == 0 || i == n - 1 {
+                            [0.0; 3]
+                        } else {
+                            let mut a = [0.0; 3];
+                            for (j, aj) in a.iter_mut().enumerate() {
+                                *aj = (positions[i + 1][j] - 2.0 * positions[i][j]
+                                    + positions[i - 1][j])
+                                    / (dt * dt);
+                            }
+                            a
+                        }
+                    })
+                    .collect()
+            }
+        };
+        Ok(Self {
+            positions,
+            accelerations,
+        })
+    }
+}
+
+/// The attitude reference of a scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Reference {
+    /// y_d = 0: hold the body level.
+    Zero,
+    /// Steps of the given heights at `t_step`.
+    Step {
+        z: f64,
+        theta: f64,
+        phi: f64,
+        t_step: f64,
+    },
+    /// `z·sin(2πt/period)`, likewise θ and φ.
+    Sine {
+        z: f64,
+        theta: f64,
+        phi: f64,
+        period: f64,
+    },
+    /// Given arrays, held at their last row after the end.
+    Custom(Arc<CustomReference>),
+}
+
+/// Names accepted by [`Reference::parse`].
+pub const REFERENCE_NAMES: &[&str] = &["zero", "step", "sine", "custom"];
+
+impl Reference {
+    /// The paper's step: 0.05 m heave, 0.1 rad pitch, 0.2 rad roll at t = 1 s.
+    pub fn paper_step() -> Self {
+        Self::Step {
+            z: 0.05,
+            theta: 0.1,
+            phi: 0.2,
+            t_step: 1.0,
+        }
+    }
+
+    /// The paper's sine: amplitudes 0.05 m, 0.1 rad, 0.2 rad with a 2 s period.
+    pub fn paper_sine() -> Self {
+        Self::Sine {
+            z: 0.05,
+            theta: 0.1,
+            phi: 0.2,
+            period: 2.0,
+        }
+    }
+
+    /// Parses a reference name with the paper's defaults (`custom` needs arrays, so it is built directly).
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "zero" => Ok(Self::Zero),
+            "step" => Ok(Self::paper_step()),
+            "sine" => Ok(Self::paper_sine()),
+            _ => Err(EnvError::UnknownName {
+                kind: "reference",
+                name: name.into(),
+                valid: REFERENCE_NAMES.join(", "),
+            }),
+        }
+    }
+
+    /// The short name of this reference.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Zero => "zero",
+            Self::Step { .. } => "step",
+            Self::Sine { .. } => "sine",
+            Self::Custom(_) => "custom",
+        }
+    }
+
+    /// Checks the parameters.
+    pub fn validate(&self) -> Result<()> {
+        let finite = |field: &str, v: f64| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(EnvError::invalid(field, v, "a finite number"))
+            }
+        };
+        match self {
+            Self::Zero | Self::Custom(_) => Ok(()),
+            Self::Step {
+                z,
+                theta,
+                phi,
+                t_step,
+            } => {
+                finite("reference.z", *z)?;
+                finite("reference.theta", *theta)?;
+                finite("reference.phi", *phi)?;
+                if !(t_step.is_finite() && *t_step >= 0.0) {
+                    return Err(EnvError::invalid(
+                        "reference.t_step",
+                        t_step,
+                        "a finite number >= 0",
+                    ));
+                }
+                Ok(())
+            }
+            Self::Sine {
+                z,
+                theta,
+                phi,
+                period,
+            } => {
+                finite("reference.z", *z)?;
+                finite("reference.theta", *theta)?;
+                finite("reference.phi", *phi)?;
+                if !(period.is_finite() && *period > 0.0) {
+                    return Err(EnvError::invalid(
+                        "reference.period",
+                        period,
+                        "a finite number > 0",
+                    ));
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// y_d at step `k` of sample time `dt`.
+    pub fn at(&self, k: usize, dt: f64) -> [f64; NY] {
+        let t = k as f64 * dt;
+        match self {
+            Self::Zero => [0.0; NY],
+            Self::Step {
+                z,
+                theta,
+                phi,
+                t_step,
+            } => {
+                if t >= *t_step {
+                    [*z, 0.0, *theta, 0.0, *phi, 0.0]
+                } else {
+                    [0.0; NY]
+                }
+            }
+            Self::Sine {
+                z,
+                theta,
+                phi,
+                period,
+            } => {
+                let w = 2.0 * PI / period;
+                let s = (w * t).sin();
+                let a = -w * w * s;
+                [z * s, z * a, theta * s, theta * a, phi * s, phi * a]
+            }
+            Self::Custom(c) => {
+                let i = k.min(c.positions.len() - 1);
+                let (p, a) = (c.positions[i], c.accelerations[i]);
+                [p[0], a[0], p[1], a[1], p[2], a[2]]
+            }
+        }
+    }
+
+    /// The reference for steps `0..len`, precomputed once per batch.
+    pub fn table(&self, dt: f64, len: usize) -> Vec<[f64; NY]> {
+        (0..len).map(|k| self.at(k, dt)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn step_switches_at_t_step() {
+        let r = Reference::paper_step();
+        assert_eq!(r.at(99, 0.01), [0.0; NY]);
+        assert_eq!(r.at(100, 0.01), [0.05, 0.0, 0.1, 0.0, 0.2, 0.0]);
+    }
+
+    #[test]
+    fn sine_acceleration_is_the_second_derivative() {
+        let r = Reference::paper_sine();
+        let dt = 1e-3;
+        for k in [10usize, 333, 1500] {
+            let (a, b, c) = (r.at(k - 1, dt), r.at(k, dt), r.at(k + 1, dt));
+            for (pos, acc) in [(0, 1), (2, 3), (4, 5)] {
+                let fd = (a[pos] - 2.0 * b[pos] + c[pos]) / (dt * dt);
+                assert!((fd - b[acc]).abs() < 1e-4, "{k} {pos}: {fd} vs {}", b[acc]);
+            }
+        }
+    }
+
+    #[test]
+    fn unknown_name_lists_valid() {
+        match Reference::parse("ramp") {
+            Err(EnvError::UnknownName { valid, .. }) => assert!(valid.contains("step")),
+            other => unreachable!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn custom_second_difference() {
+        let dt = 0.01;
+        let pos: Vec<[f64; 3]> = (0..50)
+            .map(|k| {
+                let t = k as f64 * dt;
+                [t * t, 0.0, 0.0]
+            })
+            .collect();
+        let c = CustomReference::new(pos, None, dt);
+        let c = match c {
+            Ok(c) => c,
+            Err(e) => unreachable!("{e}"),
+        };
+        assert!((c.accelerations[10][0] - 2.0).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,610 @@
+//! Road profiles and the per-car road stream (DESIGN §3).
+//!
+//! Every road is a profile of the two tracks (left, right) along the path x.
+//! The front axle starts at x = 0 and the rear wheels see the front profile
+//! delayed by L/v. A [`RoadStream`] samples the front profile once per time step,
+//! `H + 1` steps ahead of the car (the preview and the first-order hold need
+//! them), and keeps a ring buffer long enough for the rear delay, so memory per
+//! car does not grow with the episode length.
+
+use std::f64::consts::PI;
+use std::path::Path;
+use std::sync::Arc;
+
+use crate::error::{EnvError, Result};
+use crate::iso::{IsoClass, IsoTrack};
+use crate::model::NW;
+use crate::rng::Rng;
+
+/// Which tracks a bump or pothole covers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tracks {
+    /// Both tracks.
+    Both,
+    /// The left track only (corners 1 and 3).
+    Left,
+    /// The right track only (corners 2 and 4).
+    Right,
+}
+
+impl Tracks {
+    /// Parses `both`, `left` or `right`.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "both" => Ok(Self::Both),
+            "left" => Ok(Self::Left),
+            "right" => Ok(Self::Right),
+            _ => Err(EnvError::UnknownName {
+                kind: "tracks",
+                name: name.into(),
+                valid: "both, left, right".into(),
+            }),
+        }
+    }
+
+    fn mask(self) -> [f64; 2] {
+        match self {
+            Self::Both => [1.0, 1.0],
+            Self::Left => [1.0, 0.0],
+            Self::Right => [0.0, 1.0],
+        }
+    }
+}
+
+/// A measured profile: x in m, left and right heights in m, x strictly increasing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Profile {
+    /// Where the profile was read from (for messages).
+    pub source: String,
+    /// Positions along the path, strictly increasing.
+    pub x: Vec<f64>,
+    /// Left-track heights.
+    pub left: Vec<f64>,
+    /// Right-track heights.
+    pub right: Vec<f64>,
+}
+
+impl Profile {
+    /// Parses CSV text of `x,left,right` rows; a first non-numeric line is a header,
+    /// `#` starts a comment. Errors give the 1-based line number.
+    pub fn parse_csv(text: &str, source: &str) -> Result<Self> {
+        let err = |line: usize, message: String| EnvError::ProfileParse {
+            path: source.to_string(),
+            line,
+            message,
+        };
+        let (mut x, mut left, mut right) = (Vec::new(), Vec::new(), Vec::new());
+        let mut seen_data = false;
+        for (i, raw) in text.lines().enumerate() {
+            let line_no = i + 1;
+            let line = raw.split('#').next().unwrap_or("").trim();
+            if line.is_empty() {
+                continue;
+            }
+            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+            let parsed: std::result::Result<Vec<f64>, _> =
+                fields.iter().map(|f| f.parse::<f64>()).collect();
+            let values = match parsed {
+                Ok(v) => v,
+                Err(_)
+                    if !seen_data
+                        && x.is_empty()
+                        && fields.iter().all(|f| f.parse::<f64>().is_err()) =>
+                {
+                    seen_data = true; // a header line
+                    continue;
+                }
+                Err(_) => {
+                    return Err(err(
+                        line_no,
+                        format!("expected three numbers `x,left,right`, got `{line}`"),
+                    ));
+                }
+            };
+            seen_data = true;
+            if values.len() != 3 {
+                return Err(err(
+                    line_no,
+                    format!("expected 3 columns `x,left,right`, got {}", values.len()),
+                ));
+            }
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(err(line_no, "values must be finite".into()));
+            }
+            if let Some(&last) = x.last() {
+                if values[0] <= last {
+                    return Err(err(
+                        line_no,
+                        format!("x must increase strictly: {} after {last}", values[0]),
+                    ));
+                }
+            }
+            x.push(values[0]);
+            left.push(values[1]);
+            right.push(values[2]);
+        }
+        if x.len() < 2 {
+            return Err(err(
+                text.lines().count().max(1),
+                "a profile needs at least two rows".into(),
+            ));
+        }
+        Ok(Self {
+            source: source.to_string(),
+            x,
+            left,
+            right,
+        })
+    }
+
+    /// Reads a CSV profile from a file.
+    pub fn read_csv(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| EnvError::ProfileParse {
+            path: path.display().to_string(),
+            line: 0,
+            message: e.to_string(),
+        })?;
+        Self::parse_csv(&text, &path.display().to_string())
+    }
+
+    /// Linear interpolation at `xq`, holding the end values outside the profile.
+    /// `cursor` speeds up monotone queries.
+    fn at(&self, xq: f64, cursor: &mut usize) -> [f64; 2] {
+        let n = self.x.len();
+        if xq <= self.x[0] {
+            return [self.left[0], self.right[0]];
+        }
+        if xq >= self.x[n - 1] {
+            return [self.left[n - 1], self.right[n - 1]];
+        }
+        let mut i = (*cursor).min(n - 2);
+        if self.x[i] > xq {
+            i = self.x.partition_point(|&v| v <= xq).saturating_sub(1);
+        }
+        while self.x[i + 1] < xq {
+            i += 1;
+        }
+        *cursor = i;
+        let f = (xq - self.x[i]) / (self.x[i + 1] - self.x[i]);
+        [
+            self.left[i] + f * (self.left[i + 1] - self.left[i]),
+            self.right[i] + f * (self.right[i + 1] - self.right[i]),
+        ]
+    }
+}
+
+/// A road profile definition.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Road {
+    /// Flat ground (the stationary case).
+    Flat,
+    /// Both tracks `amplitude·sin(2πx/wavelength)` for x ≥ 0.
+    Sine { amplitude: f64, wavelength: f64 },
+    /// Left track only `amplitude·(1 − cos(2πx/wavelength))`: bumps from 0 to 2·amplitude.
+    SingleSide { amplitude: f64, wavelength: f64 },
+    /// ISO 8608 random road of a class, identical tracks unless `independent_tracks`.
+    Iso {
+        class: IsoClass,
+        independent_tracks: bool,
+    },
+    /// A raised-cosine bump (height > 0) or pothole (height < 0) of `length` starting at `position`.
+    Bump {
+        height: f64,
+        length: f64,
+        position: f64,
+        tracks: Tracks,
+    },
+    /// A measured profile.
+    Profile(Arc<Profile>),
+}
+
+/// Names accepted by [`Road::parse`].
+pub const ROAD_NAMES: &[&str] = &[
+    "flat",
+    "sine",
+    "single-side",
+    "iso-a",
+    "iso-b",
+    "iso-c",
+    "iso-d",
+    "iso-e",
+    "iso-f",
+    "iso-g",
+    "iso-h",
+    "bump",
+    "pothole",
+    "profile",
+];
+
+impl Road {
+    /// The paper's sine road: 0.05 m, 0.75 m wavelength.
+    pub fn paper_sine() -> Self {
+        Self::Sine {
+            amplitude: 0.05,
+            wavelength: 0.75,
+        }
+    }
+
+    /// The paper's single-side road: 0.05 m, 0.75 m wavelength, left track.
+    pub fn paper_single_side() -> Self {
+        Self::SingleSide {
+            amplitude: 0.05,
+            wavelength: 0.75,
+        }
+    }
+
+    /// Parses a road name with its defaults. `profile` needs a file: use [`Road::Profile`].
+    pub fn parse(name: &str) -> Result<Self> {
+        let unknown = || EnvError::UnknownName {
+            kind: "road",
+            name: name.into(),
+            valid: ROAD_NAMES.join(", "),
+        };
+        match name {
+            "flat" => Ok(Self::Flat),
+            "sine" => Ok(Self::paper_sine()),
+            "single-side" => Ok(Self::paper_single_side()),
+            "bump" => Ok(Self::Bump {
+                height: 0.05,
+                length: 0.5,
+                position: 2.0,
+                tracks: Tracks::Both,
+            }),
+            "pothole" => Ok(Self::Bump {
+                height: -0.05,
+                length: 0.5,
+                position: 2.0,
+                tracks: Tracks::Both,
+            }),
+            "profile" => Err(EnvError::invalid(
+                "road",
+                "profile",
+                "a `profile` road needs a CSV file: pass road_options={\"path\": ...}",
+            )),
+            _ => {
+                let class = name
+                    .strip_prefix("iso-")
+                    .filter(|c| c.len() == 1)
+                    .and_then(|c| c.chars().next())
+                    .and_then(IsoClass::from_letter)
+                    .ok_or_else(unknown)?;
+                Ok(Self::Iso {
+                    class,
+                    independent_tracks: false,
+                })
+            }
+        }
+    }
+
+    /// The canonical name of this road.
+    pub fn name(&self) -> String {
+        match self {
+            Self::Flat => "flat".into(),
+            Self::Sine { .. } => "sine".into(),
+            Self::SingleSide { .. } => "single-side".into(),
+            Self::Iso { class, .. } => format!("iso-{}", class.letter().to_ascii_lowercase()),
+            Self::Bump { height, .. } if *height < 0.0 => "pothole".into(),
+            Self::Bump { .. } => "bump".into(),
+            Self::Profile(_) => "profile".into(),
+        }
+    }
+
+    /// Checks the parameters.
+    pub fn validate(&self) -> Result<()> {
+        let positive = |field: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(EnvError::invalid(field, v, "a finite number > 0"))
+            }
+        };
+        let finite = |field: &str, v: f64| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(EnvError::invalid(field, v, "a finite number"))
+            }
+        };
+        match self {
+            Self::Flat | Self::Iso { .. } | Self::Profile(_) => Ok(()),
+            Self::Sine {
+                amplitude,
+                wavelength,
+            }
+            | Self::SingleSide {
+                amplitude,
+                wavelength,
+            } => {
+                finite("road.amplitude", *amplitude)?;
+                positive("road.wavelength", *wavelength)
+            }
+            Self::Bump {
+                height,
+                length,
+                position,
+                ..
+            } => {
+                finite("road.height", *height)?;
+                positive("road.length", *length)?;
+                finite("road.position", *position)
+            }
+        }
+    }
+
+    /// Whether the road depends on the seed.
+    pub fn is_random(&self) -> bool {
+        matches!(self, Self::Iso { .. })
+    }
+}
+
+/// The per-car generator of front-axle samples.
+// Unboxed on purpose: a reset rebuilds the source in place without allocating.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+enum FrontSource {
+    Analytic(Road),
+    Iso {
+        left: IsoTrack,
+        right: Option<IsoTrack>,
+    },
+    Profile {
+        profile: Arc<Profile>,
+        cursor: usize,
+    },
+}
+
+impl FrontSource {
+    fn new(road: &Road, dx: f64, seed: u64) -> Result<Self> {
+        Ok(match road {
+            Road::Iso {
+                class,
+                independent_tracks,
+            } => {
+                let left = IsoTrack::new(*class, dx, Rng::derive(seed, 1).next_u64())?;
+                let right = if *independent_tracks {
+                    Some(IsoTrack::new(*class, dx, Rng::derive(seed, 2).next_u64())?)
+                } else {
+                    None
+                };
+                Self::Iso { left, right }
+            }
+            Road::Profile(p) => Self::Profile {
+                profile: Arc::clone(p),
+                cursor: 0,
+            },
+            other => Self::Analytic(other.clone()),
+        })
+    }
+
+    /// The next front sample [left, right] at x (samples are requested in order).
+    fn next(&mut self, x: f64) -> [f64; 2] {
+        match self {
+            Self::Analytic(road) => analytic_height(road, x),
+            Self::Iso { left, right } => {
+                let l = left.next();
+                let r = match right {
+                    Some(r) => r.next(),
+                    None => l,
+                };
+                [l, r]
+            }
+            Self::Profile { profile, cursor } => profile.at(x, cursor),
+        }
+    }
+}
+
+/// Height of an analytic road at x: flat before the start.
+fn analytic_height(road: &Road, x: f64) -> [f64; 2] {
+    match *road {
+        Road::Sine {
+            amplitude,
+            wavelength,
+        } if x >= 0.0 => {
+            let h = amplitude * (2.0 * PI * x / wavelength).sin();
+            [h, h]
+        }
+        Road::SingleSide {
+            amplitude,
+            wavelength,
+        } if x >= 0.0 => [amplitude * (1.0 - (2.0 * PI * x / wavelength).cos()), 0.0],
+        Road::Bump {
+            height,
+            length,
+            position,
+            tracks,
+        } if x >= position && x <= position + length => {
+            let h = height * 0.5 * (1.0 - (2.0 * PI * (x - position) / length).cos());
+            let m = tracks.mask();
+            [h * m[0], h * m[1]]
+        }
+        _ => [0.0, 0.0],
+    }
+}
+
+/// The road seen by one car: front samples ahead of it, rear samples behind.
+#[derive(Debug, Clone)]
+pub struct RoadStream {
+    source: FrontSource,
+    /// Front samples `[left, right]`, sample n stored at `n & mask`.
+    ring: Vec<[f64; 2]>,
+    mask: usize,
+    /// Index of the next front sample to generate.
+    next_index: usize,
+    /// Spatial step v·dt, m.
+    dx: f64,
+    /// Rear delay L/(v·dt) in samples, split into whole and fractional parts.
+    delay_whole: usize,
+    delay_frac: f64,
+    /// Front samples kept ahead of the current step (preview + the FOH sample).
+    lookahead: usize,
+}
+
+impl RoadStream {
+    /// A stream for `road` at speed·dt = `dx`, rear delay `wheelbase`, `preview_steps` ahead.
+    pub fn new(
+        road: &Road,
+        dx: f64,
+        wheelbase: f64,
+        preview_steps: usize,
+        seed: u64,
+    ) -> Result<Self> {
+        road.validate()?;
+        if !(dx.is_finite() && dx > 0.0) {
+            return Err(EnvError::invalid("speed*dt", dx, "a finite number > 0"));
+        }
+        let delay = wheelbase / dx;
+        // Snap to the nearest whole sample when within rounding of it (1.3/0.01 = 130.00000000000003).
+        let rounded = delay.round();
+        let (delay_whole, delay_frac) = if (delay - rounded).abs() < 1e-9 * delay.max(1.0) {
+            (rounded as usize, 0.0)
+        } else {
+            (delay.floor() as usize, delay - delay.floor())
+        };
+        let lookahead = preview_steps + 1;
+        let cap = (delay_whole + lookahead + 4).next_power_of_two();
+        let mut s = Self {
+            source: FrontSource::new(road, dx, seed)?,
+            ring: vec![[0.0; 2]; cap],
+            mask: cap - 1,
+            next_index: 0,
+            dx,
+            delay_whole,
+            delay_frac,
+            lookahead,
+        };
+        s.fill_ahead(0);
+        Ok(s)
+    }
+
+    /// Restarts the road at x = 0 with a new seed (no allocation).
+    pub fn reset(&mut self, road: &Road, seed: u64) -> Result<()> {
+        self.source = FrontSource::new(road, self.dx, seed)?;
+        self.next_index = 0;
+        self.ring.iter_mut().for_each(|v| *v = [0.0; 2]);
+        self.fill_ahead(0);
+        Ok(())
+    }
+
+    fn fill_ahead(&mut self, k: usize) {
+        while self.next_index <= k + self.lookahead {
+            let x = self.next_index as f64 * self.dx;
+            let v = self.source.next(x);
+            self.ring[self.next_index & self.mask] = v;
+            self.next_index += 1;
+        }
+    }
+
+    /// Makes the samples for step `k` and its look-ahead available (call with k increasing by one).
+    pub fn advance_to(&mut self, k: usize) {
+        self.fill_ahead(k);
+    }
+
+    #[inline]
+    fn front(&self, n: isize) -> [f64; 2] {
+        if n < 0 {
+            [0.0, 0.0]
+        } else {
+            self.ring[n as usize & self.mask]
+        }
+    }
+
+    /// Heights under the four contact points [FL, FR, RL, RR] at step `k`
+    /// (k at most `lookahead` ahead of the last `advance_to`).
+    #[inline]
+    pub fn contact(&self, k: usize) -> [f64; NW] {
+        let k = k as isize;
+        let f = self.front(k);
+        let r0 = self.front(k - self.delay_whole as isize);
+        let r = if self.delay_frac == 0.0 {
+            r0
+        } else {
+            let r1 = self.front(k - self.delay_whole as isize - 1);
+            let a = self.delay_frac;
+            [(1.0 - a) * r0[0] + a * r1[0], (1.0 - a) * r0[1] + a * r1[1]]
+        };
+        [f[0], f[1], r[0], r[1]]
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rear_wheels_see_the_front_delayed() {
+        let road = Road::paper_sine();
+        let mut s = RoadStream::new(&road, 0.01, 1.3, 20, 0).unwrap();
+        let mut history = Vec::new();
+        for k in 0..400 {
+            s.advance_to(k);
+            history.push(s.contact(k));
+        }
+        for k in 130..400 {
+            assert_eq!(history[k][2], history[k - 130][0]);
+            assert_eq!(history[k][3], history[k - 130][1]);
+        }
+        for h in history.iter().take(130) {
+            assert_eq!(h[2], 0.0);
+        }
+    }
+
+    #[test]
+    fn preview_matches_later_contact() {
+        let road = Road::Iso {
+            class: IsoClass::C,
+            independent_tracks: true,
+        };
+        let mut s = RoadStream::new(&road, 0.013, 1.3, 20, 9).unwrap();
+        let mut seen = std::collections::HashMap::new();
+        for k in 0..300 {
+            s.advance_to(k);
+            for i in 0..=20 {
+                let c = s.contact(k + i);
+                if let Some(prev) = seen.insert(k + i, c) {
+                    assert_eq!(prev, c, "step {}", k + i);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn single_side_is_left_only() {
+        let h = analytic_height(&Road::paper_single_side(), 0.375);
+        assert!((h[0] - 0.1).abs() < 1e-12);
+        assert_eq!(h[1], 0.0);
+    }
+
+    #[test]
+    fn csv_errors_give_the_line() {
+        let err = Profile::parse_csv("x,left,right\n0,0,0\n1,0.1\n", "t.csv").unwrap_err();
+        assert!(
+            matches!(err, EnvError::ProfileParse { line: 3, .. }),
+            "{err:?}"
+        );
+        let err = Profile::parse_csv("0,0,0\n1,abc,0\n", "t.csv").unwrap_err();
+        assert!(
+            matches!(err, EnvError::ProfileParse { line: 2, .. }),
+            "{err:?}"
+        );
+        let err = Profile::parse_csv("0,0,0\n0,0,0\n", "t.csv").unwrap_err();
+        assert!(
+            matches!(err, EnvError::ProfileParse { line: 2, .. }),
+            "{err:?}"
+        );
+        let p =
+            Profile::parse_csv("# a comment\nx,left,right\n0,0,0\n2,0.2,-0.2\n", "t.csv").unwrap();
+        let mut c = 0;
+        assert_eq!(p.at(1.0, &mut c), [0.1, -0.1]);
+    }
+
+    #[test]
+    fn unknown_road_lists_names() {
+        match Road::parse("cobbles") {
+            Err(EnvError::UnknownName { valid, .. }) => assert!(valid.contains("iso-c")),
+            other => unreachable!("{other:?}"),
+        }
+        assert!(Road::parse("iso-z").is_err());
+        assert_eq!(Road::parse("iso-c").unwrap().name(), "iso-c");
+    }
+}

@@ -1,0 +1,739 @@
+//! The batched simulator: N cars stepped in one call.
+//!
+//! Layout is structure-of-arrays in blocks of [`LANES`] cars: every state
+//! variable of a block is a `[f64; LANES]`, so the sparse state update
+//! vectorizes across cars. Blocks are independent and each car's arithmetic is
+//! the same whatever block or thread it runs on, so results are bit-identical
+//! for any batch size or thread count. A step allocates nothing.
+
+use rayon::prelude::*;
+
+use crate::discretize::{DiscreteModel, RoadHold};
+use crate::error::{EnvError, Result};
+use crate::model::{ContinuousModel, NU, NW, NX, NY, PH, PHD, TH, THD, UP, UPD, Z, ZD};
+use crate::observation::{ObsLayout, ObsMode};
+use crate::params::VehicleParams;
+use crate::reference::Reference;
+use crate::reward::CostWeights;
+use crate::rng::Rng;
+use crate::road::RoadStream;
+use crate::scenario::Scenario;
+
+/// Cars per SoA block.
+pub const LANES: usize = 8;
+type Lane = [f64; LANES];
+
+/// Batches at least this large are split across threads.
+pub const PARALLEL_THRESHOLD: usize = 256;
+
+/// What happens when an episode ends inside a batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum AutoReset {
+    /// No automatic reset (the single env).
+    #[default]
+    Disabled,
+    /// Gymnasium 1.x: the step after the last one resets the car and ignores its action.
+    NextStep,
+    /// SB3: the last step resets at once; the final observation is kept in `terminal_obs`.
+    SameStep,
+}
+
+/// Columns of the per-car statistics row written by every step.
+pub mod stat {
+    /// The reward `−(tracking + control)`.
+    pub const REWARD: usize = 0;
+    /// `eᵀQe`.
+    pub const COST_TRACKING: usize = 1;
+    /// `uᵀRu`.
+    pub const COST_CONTROL: usize = 2;
+    /// Outputs y (6).
+    pub const Y: usize = 3;
+    /// Reference y_d (6).
+    pub const REFERENCE: usize = 9;
+    /// Road under the four wheels (4).
+    pub const ROAD: usize = 15;
+    /// The applied actuator demand u in m (4).
+    pub const U: usize = 19;
+    /// Action entries clipped to [−1, 1] this step.
+    pub const CLIPPED: usize = 23;
+    /// Actuators held at their travel limit this step.
+    pub const SAT_TRAVEL: usize = 24;
+    /// Actuators held at their speed limit this step.
+    pub const SAT_SPEED: usize = 25;
+    /// The step index after this step (0 right after a reset).
+    pub const STEP: usize = 26;
+    /// Row length.
+    pub const N: usize = 27;
+}
+
+/// Bits of the per-car `done` byte.
+pub mod done {
+    /// The episode reached its duration.
+    pub const TRUNCATED: u8 = 1;
+    /// The episode failed (never set by the linear plant).
+    pub const TERMINATED: u8 = 2;
+    /// This step was a NEXT_STEP reset: its action was ignored.
+    pub const RESET: u8 = 4;
+}
+
+/// Everything that defines a batch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimConfig {
+    /// Vehicle parameters.
+    pub params: VehicleParams,
+    /// Sample time, s.
+    pub dt: f64,
+    /// How the plant holds the road between samples.
+    pub road_hold: RoadHold,
+    /// Road, reference and duration.
+    pub scenario: Scenario,
+    /// What the observation holds.
+    pub obs_mode: ObsMode,
+    /// H: previews cover k..k+H.
+    pub preview_steps: usize,
+    /// Divide the observation by its nominal scales.
+    pub scaled: bool,
+    /// Cost weights of the reward.
+    pub weights: CostWeights,
+    /// Episode-end behaviour.
+    pub autoreset: AutoReset,
+    /// Worker threads for large batches; `None` uses rayon's global pool, `Some(1)` is serial.
+    pub threads: Option<usize>,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            params: VehicleParams::default(),
+            dt: 0.01,
+            road_hold: RoadHold::Foh,
+            scenario: Scenario {
+                road: crate::road::Road::Flat,
+                reference: Reference::Zero,
+                duration: crate::scenario::DEFAULT_DURATION,
+            },
+            obs_mode: ObsMode::Full,
+            preview_steps: 20,
+            scaled: false,
+            weights: CostWeights::default(),
+            autoreset: AutoReset::Disabled,
+            threads: None,
+        }
+    }
+}
+
+/// A sparse matrix by rows, over an input vector of known length.
+#[derive(Debug, Clone)]
+struct SparseRows {
+    start: Vec<usize>,
+    cols: Vec<usize>,
+    coefs: Vec<f64>,
+}
+
+impl SparseRows {
+    fn from_dense(rows: usize, cols: usize, at: impl Fn(usize, usize) -> f64) -> Self {
+        let mut s = Self {
+            start: vec![0],
+            cols: Vec::new(),
+            coefs: Vec::new(),
+        };
+        for i in 0..rows {
+            for j in 0..cols {
+                let v = at(i, j);
+                if v != 0.0 {
+                    s.cols.push(j);
+                    s.coefs.push(v);
+                }
+            }
+            s.start.push(s.cols.len());
+        }
+        s
+    }
+
+    /// `out[i] = Σ_j M[i][j]·inp[j]`, lane-wise, in a fixed order.
+    #[inline]
+    fn apply(&self, inp: &[Lane], out: &mut [Lane]) {
+        for (i, o) in out.iter_mut().enumerate() {
+            let mut acc = [0.0; LANES];
+            for t in self.start[i]..self.start[i + 1] {
+                let c = self.coefs[t];
+                let src = &inp[self.cols[t]];
+                for l in 0..LANES {
+                    acc[l] += c * src[l];
+                }
+            }
+            *o = acc;
+        }
+    }
+}
+
+/// Input vector of the state update: [x, u, w_k, w_{k+1}].
+const NIN: usize = NX + NU + 2 * NW;
+const IN_U: usize = NX;
+const IN_WK: usize = NX + NU;
+const IN_WK1: usize = NX + NU + NW;
+
+/// Precomputed, read-only data shared by all blocks.
+#[derive(Debug, Clone)]
+struct Kernel {
+    update: SparseRows,
+    output: SparseRows,
+    /// Static equilibrium x = E·w for a level road under each wheel.
+    equilibrium: [[f64; NW]; NX],
+    reference: Vec<[f64; NY]>,
+    steps: usize,
+    inv_scale: Vec<f32>,
+}
+
+#[derive(Debug, Clone)]
+struct Car {
+    road: RoadStream,
+    /// Draws the seeds of automatic resets.
+    rng: Rng,
+    k: usize,
+    ready: bool,
+    pending_reset: bool,
+}
+
+/// N cars of one scenario, stepped together.
+#[derive(Debug)]
+pub struct BatchSim {
+    cfg: SimConfig,
+    layout: ObsLayout,
+    model: DiscreteModel,
+    kernel: Kernel,
+    n: usize,
+    state: Vec<[Lane; NX]>,
+    cars: Vec<Car>,
+    terminal_obs: Vec<f32>,
+    pool: Option<rayon::ThreadPool>,
+}
+
+/// Output buffers of one step, row-major per car.
+#[derive(Debug)]
+pub struct StepOut<'a> {
+    /// Observations, N × obs_dim.
+    pub obs: &'a mut [f32],
+    /// Statistics, N × [`stat::N`].
+    pub stats: &'a mut [f64],
+    /// Bit flags of [`done`], N.
+    pub done: &'a mut [u8],
+}
+
+fn shape_err(field: &'static str, expected: usize, got: usize) -> EnvError {
+    EnvError::Shape {
+        field,
+        expected: format!("{expected} entries"),
+        got: format!("{got}"),
+    }
+}
+
+impl BatchSim {
+    /// Builds a batch of `n` cars; each must be reset before its first step.
+    pub fn new(cfg: SimConfig, n: usize) -> Result<Self> {
+        if n == 0 {
+            return Err(EnvError::invalid("num_envs", 0, "an integer >= 1"));
+        }
+        cfg.params.validate()?;
+        cfg.scenario.validate()?;
+        cfg.weights.validate()?;
+        if cfg.threads == Some(0) {
+            return Err(EnvError::invalid(
+                "threads",
+                0,
+                "an integer >= 1, or None for all cores",
+            ));
+        }
+        let layout = ObsLayout::new(cfg.obs_mode, cfg.preview_steps)?;
+        let model = DiscreteModel::new(&cfg.params, cfg.dt)?;
+        let continuous = ContinuousModel::new(&cfg.params)?;
+        let (dk, dk1) = model.road_weights(cfg.road_hold);
+        let update = SparseRows::from_dense(NX, NIN, |i, j| match j {
+            j if j < IN_U => model.ad[(i, j)],
+            j if j < IN_WK => model.bd[(i, j - IN_U)],
+            j if j < IN_WK1 => dk[(i, j - IN_WK)],
+            j => dk1[(i, j - IN_WK1)],
+        });
+        let output = SparseRows::from_dense(NY, NX, |i, j| model.c[(i, j)]);
+        let mut equilibrium = [[0.0; NW]; NX];
+        for w in 0..NW {
+            let mut unit = [0.0; NW];
+            unit[w] = 1.0;
+            let x = continuous.equilibrium(&[0.0; NU], &unit)?;
+            for i in 0..NX {
+                // Exact zeros where the equilibrium is structurally zero (rates, actuators).
+                equilibrium[i][w] = if x[i].abs() < 1e-12 { 0.0 } else { x[i] };
+            }
+        }
+        let steps = (cfg.scenario.duration / cfg.dt).round() as usize;
+        if steps == 0 {
+            return Err(EnvError::invalid(
+                "duration",
+                cfg.scenario.duration,
+                format!(">= dt = {}", cfg.dt),
+            ));
+        }
+        let reference = cfg
+            .scenario
+            .reference
+            .table(cfg.dt, steps + cfg.preview_steps + 2);
+        let inv_scale = layout
+            .scales()
+            .iter()
+            .map(|s| if cfg.scaled { (1.0 / s) as f32 } else { 1.0 })
+            .collect();
+        let dx = cfg.params.speed * cfg.dt;
+        let road = RoadStream::new(
+            &cfg.scenario.road,
+            dx,
+            cfg.params.wheelbase(),
+            cfg.preview_steps,
+            0,
+        )?;
+        let car = Car {
+            road,
+            rng: Rng::new(0),
+            k: 0,
+            ready: false,
+            pending_reset: false,
+        };
+        let pool = match cfg.threads {
+            Some(t) if t > 1 => Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(t)
+                    .build()
+                    .map_err(|e| EnvError::Numerical {
+                        what: "thread pool",
+                        detail: e.to_string(),
+                    })?,
+            ),
+            _ => None,
+        };
+        let blocks = n.div_ceil(LANES);
+        Ok(Self {
+            model,
+            kernel: Kernel {
+                update,
+                output,
+                equilibrium,
+                reference,
+                steps,
+                inv_scale,
+            },
+            n,
+            state: vec![[[0.0; LANES]; NX]; blocks],
+            cars: vec![car; n],
+            terminal_obs: vec![0.0; n * layout.dim],
+            layout,
+            pool,
+            cfg,
+        })
+    }
+
+    /// Number of cars.
+    pub fn num_cars(&self) -> usize {
+        self.n
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SimConfig {
+        &self.cfg
+    }
+
+    /// The observation layout.
+    pub fn layout(&self) -> &ObsLayout {
+        &self.layout
+    }
+
+    /// The discrete model the plant steps.
+    pub fn model(&self) -> &DiscreteModel {
+        &self.model
+    }
+
+    /// Steps per episode.
+    pub fn episode_steps(&self) -> usize {
+        self.kernel.steps
+    }
+
+    /// The final observations of the cars that ended in the last SAME_STEP step, N × obs_dim.
+    pub fn terminal_obs(&self) -> &[f32] {
+        &self.terminal_obs
+    }
+
+    /// The state of car `i`.
+    pub fn state(&self, i: usize) -> Result<[f64; NX]> {
+        if i >= self.n {
+            return Err(EnvError::invalid("car", i, format!("0..{}", self.n)));
+        }
+        let (b, l) = (i / LANES, i % LANES);
+        let mut x = [0.0; NX];
+        for (j, xj) in x.iter_mut().enumerate() {
+            *xj = self.state[b][j][l];
+        }
+        Ok(x)
+    }
+
+    /// The current step index of car `i`.
+    pub fn step_index(&self, i: usize) -> Result<usize> {
+        self.cars
+            .get(i)
+            .map(|c| c.k)
+            .ok_or_else(|| EnvError::invalid("car", i, format!("0..{}", self.n)))
+    }
+
+    /// Resets every car, car i with `seeds[i]`, and writes the first observations.
+    pub fn reset(&mut self, seeds: &[u64], obs: &mut [f32]) -> Result<()> {
+        if seeds.len() != self.n {
+            return Err(shape_err("seeds", self.n, seeds.len()));
+        }
+        let dim = self.layout.dim;
+        if obs.len() != self.n * dim {
+            return Err(shape_err("obs", self.n * dim, obs.len()));
+        }
+        for (i, &seed) in seeds.iter().enumerate() {
+            self.reset_one(i, seed, &mut obs[i * dim..(i + 1) * dim])?;
+        }
+        Ok(())
+    }
+
+    /// Resets car `i` with `seed` and writes its observation into `obs` (length obs_dim).
+    pub fn reset_one(&mut self, i: usize, seed: u64, obs: &mut [f32]) -> Result<()> {
+        if i >= self.n {
+            return Err(EnvError::invalid("car", i, format!("0..{}", self.n)));
+        }
+        if obs.len() != self.layout.dim {
+            return Err(shape_err("obs", self.layout.dim, obs.len()));
+        }
+        let (b, l) = (i / LANES, i % LANES);
+        let ctx = Ctx {
+            k: &self.kernel,
+            cfg: &self.cfg,
+            layout: &self.layout,
+        };
+        reset_car(&ctx, &mut self.cars[i], &mut self.state[b], l, seed)?;
+        let y = output_of(&self.kernel, &self.state[b], l);
+        write_obs(&ctx, &self.state[b], l, &y, &self.cars[i], obs);
+        Ok(())
+    }
+
+    /// Steps every car with `actions` (N × 4, in [−1, 1]) and writes the outputs.
+    ///
+    /// Inputs are checked before any state changes, so a rejected call loses nothing.
+    pub fn step<T: Copy + Into<f64> + Sync>(
+        &mut self,
+        actions: &[T],
+        out: StepOut<'_>,
+    ) -> Result<()> {
+        let (n, dim) = (self.n, self.layout.dim);
+        if actions.len() != n * NU {
+            return Err(EnvError::Shape {
+                field: "action",
+                expected: format!("({n}, {NU})"),
+                got: format!("{} entries", actions.len()),
+            });
+        }
+        if out.obs.len() != n * dim {
+            return Err(shape_err("obs", n * dim, out.obs.len()));
+        }
+        if out.stats.len() != n * stat::N {
+            return Err(shape_err("stats", n * stat::N, out.stats.len()));
+        }
+        if out.done.len() != n {
+            return Err(shape_err("done", n, out.done.len()));
+        }
+        if let Some(idx) = actions.iter().position(|a| !(*a).into().is_finite()) {
+            return Err(EnvError::NonFiniteAction {
+                car: idx / NU,
+                actuator: idx % NU,
+                value: actions[idx].into(),
+            });
+        }
+        if self.cars.iter().any(|c| !c.ready) {
+            return Err(EnvError::NotReset);
+        }
+        let ctx = Ctx {
+            k: &self.kernel,
+            cfg: &self.cfg,
+            layout: &self.layout,
+        };
+        let work = |(((((xb, cars), acts), obs), stats), (done, term)): BlockArgs<'_, T>| {
+            step_block(&ctx, xb, cars, acts, obs, stats, done, term)
+        };
+        let parallel = n >= PARALLEL_THRESHOLD && self.cfg.threads != Some(1);
+        let results: Result<()> = if parallel {
+            let mut run = || {
+                self.state
+                    .par_iter_mut()
+                    .zip(self.cars.par_chunks_mut(LANES))
+                    .zip(actions.par_chunks(LANES * NU))
+                    .zip(out.obs.par_chunks_mut(LANES * dim))
+                    .zip(out.stats.par_chunks_mut(LANES * stat::N))
+                    .zip(
+                        out.done
+                            .par_chunks_mut(LANES)
+                            .zip(self.terminal_obs.par_chunks_mut(LANES * dim)),
+                    )
+                    .try_for_each(work)
+            };
+            match &self.pool {
+                Some(pool) => pool.install(run),
+                None => run(),
+            }
+        } else {
+            self.state
+                .iter_mut()
+                .zip(self.cars.chunks_mut(LANES))
+                .zip(actions.chunks(LANES * NU))
+                .zip(out.obs.chunks_mut(LANES * dim))
+                .zip(out.stats.chunks_mut(LANES * stat::N))
+                .zip(
+                    out.done
+                        .chunks_mut(LANES)
+                        .zip(self.terminal_obs.chunks_mut(LANES * dim)),
+                )
+                .try_for_each(work)
+        };
+        results
+    }
+}
+
+type BlockArgs<'a, T> = (
+    (
+        (
+            ((&'a mut [Lane; NX], &'a mut [Car]), &'a [T]),
+            &'a mut [f32],
+        ),
+        &'a mut [f64],
+    ),
+    (&'a mut [u8], &'a mut [f32]),
+);
+
+/// Shared read-only context of a step.
+struct Ctx<'a> {
+    k: &'a Kernel,
+    cfg: &'a SimConfig,
+    layout: &'a ObsLayout,
+}
+
+fn reset_car(
+    ctx: &Ctx<'_>,
+    car: &mut Car,
+    xb: &mut [Lane; NX],
+    lane: usize,
+    seed: u64,
+) -> Result<()> {
+    car.rng = Rng::new(seed);
+    car.road
+        .reset(&ctx.cfg.scenario.road, Rng::derive(seed, 0).next_u64())?;
+    car.k = 0;
+    car.ready = true;
+    car.pending_reset = false;
+    let w = car.road.contact(0);
+    for (i, row) in ctx.k.equilibrium.iter().enumerate() {
+        let mut v = 0.0;
+        for j in 0..NW {
+            v += row[j] * w[j];
+        }
+        xb[i][lane] = v;
+    }
+    Ok(())
+}
+
+/// y = C·x for one lane.
+fn output_of(k: &Kernel, xb: &[Lane; NX], lane: usize) -> [f64; NY] {
+    let mut y = [0.0; NY];
+    let o = &k.output;
+    for (i, yi) in y.iter_mut().enumerate() {
+        for t in o.start[i]..o.start[i + 1] {
+            *yi += o.coefs[t] * xb[o.cols[t]][lane];
+        }
+    }
+    y
+}
+
+fn write_obs(
+    ctx: &Ctx<'_>,
+    xb: &[Lane; NX],
+    lane: usize,
+    y: &[f64; NY],
+    car: &Car,
+    obs: &mut [f32],
+) {
+    let h = ctx.layout.preview_steps;
+    let table = &ctx.k.reference;
+    let last = table.len() - 1;
+    let mut at = match ctx.layout.mode {
+        ObsMode::Full => {
+            for j in 0..NX {
+                obs[j] = xb[j][lane] as f32;
+            }
+            NX
+        }
+        ObsMode::Sensor => {
+            let sensors = [
+                xb[Z][lane],
+                xb[TH][lane],
+                xb[PH][lane],
+                xb[ZD][lane],
+                xb[THD][lane],
+                xb[PHD][lane],
+                y[1],
+                y[3],
+                y[5],
+            ];
+            for (o, v) in obs.iter_mut().zip(sensors) {
+                *o = v as f32;
+            }
+            let at = sensors.len();
+            for j in 0..NU {
+                obs[at + j] = xb[UP + j][lane] as f32;
+                obs[at + NU + j] = xb[UPD + j][lane] as f32;
+            }
+            at + 2 * NU
+        }
+    };
+    for i in 0..=h {
+        let r = &table[(car.k + i).min(last)];
+        for (o, v) in obs[at..at + NY].iter_mut().zip(r) {
+            *o = *v as f32;
+        }
+        at += NY;
+    }
+    if ctx.layout.mode == ObsMode::Full {
+        for i in 0..=h {
+            let w = car.road.contact(car.k + i);
+            for (o, v) in obs[at..at + NW].iter_mut().zip(w) {
+                *o = v as f32;
+            }
+            at += NW;
+        }
+    }
+    if ctx.cfg.scaled {
+        for (o, s) in obs.iter_mut().zip(&ctx.k.inv_scale) {
+            *o *= s;
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn step_block<T: Copy + Into<f64>>(
+    ctx: &Ctx<'_>,
+    xb: &mut [Lane; NX],
+    cars: &mut [Car],
+    acts: &[T],
+    obs: &mut [f32],
+    stats: &mut [f64],
+    done: &mut [u8],
+    term: &mut [f32],
+) -> Result<()> {
+    let p = &ctx.cfg.params;
+    let dim = ctx.layout.dim;
+    let travel = p.travel_limit;
+    let mut inp = [[0.0; LANES]; NIN];
+    let mut clipped = [0u32; LANES];
+    let mut skip = [false; LANES];
+    inp[..NX].copy_from_slice(xb);
+    for (l, car) in cars.iter().enumerate() {
+        if car.pending_reset {
+            skip[l] = true;
+            continue;
+        }
+        for j in 0..NU {
+            let a: f64 = acts[l * NU + j].into();
+            if !(-1.0..=1.0).contains(&a) {
+                clipped[l] += 1;
+            }
+            inp[IN_U + j][l] = a.clamp(-1.0, 1.0) * travel;
+        }
+        let wk = car.road.contact(car.k);
+        let wk1 = car.road.contact(car.k + 1);
+        for j in 0..NW {
+            inp[IN_WK + j][l] = wk[j];
+            inp[IN_WK1 + j][l] = wk1[j];
+        }
+    }
+    let mut next = [[0.0; LANES]; NX];
+    ctx.k.update.apply(&inp, &mut next);
+    // Actuator limits act on the actuator state: the servo stops at its end stop or speed limit.
+    let mut sat_travel = [0u32; LANES];
+    let mut sat_speed = [0u32; LANES];
+    for j in 0..NU {
+        for l in 0..LANES {
+            let (mut pos, mut vel) = (next[UP + j][l], next[UPD + j][l]);
+            if pos > travel || pos < -travel {
+                pos = pos.clamp(-travel, travel);
+                if vel * pos > 0.0 {
+                    vel = 0.0;
+                }
+                sat_travel[l] += 1;
+            }
+            if let Some(vmax) = p.speed_limit {
+                if vel > vmax || vel < -vmax {
+                    vel = vel.clamp(-vmax, vmax);
+                    sat_speed[l] += 1;
+                }
+            }
+            next[UP + j][l] = pos;
+            next[UPD + j][l] = vel;
+        }
+    }
+    for (l, car) in cars.iter_mut().enumerate() {
+        let row = &mut stats[l * stat::N..(l + 1) * stat::N];
+        let obs_row = &mut obs[l * dim..(l + 1) * dim];
+        if skip[l] {
+            let seed = car.rng.next_u64();
+            reset_car(ctx, car, xb, l, seed)?;
+            let y = output_of(ctx.k, xb, l);
+            write_obs(ctx, xb, l, &y, car, obs_row);
+            row.iter_mut().for_each(|v| *v = 0.0);
+            fill_signals(row, &y, &ctx.k.reference[0], &car.road.contact(0));
+            done[l] = done::RESET;
+            continue;
+        }
+        for j in 0..NX {
+            xb[j][l] = next[j][l];
+        }
+        car.k += 1;
+        car.road.advance_to(car.k);
+        let y = output_of(ctx.k, xb, l);
+        let table = &ctx.k.reference;
+        let y_ref = &table[car.k.min(table.len() - 1)];
+        let mut u = [0.0; NU];
+        for j in 0..NU {
+            u[j] = inp[IN_U + j][l];
+        }
+        let (tracking, control) = ctx.cfg.weights.terms(y_ref, &y, &u);
+        row[stat::REWARD] = -(tracking + control);
+        row[stat::COST_TRACKING] = tracking;
+        row[stat::COST_CONTROL] = control;
+        fill_signals(row, &y, y_ref, &car.road.contact(car.k));
+        row[stat::U..stat::U + NU].copy_from_slice(&u);
+        row[stat::CLIPPED] = f64::from(clipped[l]);
+        row[stat::SAT_TRAVEL] = f64::from(sat_travel[l]);
+        row[stat::SAT_SPEED] = f64::from(sat_speed[l]);
+        row[stat::STEP] = car.k as f64;
+        write_obs(ctx, xb, l, &y, car, obs_row);
+        let truncated = car.k >= ctx.k.steps;
+        done[l] = if truncated { done::TRUNCATED } else { 0 };
+        if truncated {
+            match ctx.cfg.autoreset {
+                AutoReset::Disabled => {}
+                AutoReset::NextStep => car.pending_reset = true,
+                AutoReset::SameStep => {
+                    term[l * dim..(l + 1) * dim].copy_from_slice(obs_row);
+                    let seed = car.rng.next_u64();
+                    reset_car(ctx, car, xb, l, seed)?;
+                    let y0 = output_of(ctx.k, xb, l);
+                    write_obs(ctx, xb, l, &y0, car, obs_row);
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn fill_signals(row: &mut [f64], y: &[f64; NY], y_ref: &[f64; NY], w: &[f64; NW]) {
+    row[stat::Y..stat::Y + NY].copy_from_slice(y);
+    row[stat::REFERENCE..stat::REFERENCE + NY].copy_from_slice(y_ref);
+    row[stat::ROAD..stat::ROAD + NW].copy_from_slice(w);
+}
