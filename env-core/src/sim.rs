@@ -416,6 +416,16 @@ impl BatchSim {
         Ok(())
     }
 
+    /// Resets car `i` with the next seed of its own stream (as an automatic reset would).
+    pub fn reset_next(&mut self, i: usize, obs: &mut [f32]) -> Result<()> {
+        let seed = self
+            .cars
+            .get_mut(i)
+            .map(|c| c.rng.next_u64())
+            .ok_or_else(|| EnvError::invalid("car", i, format!("0..{}", self.n)))?;
+        self.reset_one(i, seed, obs)
+    }
+
     /// Steps every car with `actions` (N × 4, in [−1, 1]) and writes the outputs.
     ///
     /// Inputs are checked before any state changes, so a rejected call loses nothing.

@@ -1,1 +1,18 @@
-//! Thin PyO3 bindings.
+//! `taps_gym._core`: thin PyO3 bindings of `taps-env-core` and `taps-agents`.
+//!
+//! This crate only converts types and errors and releases the GIL around batched
+//! work; the user-facing API is the Python package `taps_gym`.
+
+mod errors;
+mod sim;
+
+use pyo3::prelude::*;
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<sim::Sim>()?;
+    m.add_function(wrap_pyfunction!(sim::linear_system, m)?)?;
+    sim::add_constants(m)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

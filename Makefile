@@ -1,0 +1,44 @@
+# taps-gym: one entry point for set-up, the main job, tests and benchmarks.
+# Everything installs from the package registries by name into .venv.
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PIP    := $(PY) -m pip
+TAPS   := $(VENV)/bin/taps
+
+.PHONY: setup demo test test-rust test-py test-all lint bench clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install --upgrade pip
+
+# Builds the Rust extension in release mode and installs the package editable.
+setup: $(PY)
+	$(PIP) install -e '.[test]'
+
+# The main job.
+demo: setup
+	$(TAPS) demo
+
+test-rust:
+	cargo test --workspace --exclude taps-py
+
+test-py: setup
+	$(VENV)/bin/pytest
+
+test: setup test-rust test-py
+
+test-all: test
+
+lint: setup
+	cargo fmt --all -- --check
+	cargo clippy --workspace --all-targets -- -D warnings
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+bench: setup
+	$(PY) benchmarks/throughput.py
+
+clean:
+	rm -rf $(VENV) target results

@@ -1,0 +1,61 @@
+"""The exception tree of taps-gym.
+
+Every error raised by the Rust core arrives as one of these classes (the mapping
+lives in ``py/src/errors.rs``). Bad input is a :class:`ValueError` subclass, so
+``except ValueError`` keeps working for callers that do not know this package.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ActionError",
+    "AgentError",
+    "ConfigError",
+    "NumericalError",
+    "ObservationError",
+    "ProfileError",
+    "ResetNeeded",
+    "ShapeError",
+    "TapsError",
+    "UnknownNameError",
+]
+
+
+class TapsError(Exception):
+    """Base class of every taps-gym error."""
+
+
+class ConfigError(TapsError, ValueError):
+    """A configuration value is outside its allowed range (the message names the field and the range)."""
+
+
+class UnknownNameError(ConfigError):
+    """An unknown scenario, road, reference, agent or option name (the message lists the valid ones)."""
+
+
+class ProfileError(ConfigError):
+    """A road profile CSV could not be read (the message gives the line number)."""
+
+
+class ShapeError(TapsError, ValueError):
+    """An array has the wrong shape or dtype."""
+
+
+class ActionError(TapsError, ValueError):
+    """An action is non-finite or has the wrong shape."""
+
+
+class ObservationError(TapsError, ValueError):
+    """An observation given to an agent is malformed or lacks what the agent needs."""
+
+
+class AgentError(TapsError):
+    """A controller failed to build or to act."""
+
+
+class ResetNeeded(TapsError, RuntimeError):
+    """``step()`` was called before ``reset()``."""
+
+
+class NumericalError(TapsError, ArithmeticError):
+    """A numerical failure (a non-finite discretization, a Riccati equation without a solution)."""

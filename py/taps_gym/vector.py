@@ -1,0 +1,115 @@
+"""The native vector env: N cars stepped in one Rust call with the GIL released."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from taps_gym import _core
+from taps_gym.config import STAT, ObsLayout, build_sim, info_from_stats, layout_of
+from taps_gym.errors import ActionError, ConfigError
+
+_SEED_MASK = 0xFFFF_FFFF_FFFF_FFFF
+
+
+def seeds_for(seed: int | list[int] | None, num_envs: int, rng: np.random.Generator) -> list[int]:
+    """Gymnasium's convention: an int seeds car i with ``seed + i``; a list gives each car its own."""
+    if seed is None:
+        return [int(s) for s in rng.integers(0, 2**63, size=num_envs)]
+    if isinstance(seed, (int, np.integer)):
+        return [(int(seed) + i) & _SEED_MASK for i in range(num_envs)]
+    seeds = list(seed)
+    if len(seeds) != num_envs:
+        raise ConfigError(f"`seed` list has {len(seeds)} entries (allowed: exactly num_envs = {num_envs})")
+    base = [int(s) for s in rng.integers(0, 2**63, size=num_envs)]
+    return [base[i] if s is None else int(s) & _SEED_MASK for i, s in enumerate(seeds)]
+
+
+class FullCarVectorEnv(VectorEnv):
+    """``num_envs`` TAPS cars of one scenario, stepped together in Rust.
+
+    Same observation, action, reward and options as :class:`taps_gym.envs.FullCarEnv`;
+    episodes autoreset with Gymnasium's ``NEXT_STEP`` mode (the step after a
+    truncation resets that car, ignores its action and returns reward 0).
+    Observations and infos are fresh arrays each step. ``threads`` (None: all
+    cores) sets the Rust worker threads; results do not depend on it.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}  # noqa: RUF012
+
+    def __init__(self, num_envs: int = 1, scenario: str = "single-side/zero", **options: Any):
+        options.pop("render_mode", None)
+        self._sim = build_sim(scenario, num_envs, autoreset="next_step", **options)
+        self.num_envs = self._sim.num_envs
+        self.scenario = self._sim.scenario_name
+        self.obs_layout: ObsLayout = layout_of(self._sim, bool(options.get("scaled", False)))
+        dim = self._sim.obs_dim
+        self.single_observation_space = spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.dt: float = self._sim.dt
+        self.max_episode_steps: int = self._sim.episode_steps
+        q, r = self._sim.weights()
+        self.Q, self.R = np.diag(q), np.diag(r)
+        self.params: dict[str, Any] = self._sim.params()
+        self.options = dict(options)
+        self.spec = None
+        self._obs = np.zeros((self.num_envs, dim), dtype=np.float32)
+        self._all_true = np.ones(self.num_envs, dtype=bool)
+        self._all_true.flags.writeable = False
+        self._was_reset = False
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        seeds = seeds_for(seed, self.num_envs, self.np_random)
+        mask = None if options is None else options.get("reset_mask")
+        obs = np.empty((self.num_envs, self._sim.obs_dim), dtype=np.float32)
+        if mask is None:
+            self._sim.reset(seeds, obs)
+        else:
+            mask = np.asarray(mask, dtype=bool)
+            if mask.shape != (self.num_envs,):
+                raise ConfigError(f"`reset_mask` has shape {mask.shape} (allowed: ({self.num_envs},))")
+            obs[:] = self._obs
+            for i in np.flatnonzero(mask):
+                row = np.empty(self._sim.obs_dim, dtype=np.float32)
+                self._sim.reset_one(int(i), seeds[i], row)
+                obs[i] = row
+        self._obs = obs
+        self._was_reset = True
+        return obs, {}
+
+    def step(self, actions):
+        if not isinstance(actions, np.ndarray) or actions.dtype not in (np.float32, np.float64):
+            actions = np.asarray(actions, dtype=np.float32)
+        if actions.shape != (self.num_envs, 4):
+            raise ActionError(f"`action` has the wrong shape: expected ({self.num_envs}, 4), got {actions.shape}")
+        obs = np.empty((self.num_envs, self._sim.obs_dim), dtype=np.float32)
+        stats = np.empty((self.num_envs, STAT["N"]), dtype=np.float64)
+        done = np.empty(self.num_envs, dtype=np.uint8)
+        self._sim.step(np.ascontiguousarray(actions), obs, stats, done)
+        self._obs = obs
+        rewards = stats[:, STAT["REWARD"]].copy()
+        truncated = (done & _core.DONE_TRUNCATED) != 0
+        terminated = (done & _core.DONE_TERMINATED) != 0
+        info = info_from_stats(stats)
+        info.update({f"_{k}": self._all_true for k in list(info)})
+        return obs, rewards, terminated, truncated, info
+
+    def state(self, i: int) -> np.ndarray:
+        """The full 22-entry state of car ``i``."""
+        return self._sim.state(int(i))
+
+    def close_extras(self, **kwargs: Any) -> None:
+        pass
+
+
+def make_vector(num_envs: int = 1, **kwargs: Any) -> gym.vector.VectorEnv:
+    """Vector entry point of ``taps_gym/FullCar-v0`` for ``gymnasium.make_vec``."""
+    return FullCarVectorEnv(num_envs=num_envs, **kwargs)
