@@ -1,1 +1,31 @@
 //! `taps-agents`: reference controllers for the TAPS full car.
+//!
+//! * [`riccati`]: the DARE (eq. 21) by the structured doubling algorithm.
+//! * [`lqr`]: LQR tracking (eqs. 13–22) with road and reference feedforward.
+//! * [`mpc`]: the condensed QP (eqs. 23–30, errata fixed) solved with clarabel.
+//! * [`passive`]: u = 0.
+//! * [`agent`]: the common [`Agent`] trait and the batched [`act_batch`].
+//!
+//! Every agent reads x, the reference preview and the road preview from the
+//! env's observation through its [`taps_env_core::ObsLayout`], and returns the
+//! action `u / travel_limit` in [−1, 1]. The internal model is the paper's
+//! eq. 9 (road held constant over a sample); the default cost is the env's
+//! reward weights, so every agent is judged on the cost it minimizes.
+
+pub mod agent;
+pub mod error;
+pub mod lqr;
+pub mod model;
+pub mod mpc;
+pub mod obs;
+pub mod passive;
+pub mod riccati;
+
+pub use agent::{act_batch, act_batch_serial, Agent};
+pub use error::{AgentError, Result};
+pub use lqr::{Lqr, LqrMode};
+pub use model::ControlModel;
+pub use mpc::{Mpc, MpcOptions, MpcStats, MpcStatus, MpcStep, DEFAULT_HORIZON};
+pub use obs::{ObsChecker, ObsReader};
+pub use passive::Passive;
+pub use riccati::{dare_residual, solve_dare, solve_dare_with, spectral_radius, DareOptions, DareSolution};

@@ -257,7 +257,7 @@ pub fn solve_dare_with(
     if !converged {
         // Quadratic convergence stalls at round-off: accept a change at the noise
         // floor if the residual test below passes, otherwise report the cap.
-        if !(change <= 1e3 * opts.tol) {
+        if change.is_nan() || change > 1e3 * opts.tol {
             return Err(AgentError::DareNotConverged {
                 iterations,
                 change,
@@ -271,13 +271,13 @@ pub fn solve_dare_with(
     let residual = (&p - rhs).norm() / scale;
     let a_cl = a - b * &k;
     let rho = spectral_radius(&a_cl)?;
-    if !(rho < 1.0) {
+    if rho.is_nan() || rho >= 1.0 {
         return Err(AgentError::NotStabilizable {
             spectral_radius: rho,
             detail: "the solution found is not stabilizing".into(),
         });
     }
-    if !(residual <= opts.max_residual) {
+    if residual.is_nan() || residual > opts.max_residual {
         return Err(AgentError::DareResidual {
             residual,
             allowed: opts.max_residual,

@@ -524,6 +524,32 @@ impl RoadStream {
         };
         [f[0], f[1], r[0], r[1]]
     }
+
+    /// Writes `contact(k + i)` for i in 0..rows into `out` (rows × 4, f32): the road preview.
+    #[inline]
+    pub fn preview_into(&self, k: usize, out: &mut [f32]) {
+        let rows = out.len() / NW;
+        if self.delay_frac != 0.0 || k < self.delay_whole + 1 {
+            // Early in the episode (rear wheels before the start) or a fractional delay.
+            for (i, o) in out.chunks_exact_mut(NW).enumerate() {
+                let c = self.contact(k + i);
+                for j in 0..NW {
+                    o[j] = c[j] as f32;
+                }
+            }
+            return;
+        }
+        let mask = self.mask;
+        let rear0 = k - self.delay_whole;
+        for (i, o) in out.chunks_exact_mut(NW).take(rows).enumerate() {
+            let f = self.ring[(k + i) & mask];
+            let r = self.ring[(rear0 + i) & mask];
+            o[0] = f[0] as f32;
+            o[1] = f[1] as f32;
+            o[2] = r[0] as f32;
+            o[3] = r[1] as f32;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -563,6 +589,28 @@ mod tests {
                 let c = s.contact(k + i);
                 if let Some(prev) = seen.insert(k + i, c) {
                     assert_eq!(prev, c, "step {}", k + i);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn preview_into_equals_contact() {
+        for (dx, seed) in [(0.01, 1u64), (0.013, 2)] {
+            let road = Road::Iso {
+                class: IsoClass::C,
+                independent_tracks: true,
+            };
+            let mut s = RoadStream::new(&road, dx, 1.3, 20, seed).unwrap();
+            let mut out = vec![0.0f32; 21 * 4];
+            for k in 0..400 {
+                s.advance_to(k);
+                s.preview_into(k, &mut out);
+                for i in 0..21 {
+                    let c = s.contact(k + i);
+                    for j in 0..4 {
+                        assert_eq!(out[i * 4 + j], c[j] as f32, "k {k} i {i} j {j}");
+                    }
                 }
             }
         }

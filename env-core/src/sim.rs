@@ -122,62 +122,116 @@ impl Default for SimConfig {
     }
 }
 
-/// A sparse matrix by rows, over an input vector of known length.
-#[derive(Debug, Clone)]
-struct SparseRows {
-    start: Vec<usize>,
-    cols: Vec<usize>,
-    coefs: Vec<f64>,
-}
-
-impl SparseRows {
-    fn from_dense(rows: usize, cols: usize, at: impl Fn(usize, usize) -> f64) -> Self {
-        let mut s = Self {
-            start: vec![0],
-            cols: Vec::new(),
-            coefs: Vec::new(),
-        };
-        for i in 0..rows {
-            for j in 0..cols {
-                let v = at(i, j);
-                if v != 0.0 {
-                    s.cols.push(j);
-                    s.coefs.push(v);
-                }
-            }
-            s.start.push(s.cols.len());
-        }
-        s
-    }
-
-    /// `out[i] = Σ_j M[i][j]·inp[j]`, lane-wise, in a fixed order.
-    #[inline]
-    fn apply(&self, inp: &[Lane], out: &mut [Lane]) {
-        for (i, o) in out.iter_mut().enumerate() {
-            let mut acc = [0.0; LANES];
-            for t in self.start[i]..self.start[i + 1] {
-                let c = self.coefs[t];
-                let src = &inp[self.cols[t]];
-                for l in 0..LANES {
-                    acc[l] += c * src[l];
-                }
-            }
-            *o = acc;
-        }
-    }
-}
-
 /// Input vector of the state update: [x, u, w_k, w_{k+1}].
 const NIN: usize = NX + NU + 2 * NW;
 const IN_U: usize = NX;
 const IN_WK: usize = NX + NU;
 const IN_WK1: usize = NX + NU + NW;
 
+/// The state update `[A_d | B_d | D_k | D_{k+1}]` over the inputs `[x, u, w_k, w_{k+1}]`.
+///
+/// Body and wheel rows are dense. Each actuator's LPF rows depend only on its
+/// own extension, speed and demand, so they are stored as 2 × 3 blocks; the
+/// constructor checks that structure. Products use `mul_add`, which is fused
+/// (one rounding) in SIMD and scalar code alike, so every lane is bit-identical.
+#[derive(Debug, Clone)]
+struct UpdateMatrix {
+    body: Box<[[f64; NIN]; UP]>,
+    /// Per corner: rows (extension, speed) × columns (extension, speed, demand).
+    actuator: [[[f64; 3]; 2]; NU],
+}
+
+impl UpdateMatrix {
+    fn new(at: impl Fn(usize, usize) -> f64) -> Result<Self> {
+        let mut body = Box::new([[0.0; NIN]; UP]);
+        for (i, row) in body.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = at(i, j);
+            }
+        }
+        let mut actuator = [[[0.0; 3]; 2]; NU];
+        for c in 0..NU {
+            let cols = [UP + c, UPD + c, IN_U + c];
+            for (r, row) in [UP + c, UPD + c].into_iter().enumerate() {
+                for j in 0..NIN {
+                    let v = at(row, j);
+                    match cols.iter().position(|&k| k == j) {
+                        Some(k) => actuator[c][r][k] = v,
+                        None if v != 0.0 => {
+                            return Err(EnvError::Numerical {
+                                what: "state update",
+                                detail: format!("actuator row {row} depends on input {j} ({v:e}); the LPF must be decoupled"),
+                            })
+                        }
+                        None => {}
+                    }
+                }
+            }
+        }
+        Ok(Self { body, actuator })
+    }
+
+    #[inline]
+    fn apply(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]) {
+        for (o, row) in out.iter_mut().zip(self.body.iter()) {
+            let mut acc = [0.0; LANES];
+            for (c, src) in row.iter().zip(inp.iter()) {
+                for l in 0..LANES {
+                    acc[l] = c.mul_add(src[l], acc[l]);
+                }
+            }
+            *o = acc;
+        }
+        for (c, m) in self.actuator.iter().enumerate() {
+            let (pos, vel, dem) = (&inp[UP + c], &inp[UPD + c], &inp[IN_U + c]);
+            for (r, row) in [UP + c, UPD + c].into_iter().enumerate() {
+                let k = &m[r];
+                let mut acc = [0.0; LANES];
+                for l in 0..LANES {
+                    acc[l] = k[0].mul_add(pos[l], k[1].mul_add(vel[l], k[2] * dem[l]));
+                }
+                out[row] = acc;
+            }
+        }
+    }
+}
+
+/// y = C·x, dense, with the same fused arithmetic for one lane or all.
+#[derive(Debug, Clone)]
+struct OutputMatrix {
+    c: [[f64; NX]; NY],
+}
+
+impl OutputMatrix {
+    #[inline]
+    fn lanes(&self, xb: &[Lane; NX]) -> [Lane; NY] {
+        let mut y = [[0.0; LANES]; NY];
+        for (yi, row) in y.iter_mut().zip(self.c.iter()) {
+            for (c, src) in row.iter().zip(xb.iter()) {
+                for l in 0..LANES {
+                    yi[l] = c.mul_add(src[l], yi[l]);
+                }
+            }
+        }
+        y
+    }
+
+    fn lane(&self, xb: &[Lane; NX], lane: usize) -> [f64; NY] {
+        let mut y = [0.0; NY];
+        for (yi, row) in y.iter_mut().zip(self.c.iter()) {
+            for (c, src) in row.iter().zip(xb.iter()) {
+                *yi = c.mul_add(src[lane], *yi);
+            }
+        }
+        y
+    }
+}
+
 /// Precomputed, read-only data shared by all blocks.
 #[derive(Debug, Clone)]
 struct Kernel {
-    update: SparseRows,
-    output: SparseRows,
+    update: UpdateMatrix,
+    output: OutputMatrix,
     /// Static equilibrium x = E·w for a level road under each wheel.
     equilibrium: [[f64; NW]; NX],
     reference: Vec<[f64; NY]>,
@@ -248,13 +302,19 @@ impl BatchSim {
         let model = DiscreteModel::new(&cfg.params, cfg.dt)?;
         let continuous = ContinuousModel::new(&cfg.params)?;
         let (dk, dk1) = model.road_weights(cfg.road_hold);
-        let update = SparseRows::from_dense(NX, NIN, |i, j| match j {
+        let update = UpdateMatrix::new(|i, j| match j {
             j if j < IN_U => model.ad[(i, j)],
             j if j < IN_WK => model.bd[(i, j - IN_U)],
             j if j < IN_WK1 => dk[(i, j - IN_WK)],
             j => dk1[(i, j - IN_WK1)],
-        });
-        let output = SparseRows::from_dense(NY, NX, |i, j| model.c[(i, j)]);
+        })?;
+        let mut c = [[0.0; NX]; NY];
+        for (i, row) in c.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = model.c[(i, j)];
+            }
+        }
+        let output = OutputMatrix { c };
         let mut equilibrium = [[0.0; NW]; NX];
         for w in 0..NW {
             let mut unit = [0.0; NW];
@@ -411,7 +471,7 @@ impl BatchSim {
             layout: &self.layout,
         };
         reset_car(&ctx, &mut self.cars[i], &mut self.state[b], l, seed)?;
-        let y = output_of(&self.kernel, &self.state[b], l);
+        let y = self.kernel.output.lane(&self.state[b], l);
         write_obs(&ctx, &self.state[b], l, &y, &self.cars[i], obs);
         Ok(())
     }
@@ -549,18 +609,6 @@ fn reset_car(
     Ok(())
 }
 
-/// y = C·x for one lane.
-fn output_of(k: &Kernel, xb: &[Lane; NX], lane: usize) -> [f64; NY] {
-    let mut y = [0.0; NY];
-    let o = &k.output;
-    for (i, yi) in y.iter_mut().enumerate() {
-        for t in o.start[i]..o.start[i + 1] {
-            *yi += o.coefs[t] * xb[o.cols[t]][lane];
-        }
-    }
-    y
-}
-
 fn write_obs(
     ctx: &Ctx<'_>,
     xb: &[Lane; NX],
@@ -602,21 +650,24 @@ fn write_obs(
             at + 2 * NU
         }
     };
-    for i in 0..=h {
-        let r = &table[(car.k + i).min(last)];
-        for (o, v) in obs[at..at + NY].iter_mut().zip(r) {
-            *o = *v as f32;
-        }
-        at += NY;
-    }
-    if ctx.layout.mode == ObsMode::Full {
-        for i in 0..=h {
-            let w = car.road.contact(car.k + i);
-            for (o, v) in obs[at..at + NW].iter_mut().zip(w) {
-                *o = v as f32;
+    let refs = &mut obs[at..at + (h + 1) * NY];
+    if car.k + h <= last {
+        for (o, r) in refs.chunks_exact_mut(NY).zip(&table[car.k..=car.k + h]) {
+            for j in 0..NY {
+                o[j] = r[j] as f32;
             }
-            at += NW;
         }
+    } else {
+        for (i, o) in refs.chunks_exact_mut(NY).enumerate() {
+            let r = &table[(car.k + i).min(last)];
+            for j in 0..NY {
+                o[j] = r[j] as f32;
+            }
+        }
+    }
+    at += (h + 1) * NY;
+    if ctx.layout.mode == ObsMode::Full {
+        car.road.preview_into(car.k, &mut obs[at..at + (h + 1) * NW]);
     }
     if ctx.cfg.scaled {
         for (o, s) in obs.iter_mut().zip(&ctx.k.inv_scale) {
@@ -667,9 +718,21 @@ fn step_block<T: Copy + Into<f64>>(
     // Actuator limits act on the actuator state: the servo stops at its end stop or speed limit.
     let mut sat_travel = [0u32; LANES];
     let mut sat_speed = [0u32; LANES];
+    let max_move = p.speed_limit.map(|v| v * ctx.cfg.dt);
     for j in 0..NU {
         for l in 0..LANES {
             let (mut pos, mut vel) = (next[UP + j][l], next[UPD + j][l]);
+            if let (Some(vmax), Some(max_move)) = (p.speed_limit, max_move) {
+                // The servo cannot move faster than v_max: bound both the speed state and
+                // the extension travelled over the sample.
+                let prev = inp[UP + j][l];
+                let moved = pos - prev;
+                if moved > max_move || moved < -max_move || vel > vmax || vel < -vmax {
+                    pos = prev + moved.clamp(-max_move, max_move);
+                    vel = vel.clamp(-vmax, vmax);
+                    sat_speed[l] += 1;
+                }
+            }
             if pos > travel || pos < -travel {
                 pos = pos.clamp(-travel, travel);
                 if vel * pos > 0.0 {
@@ -677,35 +740,29 @@ fn step_block<T: Copy + Into<f64>>(
                 }
                 sat_travel[l] += 1;
             }
-            if let Some(vmax) = p.speed_limit {
-                if vel > vmax || vel < -vmax {
-                    vel = vel.clamp(-vmax, vmax);
-                    sat_speed[l] += 1;
-                }
-            }
             next[UP + j][l] = pos;
             next[UPD + j][l] = vel;
         }
     }
+    let y_all = ctx.k.output.lanes(&next);
+    // Lanes being reset are overwritten below; padding lanes stay at zero.
+    *xb = next;
     for (l, car) in cars.iter_mut().enumerate() {
         let row = &mut stats[l * stat::N..(l + 1) * stat::N];
         let obs_row = &mut obs[l * dim..(l + 1) * dim];
         if skip[l] {
             let seed = car.rng.next_u64();
             reset_car(ctx, car, xb, l, seed)?;
-            let y = output_of(ctx.k, xb, l);
+            let y = ctx.k.output.lane(xb, l);
             write_obs(ctx, xb, l, &y, car, obs_row);
             row.iter_mut().for_each(|v| *v = 0.0);
             fill_signals(row, &y, &ctx.k.reference[0], &car.road.contact(0));
             done[l] = done::RESET;
             continue;
         }
-        for j in 0..NX {
-            xb[j][l] = next[j][l];
-        }
         car.k += 1;
         car.road.advance_to(car.k);
-        let y = output_of(ctx.k, xb, l);
+        let y: [f64; NY] = std::array::from_fn(|i| y_all[i][l]);
         let table = &ctx.k.reference;
         let y_ref = &table[car.k.min(table.len() - 1)];
         let mut u = [0.0; NU];
@@ -716,7 +773,8 @@ fn step_block<T: Copy + Into<f64>>(
         row[stat::REWARD] = -(tracking + control);
         row[stat::COST_TRACKING] = tracking;
         row[stat::COST_CONTROL] = control;
-        fill_signals(row, &y, y_ref, &car.road.contact(car.k));
+        let w_now: [f64; NW] = std::array::from_fn(|j| inp[IN_WK1 + j][l]);
+        fill_signals(row, &y, y_ref, &w_now);
         row[stat::U..stat::U + NU].copy_from_slice(&u);
         row[stat::CLIPPED] = f64::from(clipped[l]);
         row[stat::SAT_TRAVEL] = f64::from(sat_travel[l]);
@@ -733,7 +791,7 @@ fn step_block<T: Copy + Into<f64>>(
                     term[l * dim..(l + 1) * dim].copy_from_slice(obs_row);
                     let seed = car.rng.next_u64();
                     reset_car(ctx, car, xb, l, seed)?;
-                    let y0 = output_of(ctx.k, xb, l);
+                    let y0 = ctx.k.output.lane(xb, l);
                     write_obs(ctx, xb, l, &y0, car, obs_row);
                 }
             }

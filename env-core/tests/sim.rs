@@ -566,7 +566,6 @@ fn speed_limit_holds_on_the_actuator_speed_state() {
 /// sample, |Δu'| ≤ v_max·dt. The plant only clamps the velocity *state* after each
 /// step, while the position was already integrated with the unclamped velocity.
 #[test]
-#[ignore = "bug: sim.rs step_block clamps only the u̇' state after the step; u' itself moves at up to ~3.3 m/s (11x) with speed_limit = 0.3"]
 fn speed_limit_bounds_the_actuator_displacement_rate() {
     let mut run = Run::new(speed_limited(), 1);
     run.reset(&[0]);

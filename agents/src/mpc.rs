@@ -1,0 +1,743 @@
+//! Model predictive control (paper eqs. 23–30): the condensed QP over a horizon
+//! N, solved with clarabel.
+//!
+//! Decision `U = [u(k|k); …; u(k+N−1|k)]` (4N). With the internal model of eq. 9
+//! the predictions are `X = M x + O U + N_w W` (eq. 28) with the errata fixed:
+//! M stacks the powers `[I; A; A²; …; A^N]` and N_w has a zero first block row,
+//! so `x(k|k) = x(k)` does not depend on W. `W = [w(k); …; w(k+N−1)]` comes
+//! from rows 0..N−1 of the road preview.
+//!
+//! The cost matches the env's reward summed over the horizon: the reward of step
+//! k+i−1 is `−(e(k+i)ᵀQe(k+i) + u(k+i−1)ᵀRu(k+i−1))`, so
+//!
+//! ```text
+//! J = Σ_{i=1..N} e(k+i)ᵀ Q e(k+i) + Σ_{i=0..N−1} u(k+i)ᵀ R u(k+i),   e = y_d − C x,
+//! ```
+//!
+//! i.e. eq. 26 with E(k) read as E(k+i), the outputs at k+1..k+N penalized
+//! (e(k) does not depend on U) and the terminal weight S = Q. The reference
+//! `E_d = [y_d(k+1); …; y_d(k+N)]` comes from rows 1..N of the reference preview,
+//! so the layout needs `preview_steps >= N`. With `C̄`, `Q̄`, `R̄` block diagonal and
+//! `Γ = C̄ O`, `Φ = C̄ M`, `Ψ = C̄ N_w` restricted to steps 1..N:
+//!
+//! ```text
+//! J = ½ Uᵀ H U + qᵀ U + const,
+//! H = 2 (ΓᵀQ̄Γ + R̄)                      (constant: precomputed once)
+//! q = 2 ΓᵀQ̄ (Φ x + Ψ W − E_d)            (eq. 30's C_e without its stray factor 2)
+//! ```
+//!
+//! Constraints, all linear in U: the box `|u(k+i)| ≤ travel_limit`, and
+//! optionally the predicted actuator (LPF) travel `|u'(k+i)| ≤ travel_limit` and
+//! speed `|u̇'(k+i)| ≤ speed_limit`, i = 1..N.
+//!
+//! Each step first takes the unconstrained minimizer `U* = −H⁻¹q` (a
+//! precomputed linear map of x, W and E_d, from a Cholesky factorization of H)
+//! and keeps it when it satisfies every constraint. Otherwise the one clarabel
+//! solver of the instance gets the new q and b (`update_q`, `update_b`) and
+//! solves; if it fails, the step falls back to the LQR action and counts it.
+
+use std::sync::Arc;
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus,
+    SupportedConeT,
+};
+use nalgebra::{DMatrix, DVector};
+use taps_env_core::model::{NU, NW, NX, NY, UP, UPD};
+use taps_env_core::{CostWeights, ObsLayout, SimConfig, VehicleParams};
+
+use crate::agent::Agent;
+use crate::error::{AgentError, Result};
+use crate::lqr::{write_action, Lqr, LqrMode};
+use crate::model::ControlModel;
+use crate::obs::{check_action, check_parts, ObsReader};
+
+/// The default horizon N.
+pub const DEFAULT_HORIZON: usize = 20;
+
+/// Optional constraints of the MPC (the box on u is always on).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct MpcOptions {
+    /// `|u̇'(k+i)| ≤ speed_limit` on the predicted actuator speeds (needs `VehicleParams::speed_limit`).
+    pub speed_constraints: bool,
+    /// `|u'(k+i)| ≤ travel_limit` on the predicted actuator extensions.
+    pub travel_state_constraints: bool,
+}
+
+/// How one MPC step was computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MpcStatus {
+    /// The unconstrained minimizer met every constraint; no QP was solved.
+    Unconstrained,
+    /// The QP was solved by clarabel.
+    Solved,
+    /// The QP solver failed; the LQR (frozen) action was used.
+    Fallback,
+}
+
+impl MpcStatus {
+    /// The status's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Unconstrained => "unconstrained",
+            Self::Solved => "solved",
+            Self::Fallback => "fallback",
+        }
+    }
+}
+
+/// The result of one MPC step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MpcStep {
+    /// The first move u(k|k), m (within ±travel_limit).
+    pub u: [f64; NU],
+    /// How it was computed.
+    pub status: MpcStatus,
+    /// Interior-point iterations (0 when unconstrained).
+    pub iterations: u32,
+}
+
+/// Counters over the life of an MPC instance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct MpcStats {
+    /// Steps computed.
+    pub steps: u64,
+    /// Steps that took the unconstrained minimizer.
+    pub unconstrained: u64,
+    /// Steps solved by clarabel.
+    pub solved: u64,
+    /// Steps that fell back to the LQR action.
+    pub fallbacks: u64,
+    /// Interior-point iterations in total.
+    pub iterations: u64,
+}
+
+/// Read-only data shared by every instance of one MPC design.
+struct Kernel {
+    cm: ControlModel,
+    horizon: usize,
+    options: MpcOptions,
+    /// Length of `z = [x; W; E_d]` = 22 + 4N + 6N.
+    nz: usize,
+    /// `U* = K z`, 4N × nz.
+    k_unc: DMatrix<f64>,
+    /// `q = F z`, 4N × nz.
+    f_lin: DMatrix<f64>,
+    /// H, 4N × 4N.
+    h: DMatrix<f64>,
+    /// Predicted constrained actuator states `s = S_z [x; W] + S_u U`.
+    s_z: DMatrix<f64>,
+    s_u: DMatrix<f64>,
+    /// Their limits.
+    s_lim: Vec<f64>,
+    p_csc: CscMatrix<f64>,
+    a_csc: CscMatrix<f64>,
+    /// Number of constraint rows of the QP.
+    m: usize,
+    lqr: Lqr,
+}
+
+/// The MPC controller: one persistent clarabel solver per instance.
+pub struct Mpc {
+    kernel: Arc<Kernel>,
+    reader: ObsReader,
+    solver: DefaultSolver<f64>,
+    z: DVector<f64>,
+    plan: DVector<f64>,
+    qv: DVector<f64>,
+    s0: DVector<f64>,
+    sp: DVector<f64>,
+    qbuf: Vec<f64>,
+    bbuf: Vec<f64>,
+    stats: MpcStats,
+    last: Option<MpcStep>,
+}
+
+impl std::fmt::Debug for Mpc {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Mpc")
+            .field("horizon", &self.kernel.horizon)
+            .field("options", &self.kernel.options)
+            .field("constraints", &self.kernel.m)
+            .field("obs_dim", &self.reader.dim())
+            .field("stats", &self.stats)
+            .field("last", &self.last)
+            .finish_non_exhaustive()
+    }
+}
+
+fn solver_settings() -> Result<DefaultSettings<f64>> {
+    DefaultSettingsBuilder::<f64>::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .direct_solve_method("qdldl".to_string())
+        .max_threads(1)
+        .max_iter(200)
+        .build()
+        .map_err(|e| AgentError::SolverSetup {
+            what: "settings",
+            detail: e.to_string(),
+        })
+}
+
+/// Dense matrix → CSC with every entry (upper triangle only when `upper`).
+fn dense_upper_csc(h: &DMatrix<f64>) -> CscMatrix<f64> {
+    let n = h.ncols();
+    let mut colptr = Vec::with_capacity(n + 1);
+    let mut rowval = Vec::with_capacity(n * (n + 1) / 2);
+    let mut nzval = Vec::with_capacity(n * (n + 1) / 2);
+    colptr.push(0);
+    for j in 0..n {
+        for i in 0..=j {
+            rowval.push(i);
+            nzval.push(h[(i, j)]);
+        }
+        colptr.push(rowval.len());
+    }
+    CscMatrix::new(n, n, colptr, rowval, nzval)
+}
+
+/// `[I; −I; S_u; −S_u]` in CSC, dropping the exact zeros of S_u.
+fn constraint_csc(nu_tot: usize, s_u: &DMatrix<f64>) -> CscMatrix<f64> {
+    let ns = s_u.nrows();
+    let m = 2 * nu_tot + 2 * ns;
+    let mut colptr = vec![0];
+    let mut rowval = Vec::new();
+    let mut nzval = Vec::new();
+    for j in 0..nu_tot {
+        rowval.push(j);
+        nzval.push(1.0);
+        rowval.push(nu_tot + j);
+        nzval.push(-1.0);
+        for r in 0..ns {
+            let v = s_u[(r, j)];
+            if v != 0.0 {
+                rowval.push(2 * nu_tot + r);
+                nzval.push(v);
+            }
+        }
+        for r in 0..ns {
+            let v = s_u[(r, j)];
+            if v != 0.0 {
+                rowval.push(2 * nu_tot + ns + r);
+                nzval.push(-v);
+            }
+        }
+        colptr.push(rowval.len());
+    }
+    CscMatrix::new(m, nu_tot, colptr, rowval, nzval)
+}
+
+impl Kernel {
+    fn new(cm: ControlModel, horizon: usize, options: MpcOptions, lqr: Lqr) -> Result<Self> {
+        let n = horizon;
+        if n == 0 || n > taps_env_core::observation::MAX_PREVIEW_STEPS {
+            return Err(AgentError::invalid(
+                "horizon",
+                n,
+                format!(
+                    "1..={} steps",
+                    taps_env_core::observation::MAX_PREVIEW_STEPS
+                ),
+            ));
+        }
+        let speed_limit = match (options.speed_constraints, cm.speed_limit) {
+            (true, None) => {
+                return Err(AgentError::invalid(
+                    "speed_limit",
+                    "None",
+                    "a speed limit > 0 m/s in VehicleParams when MpcOptions::speed_constraints is on",
+                ))
+            }
+            (_, v) => v,
+        };
+        let (a, b, d, c) = (&cm.model.ad, &cm.model.bd, &cm.model.dd, &cm.model.c);
+        let nu_tot = NU * n;
+        let nw_tot = NW * n;
+        let ny_tot = NY * n;
+        let nz = NX + nw_tot + ny_tot;
+
+        // Powers A^k (k = 0..=N), A^k B and A^k D (k = 0..N−1).
+        let mut apow = Vec::with_capacity(n + 1);
+        apow.push(DMatrix::<f64>::identity(NX, NX));
+        for k in 0..n {
+            let next = a * &apow[k];
+            apow.push(next);
+        }
+        let ab: Vec<DMatrix<f64>> = apow[..n].iter().map(|p| p * b).collect();
+        let ad: Vec<DMatrix<f64>> = apow[..n].iter().map(|p| p * d).collect();
+        let cab: Vec<DMatrix<f64>> = ab.iter().map(|m| c * m).collect();
+        let cad: Vec<DMatrix<f64>> = ad.iter().map(|m| c * m).collect();
+
+        // Output predictions over steps 1..N: Y = Φ x + Γ U + Ψ W.
+        let mut phi = DMatrix::<f64>::zeros(ny_tot, NX);
+        let mut gam = DMatrix::<f64>::zeros(ny_tot, nu_tot);
+        let mut psi = DMatrix::<f64>::zeros(ny_tot, nw_tot);
+        for i in 0..n {
+            phi.view_mut((NY * i, 0), (NY, NX))
+                .copy_from(&(c * &apow[i + 1]));
+            for j in 0..=i {
+                gam.view_mut((NY * i, NU * j), (NY, NU))
+                    .copy_from(&cab[i - j]);
+                psi.view_mut((NY * i, NW * j), (NY, NW))
+                    .copy_from(&cad[i - j]);
+            }
+        }
+        // Q̄Γ, then H = 2(ΓᵀQ̄Γ + R̄) and F = 2ΓᵀQ̄ [Φ | Ψ | −I].
+        let mut qgam = gam.clone();
+        for i in 0..ny_tot {
+            let w = cm.weights.q[i % NY];
+            qgam.row_mut(i).scale_mut(w);
+        }
+        let gtq = qgam.transpose();
+        let mut h = &gtq * &gam * 2.0;
+        for i in 0..nu_tot {
+            h[(i, i)] += 2.0 * cm.weights.r[i % NU];
+        }
+        for i in 0..nu_tot {
+            for j in (i + 1)..nu_tot {
+                let v = 0.5 * (h[(i, j)] + h[(j, i)]);
+                h[(i, j)] = v;
+                h[(j, i)] = v;
+            }
+        }
+        let mut f_lin = DMatrix::<f64>::zeros(nu_tot, nz);
+        f_lin
+            .view_mut((0, 0), (nu_tot, NX))
+            .copy_from(&(&gtq * &phi * 2.0));
+        f_lin
+            .view_mut((0, NX), (nu_tot, nw_tot))
+            .copy_from(&(&gtq * &psi * 2.0));
+        f_lin
+            .view_mut((0, NX + nw_tot), (nu_tot, ny_tot))
+            .copy_from(&(&gtq * -2.0));
+        let chol = h.clone().cholesky().ok_or_else(|| AgentError::Numerical {
+            what: "MPC Hessian",
+            detail: "H = 2(ΓᵀQ̄Γ + R̄) is not positive definite".into(),
+        })?;
+        let k_unc = -chol.solve(&f_lin);
+        if k_unc.iter().any(|v| !v.is_finite()) {
+            return Err(AgentError::Numerical {
+                what: "MPC unconstrained solution",
+                detail: "H⁻¹F is not finite".into(),
+            });
+        }
+
+        // Constrained actuator states over steps 1..N: s = S_x x + S_w W + S_u U.
+        let mut rows: Vec<(usize, usize, f64)> = Vec::new(); // (step i, state index, limit)
+        for i in 0..n {
+            for act in 0..NU {
+                if options.travel_state_constraints {
+                    rows.push((i, UP + act, cm.travel_limit));
+                }
+                if let (true, Some(v)) = (options.speed_constraints, speed_limit) {
+                    rows.push((i, UPD + act, v));
+                }
+            }
+        }
+        let ns = rows.len();
+        let mut s_z = DMatrix::<f64>::zeros(ns, NX + nw_tot);
+        let mut s_u = DMatrix::<f64>::zeros(ns, nu_tot);
+        let mut s_lim = Vec::with_capacity(ns);
+        for (r, &(i, st, lim)) in rows.iter().enumerate() {
+            for j in 0..NX {
+                s_z[(r, j)] = apow[i + 1][(st, j)];
+            }
+            for jb in 0..=i {
+                for col in 0..NW {
+                    s_z[(r, NX + NW * jb + col)] = ad[i - jb][(st, col)];
+                }
+                for col in 0..NU {
+                    s_u[(r, NU * jb + col)] = ab[i - jb][(st, col)];
+                }
+            }
+            s_lim.push(lim);
+        }
+        let p_csc = dense_upper_csc(&h);
+        let a_csc = constraint_csc(nu_tot, &s_u);
+        let m = 2 * nu_tot + 2 * ns;
+        p_csc
+            .check_format()
+            .and_then(|_| a_csc.check_format())
+            .map_err(|e| AgentError::SolverSetup {
+                what: "matrix format",
+                detail: e.to_string(),
+            })?;
+        Ok(Self {
+            cm,
+            horizon,
+            options,
+            nz,
+            k_unc,
+            f_lin,
+            h,
+            s_z,
+            s_u,
+            s_lim,
+            p_csc,
+            a_csc,
+            m,
+            lqr,
+        })
+    }
+
+    fn new_solver(&self) -> Result<DefaultSolver<f64>> {
+        let nu_tot = NU * self.horizon;
+        let q = vec![0.0; nu_tot];
+        let mut b = vec![self.cm.travel_limit; 2 * nu_tot];
+        b.extend(self.s_lim.iter().copied());
+        b.extend(self.s_lim.iter().copied());
+        let cones = [SupportedConeT::NonnegativeConeT(self.m)];
+        let solver = DefaultSolver::new(
+            &self.p_csc,
+            &q,
+            &self.a_csc,
+            &b,
+            &cones,
+            solver_settings()?,
+        )
+        .map_err(|e| AgentError::SolverSetup {
+            what: "DefaultSolver::new",
+            detail: e.to_string(),
+        })?;
+        if !solver.is_data_update_allowed() {
+            return Err(AgentError::SolverSetup {
+                what: "data updates",
+                detail: "clarabel does not allow updating q and b for this problem".into(),
+            });
+        }
+        Ok(solver)
+    }
+}
+
+/// Fills `z = [x; w(k..k+N−1); y_d(k+1..k+N)]` from row accessors.
+fn fill_z(
+    z: &mut DVector<f64>,
+    n: usize,
+    x: impl Fn(usize) -> f64,
+    reference: impl Fn(usize, usize) -> f64,
+    road: impl Fn(usize, usize) -> f64,
+) {
+    let z = z.as_mut_slice();
+    for j in 0..NX {
+        z[j] = x(j);
+    }
+    for i in 0..n {
+        for j in 0..NW {
+            z[NX + NW * i + j] = road(i, j);
+        }
+        for j in 0..NY {
+            z[NX + NW * n + NY * i + j] = reference(i + 1, j);
+        }
+    }
+}
+
+impl Mpc {
+    /// The MPC of `params` at `dt` with cost `weights` and horizon N, reading
+    /// observations of `layout` (SI units, full mode, `preview_steps >= N`).
+    pub fn new(
+        params: &VehicleParams,
+        dt: f64,
+        weights: &CostWeights,
+        layout: &ObsLayout,
+        horizon: usize,
+        options: MpcOptions,
+    ) -> Result<Self> {
+        Self::from_model(
+            ControlModel::new(params, dt, weights)?,
+            layout,
+            false,
+            horizon,
+            options,
+        )
+    }
+
+    /// The MPC for a simulator configuration (parameters, dt, reward weights,
+    /// layout and scaling).
+    pub fn from_config(cfg: &SimConfig, horizon: usize, options: MpcOptions) -> Result<Self> {
+        let layout = ObsLayout::new(cfg.obs_mode, cfg.preview_steps)?;
+        Self::from_model(
+            ControlModel::new(&cfg.params, cfg.dt, &cfg.weights)?,
+            &layout,
+            cfg.scaled,
+            horizon,
+            options,
+        )
+    }
+
+    /// The MPC of a [`ControlModel`].
+    pub fn from_model(
+        cm: ControlModel,
+        layout: &ObsLayout,
+        scaled: bool,
+        horizon: usize,
+        options: MpcOptions,
+    ) -> Result<Self> {
+        let reader = ObsReader::new(layout, scaled, "MPC")?;
+        if reader.preview_steps() < horizon {
+            return Err(AgentError::PreviewTooShort {
+                agent: "MPC",
+                got: reader.preview_steps(),
+                needed: horizon,
+            });
+        }
+        let lqr = Lqr::from_model(&cm, layout, scaled, LqrMode::Frozen)?;
+        let kernel = Arc::new(Kernel::new(cm, horizon, options, lqr)?);
+        Self::with_kernel(kernel, reader)
+    }
+
+    fn with_kernel(kernel: Arc<Kernel>, reader: ObsReader) -> Result<Self> {
+        let solver = kernel.new_solver()?;
+        let nu_tot = NU * kernel.horizon;
+        let ns = kernel.s_lim.len();
+        Ok(Self {
+            z: DVector::zeros(kernel.nz),
+            plan: DVector::zeros(nu_tot),
+            qv: DVector::zeros(nu_tot),
+            s0: DVector::zeros(ns),
+            sp: DVector::zeros(ns),
+            qbuf: vec![0.0; nu_tot],
+            bbuf: vec![0.0; kernel.m],
+            solver,
+            reader,
+            kernel,
+            stats: MpcStats::default(),
+            last: None,
+        })
+    }
+
+    /// A fresh instance of the same design: shares the precomputed matrices,
+    /// has its own solver and zeroed counters (one per env row in a batch).
+    pub fn replicate(&self) -> Result<Self> {
+        Self::with_kernel(Arc::clone(&self.kernel), self.reader.clone())
+    }
+
+    /// `n` fresh instances of this design (see [`Mpc::replicate`]).
+    pub fn replicas(&self, n: usize) -> Result<Vec<Self>> {
+        (0..n).map(|_| self.replicate()).collect()
+    }
+
+    /// Treat observations as divided by the layout's nominal scales (or not).
+    pub fn set_scaled_obs(&mut self, scaled: bool) -> Result<()> {
+        self.reader = ObsReader::new(self.reader.layout(), scaled, "MPC")?;
+        Ok(())
+    }
+
+    /// The horizon N.
+    pub fn horizon(&self) -> usize {
+        self.kernel.horizon
+    }
+
+    /// The options.
+    pub fn options(&self) -> MpcOptions {
+        self.kernel.options
+    }
+
+    /// The QP Hessian H = 2(ΓᵀQ̄Γ + R̄), 4N × 4N.
+    pub fn hessian(&self) -> &DMatrix<f64> {
+        &self.kernel.h
+    }
+
+    /// Number of inequality rows of the QP (box plus state constraints).
+    pub fn num_constraints(&self) -> usize {
+        self.kernel.m
+    }
+
+    /// The fallback LQR (frozen mode).
+    pub fn lqr(&self) -> &Lqr {
+        &self.kernel.lqr
+    }
+
+    /// The actuator travel limit, m.
+    pub fn travel_limit(&self) -> f64 {
+        self.kernel.cm.travel_limit
+    }
+
+    /// The observation length.
+    pub fn obs_dim(&self) -> usize {
+        self.reader.dim()
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> MpcStats {
+        self.stats
+    }
+
+    /// The last step, if any.
+    pub fn last_step(&self) -> Option<MpcStep> {
+        self.last
+    }
+
+    /// The last plan U = [u(k|k); …; u(k+N−1|k)] (4N, m). After a fallback it
+    /// holds the unconstrained minimizer, not the applied LQR move.
+    pub fn last_plan(&self) -> &[f64] {
+        self.plan.as_slice()
+    }
+
+    /// Predicts the internal model (eq. 9) from `x` under `plan` (4N) and the
+    /// road rows 0..N−1 of `road` (rows × 4): the states x(k+1..k+N).
+    pub fn predict(&self, x: &[f64], road: &[f64], plan: &[f64]) -> Result<Vec<[f64; NX]>> {
+        let n = self.kernel.horizon;
+        check_parts(x, &[0.0; NY], road, 0, n)?;
+        if plan.len() != NU * n {
+            return Err(AgentError::shape(
+                "plan",
+                format!("{} entries (4 × horizon)", NU * n),
+                plan.len(),
+            ));
+        }
+        let m = &self.kernel.cm.model;
+        let mut xs = DVector::from_column_slice(x);
+        let mut out = Vec::with_capacity(n);
+        for i in 0..n {
+            let u = DVector::from_column_slice(&plan[NU * i..NU * (i + 1)]);
+            let w = DVector::from_column_slice(&road[NW * i..NW * (i + 1)]);
+            xs = &m.ad * &xs + &m.bd * u + &m.dd * w;
+            let mut row = [0.0; NX];
+            row.copy_from_slice(xs.as_slice());
+            out.push(row);
+        }
+        Ok(out)
+    }
+
+    /// One MPC step from SI inputs: `x` (22), `reference` (rows × 6, row-major,
+    /// row 0 = y_d(k); rows 1..=N are used) and `road` (rows × 4, row 0 = w(k);
+    /// rows 0..N−1 are used).
+    pub fn solve(&mut self, x: &[f64], reference: &[f64], road: &[f64]) -> Result<MpcStep> {
+        let n = self.kernel.horizon;
+        check_parts(x, reference, road, n + 1, n)?;
+        fill_z(
+            &mut self.z,
+            n,
+            |j| x[j],
+            |r, j| reference[r * NY + j],
+            |r, j| road[r * NW + j],
+        );
+        let step = match self.core()? {
+            Some(step) => step,
+            None => self.fallback(self.kernel.lqr.control(x, reference, road)?),
+        };
+        self.last = Some(step);
+        Ok(step)
+    }
+
+    /// One MPC step from an observation (checked).
+    pub fn solve_obs(&mut self, obs: &[f32]) -> Result<MpcStep> {
+        self.reader.check(obs)?;
+        let n = self.kernel.horizon;
+        let rd = &self.reader;
+        fill_z(
+            &mut self.z,
+            n,
+            |j| rd.x(obs, j),
+            |r, j| rd.reference(obs, r, j),
+            |r, j| rd.road(obs, r, j),
+        );
+        let step = match self.core()? {
+            Some(step) => step,
+            None => {
+                let u = self.kernel.lqr.control_obs(obs)?;
+                self.fallback(u)
+            }
+        };
+        self.last = Some(step);
+        Ok(step)
+    }
+
+    fn fallback(&mut self, mut u: [f64; NU]) -> MpcStep {
+        let t = self.kernel.cm.travel_limit;
+        for v in u.iter_mut() {
+            *v = v.clamp(-t, t);
+        }
+        self.stats.fallbacks += 1;
+        MpcStep {
+            u,
+            status: MpcStatus::Fallback,
+            iterations: 0,
+        }
+    }
+
+    /// Solves with `z` filled; `None` when the QP solver failed.
+    fn core(&mut self) -> Result<Option<MpcStep>> {
+        let k = Arc::clone(&self.kernel);
+        let nu_tot = NU * k.horizon;
+        let travel = k.cm.travel_limit;
+        self.stats.steps += 1;
+        self.plan.gemv(1.0, &k.k_unc, &self.z, 0.0);
+        let ns = k.s_lim.len();
+        let zxw = self.z.rows(0, NX + NW * k.horizon);
+        if ns > 0 {
+            self.s0.gemv(1.0, &k.s_z, &zxw, 0.0);
+        }
+        let box_ok = self.plan.iter().all(|v| v.abs() <= travel);
+        let state_ok = box_ok
+            && (ns == 0 || {
+                self.sp.copy_from(&self.s0);
+                self.sp.gemv(1.0, &k.s_u, &self.plan, 1.0);
+                self.sp.iter().zip(&k.s_lim).all(|(s, lim)| s.abs() <= *lim)
+            });
+        let (plan_ok, status, iterations) = if state_ok {
+            self.stats.unconstrained += 1;
+            (true, MpcStatus::Unconstrained, 0)
+        } else {
+            self.qv.gemv(1.0, &k.f_lin, &self.z, 0.0);
+            self.qbuf.copy_from_slice(self.qv.as_slice());
+            for i in 0..2 * nu_tot {
+                self.bbuf[i] = travel;
+            }
+            for r in 0..ns {
+                self.bbuf[2 * nu_tot + r] = k.s_lim[r] - self.s0[r];
+                self.bbuf[2 * nu_tot + ns + r] = k.s_lim[r] + self.s0[r];
+            }
+            let upd = |e: clarabel::solver::DataUpdateError| AgentError::SolverSetup {
+                what: "update_q/update_b",
+                detail: e.to_string(),
+            };
+            self.solver.update_q(&self.qbuf).map_err(upd)?;
+            self.solver.update_b(&self.bbuf).map_err(upd)?;
+            self.solver.solve();
+            let sol = &self.solver.solution;
+            let ok = matches!(sol.status, SolverStatus::Solved | SolverStatus::AlmostSolved)
+                && sol.x.len() == nu_tot
+                && sol.x.iter().all(|v| v.is_finite());
+            let iters = sol.iterations;
+            self.stats.iterations += u64::from(iters);
+            if ok {
+                self.plan.as_mut_slice().copy_from_slice(&sol.x);
+                self.stats.solved += 1;
+            }
+            (ok, MpcStatus::Solved, iters)
+        };
+        if !plan_ok {
+            return Ok(None);
+        }
+        let mut u = [0.0; NU];
+        for (i, v) in u.iter_mut().enumerate() {
+            *v = self.plan[i].clamp(-travel, travel);
+        }
+        Ok(Some(MpcStep {
+            u,
+            status,
+            iterations,
+        }))
+    }
+}
+
+impl Agent for Mpc {
+    fn act(&mut self, obs: &[f32], action: &mut [f32]) -> Result<()> {
+        check_action(action)?;
+        let step = self.solve_obs(obs)?;
+        write_action(&step.u, self.kernel.cm.travel_limit, action);
+        Ok(())
+    }
+
+    fn obs_dim(&self) -> usize {
+        self.reader.dim()
+    }
+
+    fn name(&self) -> &'static str {
+        "MPC"
+    }
+}
