@@ -66,7 +66,8 @@ class FullCarVectorEnv(VectorEnv):
         self._was_reset = False
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
+        # Gymnasium seeds its own generator with an int only; a list seeds the cars directly.
+        super().reset(seed=int(seed) if isinstance(seed, (int, np.integer)) else None)
         seeds = seeds_for(seed, self.num_envs, self.np_random)
         mask = None if options is None else options.get("reset_mask")
         obs = np.empty((self.num_envs, self._sim.obs_dim), dtype=np.float32)

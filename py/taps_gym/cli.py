@@ -1,0 +1,79 @@
+"""The ``taps`` command line: one entry point for the demo, evaluations and tools."""
+
+from __future__ import annotations
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from taps_gym import metrics
+from taps_gym.errors import TapsError
+from taps_gym.rollout import rollout
+from taps_gym.scenarios import load_suite
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="taps-gym: TAPS full-car attitude control.")
+# Wide enough for the metric tables when output is piped (CI logs, files).
+console = Console(width=None if Console().is_terminal else 180)
+
+ATTITUDE = (("heave", 0, "m"), ("pitch", 2, "rad"), ("roll", 4, "rad"))
+ROAD_OMEGA = {"sine": 2 * np.pi / 0.75, "single-side": 2 * np.pi / 0.75}
+
+
+@app.callback()
+def _root() -> None:
+    """taps-gym: TAPS full-car attitude control."""
+
+
+def progress_bar() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description:<22}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+        console=console, transient=False,
+    )  # fmt: skip
+
+
+@app.command()
+def demo(
+    suite: str = typer.Option("paper", help="suite name or TOML path"),
+    seeds: int = typer.Option(0, help="seeds per scenario (0: the suite's own)"),
+) -> None:
+    """Run the passive car through a suite and print heave, pitch and roll: RMS, peak and sine-fit amplitude."""
+    try:
+        s = load_suite(suite)
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    table = Table(title=f"Passive TAPS car on suite '{s.name}' (window = fit window of each scenario)")
+    table.add_column("scenario")
+    for name, _, unit in ATTITUDE:
+        table.add_column(f"{name} RMS [{unit}]", justify="right")
+        table.add_column(f"{name} peak", justify="right")
+        table.add_column(f"{name} sine A", justify="right")
+    with progress_bar() as bar:
+        for spec in s:
+            task = bar.add_task(spec.name, total=1)
+            n_seeds = seeds or spec.seeds
+            traj = rollout(spec, None, list(range(n_seeds)), on_step=lambda k, n, task=task: bar.update(task, completed=k, total=n))
+            mask = (traj.t >= spec.fit_window[0]) & (traj.t <= spec.fit_window[1])
+            omega = ROAD_OMEGA.get(spec.road)
+            row = [spec.name]
+            for _, col, _ in ATTITUDE:
+                y = traj.y[mask, :, col]
+                row.append(f"{metrics.rms(y, axis=0).mean():.4g}")
+                row.append(f"{metrics.peak(y, axis=0).mean():.4g}")
+                if omega is not None:
+                    fits = [metrics.sine_fit(traj.t[mask], y[:, i], omega) for i in range(y.shape[1])]
+                    row.append(f"{np.mean([f.amplitude for f in fits]):.4g}")
+                else:
+                    row.append("–")
+            table.add_row(*row)
+    console.print(table)
+
+
+def main() -> None:  # pragma: no cover
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
