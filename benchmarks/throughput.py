@@ -18,7 +18,6 @@ import time
 
 import gymnasium as gym
 import numpy as np
-
 import taps_gym
 from taps_gym.model import linear_system
 from taps_gym.vector import FullCarVectorEnv
@@ -72,6 +71,7 @@ class NumpyCars:
 
     def road(self, steps: np.ndarray) -> np.ndarray:
         """Heights (…, 4) at integer steps: left track bumps, rear delayed by L/v."""
+
         def left(s):
             x = s * 0.01
             return np.where(x >= 0, 0.05 * (1 - np.cos(2 * np.pi * x / 0.75)), 0.0)
@@ -90,9 +90,9 @@ class NumpyCars:
         y = self.x @ self.c
         reward = -((y * y) @ self.q + self.r * (u * u).sum(axis=1))
         ref = np.zeros((self.n, self.h + 1, 6))
-        obs = np.concatenate(
-            [self.x, ref.reshape(self.n, -1), w[:, 1:].reshape(self.n, -1)], axis=1
-        ).astype(np.float32)
+        obs = np.concatenate([self.x, ref.reshape(self.n, -1), w[:, 1:].reshape(self.n, -1)], axis=1).astype(
+            np.float32
+        )
         return obs, reward
 
 
@@ -138,7 +138,9 @@ def main() -> None:
         print(f"| {name} | {r:,.0f} |")
     print(f"| single env step | {single:.2f} µs |")
     print()
-    print(f"native N=1024 1 thread vs SyncVectorEnv N=64: {best_1024 / sync:,.0f}x (best native: {best_any / sync:,.0f}x)")
+    print(
+        f"native N=1024 1 thread vs SyncVectorEnv N=64: {best_1024 / sync:,.0f}x (best native: {best_any / sync:,.0f}x)"
+    )
     print(f"native N=1024 1 thread vs NumPy N=1024:       {best_1024 / npy:,.1f}x")
 
 

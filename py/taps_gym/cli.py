@@ -13,7 +13,9 @@ from taps_gym.errors import TapsError
 from taps_gym.rollout import rollout
 from taps_gym.scenarios import load_suite
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help="taps-gym: TAPS full-car attitude control.")
+app = typer.Typer(
+    add_completion=False, no_args_is_help=True, help="taps-gym: TAPS full-car attitude control."
+)
 # Wide enough for the metric tables when output is piped (CI logs, files).
 console = Console(width=None if Console().is_terminal else 180)
 
@@ -54,7 +56,12 @@ def demo(
         for spec in s:
             task = bar.add_task(spec.name, total=1)
             n_seeds = seeds or spec.seeds
-            traj = rollout(spec, None, list(range(n_seeds)), on_step=lambda k, n, task=task: bar.update(task, completed=k, total=n))
+            traj = rollout(
+                spec,
+                None,
+                list(range(n_seeds)),
+                on_step=lambda k, n, task=task: bar.update(task, completed=k, total=n),
+            )
             mask = (traj.t >= spec.fit_window[0]) & (traj.t <= spec.fit_window[1])
             omega = ROAD_OMEGA.get(spec.road)
             row = [spec.name]

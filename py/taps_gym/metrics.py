@@ -44,7 +44,9 @@ def _fit_fixed(t: np.ndarray, y: np.ndarray, omega: float) -> SineFit:
     a, b, d = coef
     resid = y - basis @ coef
     # a·sin + b·cos = A·sin(ωt + φ) with A = √(a²+b²), φ = atan2(b, a).
-    return SineFit(float(np.hypot(a, b)), float(np.arctan2(b, a)), float(omega), float(d), float(resid @ resid))
+    return SineFit(
+        float(np.hypot(a, b)), float(np.arctan2(b, a)), float(omega), float(d), float(resid @ resid)
+    )
 
 
 def sine_fit(t: np.ndarray, y: np.ndarray, omega: float | None = None) -> SineFit:
@@ -84,7 +86,9 @@ class StepResponse:
     settling_time: float
 
 
-def step_response(t: np.ndarray, y: np.ndarray, target: float, t_step: float = 0.0, band: float = 0.02) -> StepResponse:
+def step_response(
+    t: np.ndarray, y: np.ndarray, target: float, t_step: float = 0.0, band: float = 0.02
+) -> StepResponse:
     """Step metrics of ``y`` towards ``target`` applied at ``t_step``.
 
     The final value is the mean over the last 10% of the record; overshoot is the

@@ -60,7 +60,9 @@ def linear_system(
         # linear_system(0.01) reads naturally as the sample time.
         params, dt = None, float(params)
     m = _core.linear_system(dt=float(dt), preset=preset, params=params)
-    return LinearSystem(**{k: m[k] for k in ("A", "B", "D", "C", "Ad", "Bd", "Dd", "Gamma1", "Cd", "dt", "params")})
+    return LinearSystem(
+        **{k: m[k] for k in ("A", "B", "D", "C", "Ad", "Bd", "Dd", "Gamma1", "Cd", "dt", "params")}
+    )
 
 
 __all__ = ["OUTPUT_NAMES", "STATE_NAMES", "LinearSystem", "linear_system"]

@@ -19,8 +19,13 @@ from taps_gym.scenarios import ScenarioSpec
 class Policy(Protocol):
     """SB3's call shape: every agent (Passive, LQR, MPC, an SB3 model) has it."""
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
-        ...
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ): ...
 
 
 @dataclass
@@ -77,7 +82,17 @@ def rollout(
             action, _ = policy.predict(obs, deterministic=True)
         step_seconds[k] = time.perf_counter() - t0
         obs, reward, _, truncated, info = env.step(np.asarray(action, dtype=np.float32).reshape(n, 4))
-        for key in ("y", "reference", "road", "u", "cost_tracking", "cost_control", "clipped", "saturated_travel", "saturated_speed"):
+        for key in (
+            "y",
+            "reference",
+            "road",
+            "u",
+            "cost_tracking",
+            "cost_control",
+            "clipped",
+            "saturated_travel",
+            "saturated_speed",
+        ):
             rec[key].append(np.asarray(info[key]))
         rec["reward"].append(reward)
         rec["actuator"].append(

@@ -60,7 +60,9 @@ class TapsVecEnv(VecEnv):
         if actions.dtype not in (np.float32, np.float64):
             actions = actions.astype(np.float32)
         if actions.shape != (self.num_envs, 4):
-            raise ActionError(f"`action` has the wrong shape: expected ({self.num_envs}, 4), got {actions.shape}")
+            raise ActionError(
+                f"`action` has the wrong shape: expected ({self.num_envs}, 4), got {actions.shape}"
+            )
         self._actions = np.ascontiguousarray(actions)
 
     def step_wait(self):

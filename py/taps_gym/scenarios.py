@@ -72,7 +72,12 @@ class ScenarioSpec:
 
     def env_kwargs(self, **overrides: Any) -> dict[str, Any]:
         """Keyword arguments of ``FullCarEnv`` / ``FullCarVectorEnv`` for this scenario."""
-        kw: dict[str, Any] = {"scenario": self.name, "duration": self.duration, "dt": self.dt, "preset": self.preset}
+        kw: dict[str, Any] = {
+            "scenario": self.name,
+            "duration": self.duration,
+            "dt": self.dt,
+            "preset": self.preset,
+        }
         if self.params:
             kw["params"] = dict(self.params)
         if self.road_options:
@@ -125,7 +130,9 @@ def _line_of(text: str, key: str, after: int = 0) -> int:
     return text.count("\n", 0, m.start()) + 1 if m else 0
 
 
-def _check_keys(table: dict[str, Any], allowed: set[str], where: str, text: str, path: str, after: int = 0) -> None:
+def _check_keys(
+    table: dict[str, Any], allowed: set[str], where: str, text: str, path: str, after: int = 0
+) -> None:
     for key in table:
         if key not in allowed:
             line = _line_of(text, key, after)
@@ -140,7 +147,9 @@ def load_suite(name_or_path: str | os.PathLike[str]) -> Suite:
     if not p.suffix:
         p = suites_dir() / f"{name_or_path}.toml"
         if not p.is_file():
-            raise UnknownNameError(f"unknown suite {str(name_or_path)!r}; valid: {', '.join(available_suites())}")
+            raise UnknownNameError(
+                f"unknown suite {str(name_or_path)!r}; valid: {', '.join(available_suites())}"
+            )
     if not p.is_file():
         raise ConfigError(f"suite file {str(p)!r} does not exist")
     text = p.read_text()
@@ -161,12 +170,14 @@ def load_suite(name_or_path: str | os.PathLike[str]) -> Suite:
         after = offsets[i] if i < len(offsets) else 0
         _check_keys(s, SCENARIO_KEYS, f"[[scenario]] #{i + 1}", text, str(p), after)
         if "name" not in s:
-            raise ConfigError(f"{p}: [[scenario]] #{i + 1} has no `name` (e.g. name = \"iso-c/zero\")")
+            raise ConfigError(f'{p}: [[scenario]] #{i + 1} has no `name` (e.g. name = "iso-c/zero")')
         duration = float(s.get("duration", DEFAULT_DURATION))
         window = s.get("fit_window", [min(DEFAULT_FIT_START, duration / 3), duration])
         if len(window) != 2 or not (0 <= window[0] < window[1] <= duration):
             line = _line_of(text, "fit_window", after)
-            raise ConfigError(f"{p}:{line}: `fit_window` = {window} (allowed: [start, stop] with 0 <= start < stop <= duration)")
+            raise ConfigError(
+                f"{p}:{line}: `fit_window` = {window} (allowed: [start, stop] with 0 <= start < stop <= duration)"
+            )
         params = {**head.get("params", {}), **s.get("params", {})}
         scenarios.append(
             ScenarioSpec(
@@ -184,4 +195,9 @@ def load_suite(name_or_path: str | os.PathLike[str]) -> Suite:
         )
     if not scenarios:
         raise ConfigError(f"{p}: the suite has no [[scenario]] tables")
-    return Suite(name=str(head.get("name", p.stem)), description=str(head.get("description", "")), scenarios=tuple(scenarios), path=p)
+    return Suite(
+        name=str(head.get("name", p.stem)),
+        description=str(head.get("description", "")),
+        scenarios=tuple(scenarios),
+        path=p,
+    )

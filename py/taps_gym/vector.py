@@ -90,7 +90,9 @@ class FullCarVectorEnv(VectorEnv):
         if not isinstance(actions, np.ndarray) or actions.dtype not in (np.float32, np.float64):
             actions = np.asarray(actions, dtype=np.float32)
         if actions.shape != (self.num_envs, 4):
-            raise ActionError(f"`action` has the wrong shape: expected ({self.num_envs}, 4), got {actions.shape}")
+            raise ActionError(
+                f"`action` has the wrong shape: expected ({self.num_envs}, 4), got {actions.shape}"
+            )
         obs = np.empty((self.num_envs, self._sim.obs_dim), dtype=np.float32)
         stats = np.empty((self.num_envs, STAT["N"]), dtype=np.float64)
         done = np.empty(self.num_envs, dtype=np.uint8)
