@@ -146,15 +146,39 @@ def info_from_stats(stats: np.ndarray) -> dict[str, Any]:
     Values are views into ``stats``: pass a fresh array, never a reused buffer.
     """
     s = STAT
-    return {
-        "y": stats[..., s["Y"] : s["Y"] + 6],
-        "reference": stats[..., s["REFERENCE"] : s["REFERENCE"] + 6],
-        "road": stats[..., s["ROAD"] : s["ROAD"] + 4],
-        "u": stats[..., s["U"] : s["U"] + 4],
-        "cost_tracking": stats[..., s["COST_TRACKING"]],
-        "cost_control": stats[..., s["COST_CONTROL"]],
-        "clipped": stats[..., s["CLIPPED"]].astype(np.int64),
-        "saturated_travel": stats[..., s["SAT_TRAVEL"]].astype(np.int64),
-        "saturated_speed": stats[..., s["SAT_SPEED"]].astype(np.int64),
-        "step": stats[..., s["STEP"]].astype(np.int64),
+    if stats.ndim == 1:
+        # Plain slices and Python scalars: the single-env hot path.
+        info: dict[str, Any] = {
+            "y": stats[_Y],
+            "reference": stats[_REF],
+            "road": stats[_ROAD],
+            "u": stats[_U],
+            "cost_tracking": float(stats[s["COST_TRACKING"]]),
+            "cost_control": float(stats[s["COST_CONTROL"]]),
+        }
+        for key, col in _COUNTS:
+            info[key] = int(stats[col])
+        return info
+    info = {
+        "y": stats[:, _Y],
+        "reference": stats[:, _REF],
+        "road": stats[:, _ROAD],
+        "u": stats[:, _U],
+        "cost_tracking": stats[:, s["COST_TRACKING"]],
+        "cost_control": stats[:, s["COST_CONTROL"]],
     }
+    for key, col in _COUNTS:
+        info[key] = stats[:, col].astype(np.int64)
+    return info
+
+
+_Y = slice(STAT["Y"], STAT["Y"] + 6)
+_REF = slice(STAT["REFERENCE"], STAT["REFERENCE"] + 6)
+_ROAD = slice(STAT["ROAD"], STAT["ROAD"] + 4)
+_U = slice(STAT["U"], STAT["U"] + 4)
+_COUNTS = (
+    ("clipped", STAT["CLIPPED"]),
+    ("saturated_travel", STAT["SAT_TRAVEL"]),
+    ("saturated_speed", STAT["SAT_SPEED"]),
+    ("step", STAT["STEP"]),
+)
