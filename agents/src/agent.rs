@@ -54,7 +54,11 @@ pub fn act_batch<A: Agent>(agents: &mut [A], obs: &[f32], actions: &mut [f32]) -
         return if obs.is_empty() {
             Ok(())
         } else {
-            Err(AgentError::shape("obs", "0 entries for 0 agents", obs.len()))
+            Err(AgentError::shape(
+                "obs",
+                "0 entries for 0 agents",
+                obs.len(),
+            ))
         };
     }
     let dim = agents[0].obs_dim();
@@ -93,7 +97,11 @@ pub fn act_batch_serial<A: Agent>(
         return if obs.is_empty() {
             Ok(())
         } else {
-            Err(AgentError::shape("obs", "0 entries for 0 agents", obs.len()))
+            Err(AgentError::shape(
+                "obs",
+                "0 entries for 0 agents",
+                obs.len(),
+            ))
         };
     }
     let dim = agents[0].obs_dim();

@@ -28,4 +28,6 @@ pub use model::ControlModel;
 pub use mpc::{Mpc, MpcOptions, MpcStats, MpcStatus, MpcStep, DEFAULT_HORIZON};
 pub use obs::{ObsChecker, ObsReader};
 pub use passive::Passive;
-pub use riccati::{dare_residual, solve_dare, solve_dare_with, spectral_radius, DareOptions, DareSolution};
+pub use riccati::{
+    dare_residual, solve_dare, solve_dare_with, spectral_radius, DareOptions, DareSolution,
+};

@@ -129,7 +129,12 @@ impl Lqr {
         layout: &ObsLayout,
         mode: LqrMode,
     ) -> Result<Self> {
-        Self::from_model(&ControlModel::new(params, dt, weights)?, layout, false, mode)
+        Self::from_model(
+            &ControlModel::new(params, dt, weights)?,
+            layout,
+            false,
+            mode,
+        )
     }
 
     /// The LQR for a simulator configuration: its parameters, dt, reward weights,
@@ -383,7 +388,11 @@ impl Lqr {
     pub fn control(&self, x: &[f64], reference: &[f64], road: &[f64]) -> Result<[f64; NU]> {
         let rows = self.preview_rows() + 1;
         check_parts(x, reference, road, rows, rows)?;
-        Ok(self.control_core(|j| x[j], |r, j| reference[r * NY + j], |r, j| road[r * NW + j]))
+        Ok(self.control_core(
+            |j| x[j],
+            |r, j| reference[r * NY + j],
+            |r, j| road[r * NW + j],
+        ))
     }
 
     /// The control u (m) from an observation. The observation is checked.

@@ -28,7 +28,9 @@
 //!
 //! Constraints, all linear in U: the box `|u(k+i)| ≤ travel_limit`, and
 //! optionally the predicted actuator (LPF) travel `|u'(k+i)| ≤ travel_limit` and
-//! speed `|u̇'(k+i)| ≤ speed_limit`, i = 1..N.
+//! speed `|u̇'(k+i)| ≤ speed_limit` with the matching bound on the extension
+//! travelled per sample, `|u'(k+i) − u'(k+i−1)| ≤ speed_limit·dt` (the plant
+//! limits both), i = 1..N.
 //!
 //! Each step first takes the unconstrained minimizer `U* = −H⁻¹q` (a
 //! precomputed linear map of x, W and E_d, from a Cholesky factorization of H)
@@ -40,8 +42,7 @@ use std::sync::Arc;
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus,
-    SupportedConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 use nalgebra::{DMatrix, DVector};
 use taps_env_core::model::{NU, NW, NX, NY, UP, UPD};
@@ -56,10 +57,17 @@ use crate::obs::{check_action, check_parts, ObsReader};
 /// The default horizon N.
 pub const DEFAULT_HORIZON: usize = 20;
 
+/// Relative tightening of the actuator-state limits in the QP, so that solver
+/// tolerance and the f32 action and observation do not put the plant a hair
+/// past its limits.
+pub const STATE_CONSTRAINT_MARGIN: f64 = 1e-4;
+
 /// Optional constraints of the MPC (the box on u is always on).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct MpcOptions {
-    /// `|u̇'(k+i)| ≤ speed_limit` on the predicted actuator speeds (needs `VehicleParams::speed_limit`).
+    /// `|u̇'(k+i)| ≤ speed_limit` on the predicted actuator speeds, and
+    /// `|u'(k+i) − u'(k+i−1)| ≤ speed_limit·dt` on the extension travelled per
+    /// sample (the plant enforces both), i = 1..N. Needs `VehicleParams::speed_limit`.
     pub speed_constraints: bool,
     /// `|u'(k+i)| ≤ travel_limit` on the predicted actuator extensions.
     pub travel_state_constraints: bool,
@@ -182,7 +190,7 @@ fn solver_settings() -> Result<DefaultSettings<f64>> {
         })
 }
 
-/// Dense matrix → CSC with every entry (upper triangle only when `upper`).
+/// The upper triangle of a dense symmetric matrix in CSC, every entry kept (fixed pattern).
 fn dense_upper_csc(h: &DMatrix<f64>) -> CscMatrix<f64> {
     let n = h.ncols();
     let mut colptr = Vec::with_capacity(n + 1);
@@ -244,13 +252,11 @@ impl Kernel {
             ));
         }
         let speed_limit = match (options.speed_constraints, cm.speed_limit) {
-            (true, None) => {
-                return Err(AgentError::invalid(
-                    "speed_limit",
-                    "None",
-                    "a speed limit > 0 m/s in VehicleParams when MpcOptions::speed_constraints is on",
-                ))
-            }
+            (true, None) => return Err(AgentError::invalid(
+                "speed_limit",
+                "None",
+                "a speed limit > 0 m/s in VehicleParams when MpcOptions::speed_constraints is on",
+            )),
             (_, v) => v,
         };
         let (a, b, d, c) = (&cm.model.ad, &cm.model.bd, &cm.model.dd, &cm.model.c);
@@ -325,15 +331,19 @@ impl Kernel {
             });
         }
 
-        // Constrained actuator states over steps 1..N: s = S_x x + S_w W + S_u U.
-        let mut rows: Vec<(usize, usize, f64)> = Vec::new(); // (step i, state index, limit)
+        // Constrained actuator signals over steps 1..N, each `s = S_x x + S_w W + S_u U`:
+        // a state x(k+i+1)[st] (`delta = false`) or its change over the sample,
+        // x(k+i+1)[st] − x(k+i)[st] (`delta = true`).
+        let mut rows: Vec<(usize, usize, bool, f64)> = Vec::new(); // (i, state, delta, limit)
         for i in 0..n {
             for act in 0..NU {
                 if options.travel_state_constraints {
-                    rows.push((i, UP + act, cm.travel_limit));
+                    rows.push((i, UP + act, false, cm.travel_limit));
                 }
                 if let (true, Some(v)) = (options.speed_constraints, speed_limit) {
-                    rows.push((i, UPD + act, v));
+                    rows.push((i, UPD + act, false, v));
+                    // The plant also bounds the extension travelled per sample by v_max·dt.
+                    rows.push((i, UP + act, true, v * cm.model.dt));
                 }
             }
         }
@@ -341,19 +351,26 @@ impl Kernel {
         let mut s_z = DMatrix::<f64>::zeros(ns, NX + nw_tot);
         let mut s_u = DMatrix::<f64>::zeros(ns, nu_tot);
         let mut s_lim = Vec::with_capacity(ns);
-        for (r, &(i, st, lim)) in rows.iter().enumerate() {
-            for j in 0..NX {
-                s_z[(r, j)] = apow[i + 1][(st, j)];
-            }
-            for jb in 0..=i {
-                for col in 0..NW {
-                    s_z[(r, NX + NW * jb + col)] = ad[i - jb][(st, col)];
+        for (r, &(i, st, delta, lim)) in rows.iter().enumerate() {
+            // x(k+i+1)[st] = A^{i+1}[st] x + Σ_{j≤i} (A^{i−j}B)[st] u_j + (A^{i−j}D)[st] w_j.
+            let mut add_state = |step: usize, sign: f64| {
+                for j in 0..NX {
+                    s_z[(r, j)] += sign * apow[step][(st, j)];
                 }
-                for col in 0..NU {
-                    s_u[(r, NU * jb + col)] = ab[i - jb][(st, col)];
+                for jb in 0..step {
+                    for col in 0..NW {
+                        s_z[(r, NX + NW * jb + col)] += sign * ad[step - 1 - jb][(st, col)];
+                    }
+                    for col in 0..NU {
+                        s_u[(r, NU * jb + col)] += sign * ab[step - 1 - jb][(st, col)];
+                    }
                 }
+            };
+            add_state(i + 1, 1.0);
+            if delta {
+                add_state(i, -1.0);
             }
-            s_lim.push(lim);
+            s_lim.push(lim * (1.0 - STATE_CONSTRAINT_MARGIN));
         }
         let p_csc = dense_upper_csc(&h);
         let a_csc = constraint_csc(nu_tot, &s_u);
@@ -390,18 +407,12 @@ impl Kernel {
         b.extend(self.s_lim.iter().copied());
         b.extend(self.s_lim.iter().copied());
         let cones = [SupportedConeT::NonnegativeConeT(self.m)];
-        let solver = DefaultSolver::new(
-            &self.p_csc,
-            &q,
-            &self.a_csc,
-            &b,
-            &cones,
-            solver_settings()?,
-        )
-        .map_err(|e| AgentError::SolverSetup {
-            what: "DefaultSolver::new",
-            detail: e.to_string(),
-        })?;
+        let solver =
+            DefaultSolver::new(&self.p_csc, &q, &self.a_csc, &b, &cones, solver_settings()?)
+                .map_err(|e| AgentError::SolverSetup {
+                    what: "DefaultSolver::new",
+                    detail: e.to_string(),
+                })?;
         if !solver.is_data_update_allowed() {
             return Err(AgentError::SolverSetup {
                 what: "data updates",
@@ -699,8 +710,10 @@ impl Mpc {
             self.solver.update_b(&self.bbuf).map_err(upd)?;
             self.solver.solve();
             let sol = &self.solver.solution;
-            let ok = matches!(sol.status, SolverStatus::Solved | SolverStatus::AlmostSolved)
-                && sol.x.len() == nu_tot
+            let ok = matches!(
+                sol.status,
+                SolverStatus::Solved | SolverStatus::AlmostSolved
+            ) && sol.x.len() == nu_tot
                 && sol.x.iter().all(|v| v.is_finite());
             let iters = sol.iterations;
             self.stats.iterations += u64::from(iters);

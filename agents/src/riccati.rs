@@ -347,6 +347,24 @@ mod tests {
     }
 
     #[test]
+    fn iteration_cap_is_a_named_error() {
+        let a = DMatrix::from_row_slice(2, 2, &[1.1, 0.3, 0.0, 0.9]);
+        let b = DMatrix::from_row_slice(2, 1, &[0.0, 1.0]);
+        let q = DMatrix::identity(2, 2);
+        let r = DMatrix::identity(1, 1);
+        let opts = DareOptions {
+            max_iter: 1,
+            ..DareOptions::default()
+        };
+        let s = solve_dare_with(&a, &b, &q, &r, &opts);
+        assert!(
+            matches!(s, Err(AgentError::DareNotConverged { iterations: 1, .. })),
+            "{s:?}"
+        );
+        assert!(solve_dare(&a, &b, &q, &r).is_ok());
+    }
+
+    #[test]
     fn bad_shapes_and_r_are_named() {
         let a = DMatrix::identity(2, 2);
         let b = DMatrix::from_element(3, 1, 1.0);

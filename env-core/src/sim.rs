@@ -667,7 +667,8 @@ fn write_obs(
     }
     at += (h + 1) * NY;
     if ctx.layout.mode == ObsMode::Full {
-        car.road.preview_into(car.k, &mut obs[at..at + (h + 1) * NW]);
+        car.road
+            .preview_into(car.k, &mut obs[at..at + (h + 1) * NW]);
     }
     if ctx.cfg.scaled {
         for (o, s) in obs.iter_mut().zip(&ctx.k.inv_scale) {
