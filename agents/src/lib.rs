@@ -25,7 +25,7 @@ pub use agent::{act_batch, act_batch_serial, Agent};
 pub use error::{AgentError, Result};
 pub use lqr::{Lqr, LqrMode};
 pub use model::ControlModel;
-pub use mpc::{Mpc, MpcOptions, MpcStats, MpcStatus, MpcStep, DEFAULT_HORIZON};
+pub use mpc::{Mpc, MpcOptions, MpcStats, MpcStatus, MpcStep, QpProblem, DEFAULT_HORIZON};
 pub use obs::{ObsChecker, ObsReader};
 pub use passive::Passive;
 pub use riccati::{

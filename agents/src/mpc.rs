@@ -738,6 +738,63 @@ impl Mpc {
     }
 }
 
+/// The QP of one MPC step, `min ½UᵀHU + qᵀU s.t. A U ≤ b`, for cross-checks with other solvers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QpProblem {
+    /// Hessian H (4N × 4N).
+    pub h: DMatrix<f64>,
+    /// Linear term q (4N).
+    pub q: DVector<f64>,
+    /// Constraint matrix A (m × 4N): `[I; −I; S_u; −S_u]`.
+    pub a: DMatrix<f64>,
+    /// Constraint bound b (m).
+    pub b: DVector<f64>,
+}
+
+impl Mpc {
+    /// The QP this controller solves for observation `obs` (checked), as dense matrices.
+    pub fn qp_from_obs(&self, obs: &[f32]) -> Result<QpProblem> {
+        self.reader.check(obs)?;
+        let k = &self.kernel;
+        let n = k.horizon;
+        let nu_tot = NU * n;
+        let rd = &self.reader;
+        let mut z = DVector::zeros(k.nz);
+        fill_z(
+            &mut z,
+            n,
+            |j| rd.x(obs, j),
+            |r, j| rd.reference(obs, r, j),
+            |r, j| rd.road(obs, r, j),
+        );
+        let q = &k.f_lin * &z;
+        let ns = k.s_lim.len();
+        let s0 = &k.s_z * z.rows(0, NX + NW * n);
+        let mut a = DMatrix::zeros(k.m, nu_tot);
+        let mut b = DVector::zeros(k.m);
+        for i in 0..nu_tot {
+            a[(i, i)] = 1.0;
+            a[(nu_tot + i, i)] = -1.0;
+            b[i] = k.cm.travel_limit;
+            b[nu_tot + i] = k.cm.travel_limit;
+        }
+        for r in 0..ns {
+            for j in 0..nu_tot {
+                a[(2 * nu_tot + r, j)] = k.s_u[(r, j)];
+                a[(2 * nu_tot + ns + r, j)] = -k.s_u[(r, j)];
+            }
+            b[2 * nu_tot + r] = k.s_lim[r] - s0[r];
+            b[2 * nu_tot + ns + r] = k.s_lim[r] + s0[r];
+        }
+        Ok(QpProblem {
+            h: k.h.clone(),
+            q,
+            a,
+            b,
+        })
+    }
+}
+
 impl Agent for Mpc {
     fn act(&mut self, obs: &[f32], action: &mut [f32]) -> Result<()> {
         check_action(action)?;

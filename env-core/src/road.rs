@@ -437,6 +437,9 @@ pub struct RoadStream {
     delay_frac: f64,
     /// Front samples kept ahead of the current step (preview + the FOH sample).
     lookahead: usize,
+    /// Front samples at x < 0 (index −1, −2, …) that the rear wheels start on:
+    /// zero for the built-in roads, the measured heights for a profile.
+    behind: Vec<[f64; 2]>,
 }
 
 impl RoadStream {
@@ -471,9 +474,21 @@ impl RoadStream {
             delay_whole,
             delay_frac,
             lookahead,
+            behind: vec![[0.0; 2]; delay_whole + 2],
         };
+        s.fill_behind(road);
         s.fill_ahead(0);
         Ok(s)
+    }
+
+    fn fill_behind(&mut self, road: &Road) {
+        let mut cursor = 0;
+        for (i, v) in self.behind.iter_mut().enumerate() {
+            *v = match road {
+                Road::Profile(p) => p.at(-((i + 1) as f64) * self.dx, &mut cursor),
+                _ => [0.0, 0.0],
+            };
+        }
     }
 
     /// Restarts the road at x = 0 with a new seed (no allocation).
@@ -481,6 +496,7 @@ impl RoadStream {
         self.source = FrontSource::new(road, self.dx, seed)?;
         self.next_index = 0;
         self.ring.iter_mut().for_each(|v| *v = [0.0; 2]);
+        self.fill_behind(road);
         self.fill_ahead(0);
         Ok(())
     }
@@ -502,7 +518,10 @@ impl RoadStream {
     #[inline]
     fn front(&self, n: isize) -> [f64; 2] {
         if n < 0 {
-            [0.0, 0.0]
+            self.behind
+                .get((-n - 1) as usize)
+                .copied()
+                .unwrap_or([0.0, 0.0])
         } else {
             self.ring[n as usize & self.mask]
         }

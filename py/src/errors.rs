@@ -37,3 +37,24 @@ pub fn env_error_class(e: &EnvError) -> &'static str {
 pub fn env_err(e: EnvError) -> PyErr {
     Python::attach(|py| raise(py, env_error_class(&e), e.to_string()))
 }
+
+/// Converts an agents error into its Python exception.
+pub fn agent_err(e: taps_agents::AgentError) -> PyErr {
+    use taps_agents::AgentError as A;
+    let class = match &e {
+        A::Env(inner) => return env_err(inner.clone()),
+        A::Shape { field: "obs", .. }
+        | A::NonFinite { .. }
+        | A::MissingBlock { .. }
+        | A::BlockShape { .. }
+        | A::PreviewTooShort { .. } => "ObservationError",
+        A::Shape { .. } => "ShapeError",
+        A::InvalidParameter { .. } => "ConfigError",
+        A::NotStabilizable { .. }
+        | A::DareNotConverged { .. }
+        | A::DareResidual { .. }
+        | A::Numerical { .. } => "NumericalError",
+        A::SolverSetup { .. } => "AgentError",
+    };
+    Python::attach(|py| raise(py, class, e.to_string()))
+}

@@ -3,6 +3,7 @@
 //! This crate only converts types and errors and releases the GIL around batched
 //! work; the user-facing API is the Python package `taps_gym`.
 
+mod agents;
 mod errors;
 mod sim;
 
@@ -11,6 +12,9 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<sim::Sim>()?;
+    m.add_class::<agents::LqrAgent>()?;
+    m.add_class::<agents::MpcAgent>()?;
+    m.add_function(wrap_pyfunction!(agents::solve_dare, m)?)?;
     m.add_function(wrap_pyfunction!(sim::linear_system, m)?)?;
     sim::add_constants(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -276,6 +276,13 @@ fn layout_to_py<'py>(py: Python<'py>, layout: &ObsLayout) -> PyResult<Bound<'py,
     Ok(out)
 }
 
+impl Sim {
+    /// The simulator's configuration (for the agents built from it).
+    pub fn config(&self) -> &SimConfig {
+        self.inner.config()
+    }
+}
+
 #[pymethods]
 impl Sim {
     #[new]

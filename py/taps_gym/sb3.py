@@ -29,6 +29,7 @@ class TapsVecEnv(VecEnv):
     def __init__(self, num_envs: int = 1, scenario: str = "single-side/zero", **options: Any):
         self._sim = build_sim(scenario, num_envs, autoreset="same_step", **options)
         dim = self._sim.obs_dim
+        self.render_mode = None  # before VecEnv.__init__, which warns when it is missing
         super().__init__(
             self._sim.num_envs,
             spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float32),

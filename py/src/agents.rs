@@ -1,0 +1,267 @@
+//! Binding of the reference controllers: LQR, MPC and the DARE solver.
+
+use nalgebra::DMatrix;
+use numpy::{
+    PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadwriteArray2, ToPyArray,
+};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use taps_agents::{act_batch, act_batch_serial, Lqr, LqrMode, Mpc, MpcOptions};
+
+use crate::errors::{agent_err, raise};
+use crate::sim::Sim;
+
+fn to_py<'py>(py: Python<'py>, m: &DMatrix<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    m.transpose()
+        .as_slice()
+        .to_pyarray(py)
+        .reshape([m.nrows(), m.ncols()])
+}
+
+fn from_py(a: &PyReadonlyArray2<'_, f64>) -> DMatrix<f64> {
+    let v = a.as_array();
+    DMatrix::from_fn(v.nrows(), v.ncols(), |i, j| v[(i, j)])
+}
+
+fn slices<'a>(
+    py: Python<'_>,
+    obs: &'a PyReadonlyArray2<'_, f32>,
+    actions: &'a mut PyReadwriteArray2<'_, f32>,
+) -> PyResult<(&'a [f32], &'a mut [f32])> {
+    let o = obs.as_slice().map_err(|_| {
+        raise(
+            py,
+            "ObservationError",
+            "`obs` must be a C-contiguous float32 array".into(),
+        )
+    })?;
+    let a = actions.as_slice_mut().map_err(|_| {
+        raise(
+            py,
+            "ShapeError",
+            "`actions` must be a C-contiguous float32 array".into(),
+        )
+    })?;
+    Ok((o, a))
+}
+
+fn pool(threads: Option<usize>) -> PyResult<Option<rayon::ThreadPool>> {
+    match threads {
+        Some(t) if t > 1 => rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build()
+            .map(Some)
+            .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string())),
+        _ => Ok(None),
+    }
+}
+
+/// LQR tracking (paper eqs. 13–22) built for a simulator's model, cost and observation layout.
+#[pyclass(module = "taps_gym._core")]
+#[derive(Debug)]
+pub struct LqrAgent {
+    inner: Lqr,
+}
+
+#[pymethods]
+impl LqrAgent {
+    #[new]
+    #[pyo3(signature = (sim, mode="frozen", preview_steps=None))]
+    fn new(sim: &Sim, mode: &str, preview_steps: Option<usize>) -> PyResult<Self> {
+        let cfg = sim.config();
+        let steps = preview_steps.unwrap_or(cfg.preview_steps);
+        let mode = LqrMode::parse(mode, steps).map_err(agent_err)?;
+        Ok(Self {
+            inner: Lqr::from_config(cfg, mode).map_err(agent_err)?,
+        })
+    }
+
+    /// Actions (N × 4, float32) for observations (N × obs_dim, float32), rows in parallel.
+    fn act(
+        &self,
+        py: Python<'_>,
+        obs: PyReadonlyArray2<'_, f32>,
+        mut actions: PyReadwriteArray2<'_, f32>,
+    ) -> PyResult<()> {
+        let (o, a) = slices(py, &obs, &mut actions)?;
+        let inner = &self.inner;
+        py.detach(|| inner.action_rows(o, a)).map_err(agent_err)
+    }
+
+    /// Actuator demands u in metres for one observation.
+    fn control<'py>(&self, obs: PyReadonlyArray1<'py, f32>) -> PyResult<Vec<f64>> {
+        let o = obs
+            .as_slice()
+            .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?;
+        self.inner
+            .control_obs(o)
+            .map(|u| u.to_vec())
+            .map_err(agent_err)
+    }
+
+    /// Riccati solution and gain: dict with P (22×22), K (4×22), spectral_radius, residual, iterations.
+    fn riccati<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = self.inner.dare();
+        let out = PyDict::new(py);
+        out.set_item("P", to_py(py, &d.p)?)?;
+        out.set_item("K", to_py(py, &d.k)?)?;
+        out.set_item("spectral_radius", d.spectral_radius)?;
+        out.set_item("residual", d.residual)?;
+        out.set_item("iterations", d.iterations)?;
+        Ok(out)
+    }
+
+    /// `"frozen"` or `"preview"`.
+    #[getter]
+    fn mode(&self) -> &'static str {
+        self.inner.mode().name()
+    }
+}
+
+/// Condensed MPC (paper eqs. 23–30) on clarabel; one persistent solver per env row.
+#[pyclass(module = "taps_gym._core")]
+#[derive(Debug)]
+pub struct MpcAgent {
+    agents: Vec<Mpc>,
+    pool: Option<rayon::ThreadPool>,
+    serial: bool,
+}
+
+#[pymethods]
+impl MpcAgent {
+    #[new]
+    #[pyo3(signature = (sim, horizon=20, speed_constraints=false, travel_state_constraints=false, threads=None))]
+    fn new(
+        sim: &Sim,
+        horizon: usize,
+        speed_constraints: bool,
+        travel_state_constraints: bool,
+        threads: Option<usize>,
+    ) -> PyResult<Self> {
+        let options = MpcOptions {
+            speed_constraints,
+            travel_state_constraints,
+        };
+        let first = Mpc::from_config(sim.config(), horizon, options).map_err(agent_err)?;
+        Ok(Self {
+            agents: vec![first],
+            pool: pool(threads)?,
+            serial: threads == Some(1),
+        })
+    }
+
+    /// Actions (N × 4) for observations (N × obs_dim): one solver per row, rows in parallel.
+    fn act(
+        &mut self,
+        py: Python<'_>,
+        obs: PyReadonlyArray2<'_, f32>,
+        mut actions: PyReadwriteArray2<'_, f32>,
+    ) -> PyResult<()> {
+        let n = obs.as_array().nrows();
+        if self.agents.len() < n {
+            let more = self.agents[0]
+                .replicas(n - self.agents.len())
+                .map_err(agent_err)?;
+            self.agents.extend(more);
+        }
+        let (o, a) = slices(py, &obs, &mut actions)?;
+        let agents = &mut self.agents[..n];
+        let (pool, serial) = (&self.pool, self.serial);
+        py.detach(|| {
+            if serial {
+                act_batch_serial(agents, o, a)
+            } else if let Some(p) = pool {
+                p.install(|| act_batch(agents, o, a))
+            } else {
+                act_batch(agents, o, a)
+            }
+        })
+        .map_err(agent_err)
+    }
+
+    /// Solver counters summed over rows: steps, unconstrained, solved, fallbacks, iterations.
+    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        let (mut steps, mut unc, mut solved, mut fb, mut it) = (0u64, 0u64, 0u64, 0u64, 0u64);
+        for a in &self.agents {
+            let s = a.stats();
+            steps += s.steps;
+            unc += s.unconstrained;
+            solved += s.solved;
+            fb += s.fallbacks;
+            it += s.iterations;
+        }
+        d.set_item("steps", steps)?;
+        d.set_item("unconstrained", unc)?;
+        d.set_item("solved", solved)?;
+        d.set_item("fallbacks", fb)?;
+        d.set_item("iterations", it)?;
+        Ok(d)
+    }
+
+    /// Status of the last step of each row: "unconstrained", "solved" or "fallback".
+    fn last_status(&self) -> Vec<&'static str> {
+        self.agents
+            .iter()
+            .map(|a| a.last_step().map(|s| s.status.name()).unwrap_or("none"))
+            .collect()
+    }
+
+    /// The full plan U (4N, metres) of row `i`'s last step.
+    fn last_plan(&self, i: usize) -> PyResult<Vec<f64>> {
+        self.agents
+            .get(i)
+            .map(|a| a.last_plan().to_vec())
+            .ok_or_else(|| {
+                pyo3::exceptions::PyIndexError::new_err(format!("row {i} has not acted"))
+            })
+    }
+
+    /// The QP for one observation: dict H, q, A, b of `min ½UᵀHU + qᵀU s.t. AU ≤ b`.
+    fn qp<'py>(
+        &self,
+        py: Python<'py>,
+        obs: PyReadonlyArray1<'py, f32>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let o = obs.as_slice().map_err(|_| {
+            raise(
+                py,
+                "ObservationError",
+                "`obs` must be a contiguous float32 array".into(),
+            )
+        })?;
+        let qp = self.agents[0].qp_from_obs(o).map_err(agent_err)?;
+        let d = PyDict::new(py);
+        d.set_item("H", to_py(py, &qp.h)?)?;
+        d.set_item("q", qp.q.as_slice().to_pyarray(py))?;
+        d.set_item("A", to_py(py, &qp.a)?)?;
+        d.set_item("b", qp.b.as_slice().to_pyarray(py))?;
+        Ok(d)
+    }
+
+    #[getter]
+    fn horizon(&self) -> usize {
+        self.agents[0].horizon()
+    }
+}
+
+/// Solves the discrete algebraic Riccati equation by the structured doubling algorithm.
+#[pyfunction]
+pub fn solve_dare<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    q: PyReadonlyArray2<'py, f64>,
+    r: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let sol = taps_agents::solve_dare(&from_py(&a), &from_py(&b), &from_py(&q), &from_py(&r))
+        .map_err(agent_err)?;
+    let d = PyDict::new(py);
+    d.set_item("P", to_py(py, &sol.p)?)?;
+    d.set_item("K", to_py(py, &sol.k)?)?;
+    d.set_item("residual", sol.residual)?;
+    d.set_item("spectral_radius", sol.spectral_radius)?;
+    d.set_item("iterations", sol.iterations)?;
+    Ok(d)
+}

@@ -1,0 +1,212 @@
+"""Reference controllers with Stable-Baselines3's ``predict`` call shape.
+
+``Passive``, ``LQR`` and ``MPC`` read only the observation (through the env's
+``obs_layout``) and return the same action an RL policy would, so an
+evaluation or deploy loop never branches on the kind of agent::
+
+    mpc = MPC.from_env(env, horizon=20)
+    action, _ = mpc.predict(obs, deterministic=True)   # (obs_dim,) -> (4,), or (N, obs_dim) -> (N, 4)
+
+The controllers are built for the env's own model, cost (Q, R) and layout. Their
+internal model is the paper's eq. 9 (road held over a sample).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from taps_gym import _core
+from taps_gym.config import ObsLayout, build_sim, layout_of
+from taps_gym.errors import ConfigError, ObservationError
+
+__all__ = ["LQR", "MPC", "Passive", "solve_dare"]
+
+
+def _sim_of(env: Any) -> tuple[_core.Sim, bool]:
+    """The Rust simulator behind a Gymnasium env, vector env, SB3 adapter or their wrappers."""
+    seen = 0
+    while seen < 32:
+        if hasattr(env, "_sim"):
+            return env._sim, bool(getattr(env, "options", {}).get("scaled", False))
+        inner = getattr(env, "unwrapped", None)
+        if inner is not None and inner is not env:
+            env = inner
+        elif hasattr(env, "venv"):
+            env = env.venv
+        elif hasattr(env, "env"):
+            env = env.env
+        else:
+            break
+        seen += 1
+    raise ConfigError(f"cannot build an agent from {type(env).__name__}: it is not a taps_gym environment")
+
+
+class _Agent:
+    """Common ``predict`` of the reference agents: one observation or a batch."""
+
+    name = "agent"
+
+    def __init__(self, layout: ObsLayout):
+        self.obs_layout = layout
+        self.obs_dim = layout.dim
+
+    def _act(self, obs: np.ndarray, actions: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """Actions for ``observation`` ``(obs_dim,)`` or ``(N, obs_dim)``; ``state`` is passed through.
+
+        Raises:
+            ObservationError: wrong shape, a non-finite entry, or a layout the agent cannot read.
+        """
+        obs = np.asarray(observation, dtype=np.float32)
+        single = obs.ndim == 1
+        batch = obs.reshape(1, -1) if single else obs
+        if batch.ndim != 2 or batch.shape[1] != self.obs_dim:
+            raise ObservationError(
+                f"`obs` has the wrong shape: expected ({self.obs_dim},) or (N, {self.obs_dim}), got {obs.shape}"
+            )
+        actions = np.empty((batch.shape[0], 4), dtype=np.float32)
+        self._act(np.ascontiguousarray(batch), actions)
+        return (actions[0] if single else actions), state
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        return self.predict(observation)[0]
+
+    @classmethod
+    def from_env(cls, env: Any, **kwargs: Any):
+        """Build the agent for ``env``'s model, cost and observation layout."""
+        sim, scaled = _sim_of(env)
+        return cls(sim, layout_of(sim, scaled), **kwargs)
+
+    @classmethod
+    def from_spec(
+        cls,
+        scenario: str = "single-side/zero",
+        agent_options: dict[str, Any] | None = None,
+        **env_options: Any,
+    ):
+        """Build the agent for the env that ``FullCarEnv(scenario, **env_options)`` would be."""
+        sim = build_sim(scenario, 1, autoreset="disabled", **env_options)
+        return cls(sim, layout_of(sim, bool(env_options.get("scaled", False))), **(agent_options or {}))
+
+
+class Passive(_Agent):
+    """The passive car: u = 0, the actuators hold still. Works in any observation mode."""
+
+    name = "passive"
+
+    def __init__(self, sim: _core.Sim | None = None, layout: ObsLayout | None = None):
+        if layout is None:
+            raise ConfigError("Passive needs an observation layout: use Passive.from_env(env)")
+        super().__init__(layout)
+
+    def _act(self, obs: np.ndarray, actions: np.ndarray) -> None:
+        if not np.isfinite(obs).all():
+            row, col = np.argwhere(~np.isfinite(obs))[0]
+            raise ObservationError(
+                f"`obs` holds a non-finite value at row {row}, index {col} (allowed: finite numbers)"
+            )
+        actions[:] = 0.0
+
+
+class LQR(_Agent):
+    """LQR tracking (eqs. 13–22): gain from the DARE with CᵀQC and R, road feedforward, tracking term b.
+
+    Args:
+        mode: ``"frozen"`` (default) holds y_d and w constant over the future, exact for constant
+            signals; ``"preview"`` runs the b recursion of eq. 20 over the previewed road and reference.
+        preview_steps: steps of preview used by ``"preview"`` (default: all the env gives).
+    """
+
+    name = "lqr"
+
+    def __init__(
+        self, sim: _core.Sim, layout: ObsLayout, mode: str = "frozen", preview_steps: int | None = None
+    ):
+        super().__init__(layout)
+        self._inner = _core.LqrAgent(sim, mode=mode, preview_steps=preview_steps)
+        self.mode = self._inner.mode
+
+    def _act(self, obs: np.ndarray, actions: np.ndarray) -> None:
+        self._inner.act(obs, actions)
+
+    def riccati(self) -> dict[str, Any]:
+        """P, K, the closed-loop spectral radius, the DARE residual and iterations."""
+        return self._inner.riccati()
+
+
+class MPC(_Agent):
+    """Condensed MPC (eqs. 23–30) over a horizon of N steps, solved with clarabel.
+
+    The road and reference previews come from the observation, so the env's
+    ``preview_steps`` must be at least ``horizon``. The actuator travel is a box
+    constraint on the demands; ``speed_constraints`` and ``travel_state_constraints``
+    add the actuator speed and travel as linear constraints on the predicted LPF
+    states. When no constraint binds the unconstrained solution is used directly;
+    a solver failure falls back to the LQR action and is counted in :meth:`stats`.
+
+    Args:
+        horizon: N, default 20.
+        speed_constraints: constrain |u̇'| ≤ v_max (needs an env with a speed limit, e.g. ``preset="vehicle"``).
+        travel_state_constraints: constrain the predicted extensions |u'| ≤ travel.
+        threads: worker threads for batches (None: all cores; 1: serial).
+    """
+
+    name = "mpc"
+
+    def __init__(
+        self,
+        sim: _core.Sim,
+        layout: ObsLayout,
+        horizon: int = 20,
+        speed_constraints: bool = False,
+        travel_state_constraints: bool = False,
+        threads: int | None = None,
+    ):
+        super().__init__(layout)
+        self._inner = _core.MpcAgent(
+            sim,
+            horizon=int(horizon),
+            speed_constraints=bool(speed_constraints),
+            travel_state_constraints=bool(travel_state_constraints),
+            threads=threads,
+        )
+        self.horizon = int(horizon)
+
+    def _act(self, obs: np.ndarray, actions: np.ndarray) -> None:
+        self._inner.act(obs, actions)
+
+    def stats(self) -> dict[str, int]:
+        """Counters over all rows: steps, unconstrained, solved, fallbacks, iterations."""
+        return self._inner.stats()
+
+    def last_status(self) -> list[str]:
+        """Status of each row's last step: ``"unconstrained"``, ``"solved"`` or ``"fallback"``."""
+        return self._inner.last_status()
+
+    def last_plan(self, row: int = 0) -> np.ndarray:
+        """The whole plan U of the row's last step, shape (horizon, 4), in metres."""
+        return np.asarray(self._inner.last_plan(row)).reshape(self.horizon, 4)
+
+    def qp(self, observation: np.ndarray) -> dict[str, np.ndarray]:
+        """The QP of one step: ``min ½UᵀHU + qᵀU s.t. A U ≤ b`` (for cross-checks)."""
+        return self._inner.qp(np.ascontiguousarray(observation, dtype=np.float32))
+
+
+def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> dict[str, Any]:
+    """The stabilizing solution P of ``P = AᵀPA − AᵀPB(R+BᵀPB)⁻¹BᵀPA + Q`` (structured doubling).
+
+    Returns P, K = (R+BᵀPB)⁻¹BᵀPA, the relative residual, the closed-loop spectral radius and the
+    iteration count. Raises ``NumericalError`` when (A, B) is not stabilizable.
+    """
+    f = lambda m: np.ascontiguousarray(np.atleast_2d(np.asarray(m, dtype=np.float64)))  # noqa: E731
+    return _core.solve_dare(f(a), f(b), f(q), f(r))

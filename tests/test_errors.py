@@ -1,0 +1,303 @@
+"""Bad inputs raise their named error; finite actions never break the plant (DESIGN §2, §6)."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+import taps_gym
+from conftest import write_profile
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from taps_gym import FullCarEnv, FullCarVectorEnv
+from taps_gym.errors import (
+    ActionError,
+    AgentError,
+    ConfigError,
+    NumericalError,
+    ObservationError,
+    ProfileError,
+    ResetNeeded,
+    ShapeError,
+    TapsError,
+    UnknownNameError,
+)
+from taps_gym.sb3 import TapsVecEnv
+
+ALL_ERRORS = [
+    ActionError,
+    AgentError,
+    ConfigError,
+    NumericalError,
+    ObservationError,
+    ProfileError,
+    ResetNeeded,
+    ShapeError,
+    UnknownNameError,
+]
+VALUE_ERRORS = [ConfigError, UnknownNameError, ProfileError, ShapeError, ActionError, ObservationError]
+
+
+@pytest.mark.parametrize("cls", ALL_ERRORS, ids=lambda c: c.__name__)
+def test_every_error_is_a_taps_error(cls):
+    assert issubclass(cls, TapsError)
+    assert getattr(taps_gym, cls.__name__) is cls
+
+
+@pytest.mark.parametrize("cls", VALUE_ERRORS, ids=lambda c: c.__name__)
+def test_bad_input_errors_are_value_errors(cls):
+    assert issubclass(cls, ValueError)
+
+
+def test_error_hierarchy():
+    assert issubclass(UnknownNameError, ConfigError)
+    assert issubclass(ProfileError, ConfigError)
+    assert issubclass(ResetNeeded, RuntimeError)
+    assert issubclass(NumericalError, ArithmeticError)
+
+
+# --------------------------------------------------------------------------- actions
+
+
+@pytest.fixture
+def running_env() -> FullCarEnv:
+    env = FullCarEnv(scenario="sine/zero", duration=1.0)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.array([0.2, -0.1, 0.05, 0.3], np.float32))
+    return env
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf], ids=["nan", "inf", "-inf"])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_non_finite_action_raises_and_changes_nothing(running_env, bad, dtype):
+    env = running_env
+    before = env.state.copy()
+    action = np.array([0.1, bad, 0.0, 0.0], dtype=dtype)
+    with pytest.raises(ActionError, match=r"non-finite") as info:
+        env.step(action)
+    assert "actuator 1" in str(info.value)
+    np.testing.assert_array_equal(env.state, before)
+    # The next valid step works and continues from the same state.
+    obs, reward, _, _, step_info = env.step(np.zeros(4, np.float32))
+    assert np.isfinite(obs).all() and np.isfinite(reward)
+    assert step_info["step"] == 6
+
+
+@pytest.mark.parametrize(
+    "shape", [(), (3,), (5,), (1, 4), (4, 1), (2, 2)], ids=lambda s: "x".join(map(str, s)) or "scalar"
+)
+def test_wrong_action_shape_raises(running_env, shape):
+    before = running_env.state.copy()
+    with pytest.raises(ActionError, match="shape"):
+        running_env.step(np.zeros(shape, np.float32))
+    np.testing.assert_array_equal(running_env.state, before)
+
+
+def test_action_as_list_is_accepted(running_env):
+    obs, *_ = running_env.step([0.0, 0.1, 0.2, 0.3])
+    assert obs.shape == (232,)
+
+
+@pytest.mark.parametrize("shape", [(4, 3), (3, 4), (12,), (4,), (3, 4, 1)])
+def test_vector_env_wrong_float64_batch_shape_raises(shape):
+    venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
+    venv.reset(seed=0)
+    before = [venv.state(i).copy() for i in range(3)]
+    if shape == (3, 4):
+        # The correct shape works; a non-finite entry in any car is rejected for all.
+        bad = np.zeros(shape)
+        bad[2, 3] = np.nan
+        with pytest.raises(ActionError, match="car 2, actuator 3"):
+            venv.step(bad)
+    else:
+        with pytest.raises(ActionError, match="shape"):
+            venv.step(np.zeros(shape, dtype=np.float64))
+    for i in range(3):
+        np.testing.assert_array_equal(venv.state(i), before[i])
+    obs, *_ = venv.step(np.zeros((3, 4), dtype=np.float64))
+    assert obs.shape == (3, 232)
+
+
+@pytest.mark.filterwarnings("ignore:The `render_mode` attribute is not defined:UserWarning")
+def test_sb3_adapter_wrong_shape_raises():
+    venv = TapsVecEnv(num_envs=2, scenario="sine/zero", duration=0.2)
+    venv.reset()
+    with pytest.raises(ActionError, match="shape"):
+        venv.step(np.zeros((3, 4), np.float32))
+
+
+@pytest.mark.filterwarnings("ignore:The `render_mode` attribute is not defined:UserWarning")
+def test_step_before_reset_raises():
+    with pytest.raises(ResetNeeded, match="reset"):
+        FullCarEnv(scenario="sine/zero", duration=0.5).step(np.zeros(4, np.float32))
+    with pytest.raises(ResetNeeded):
+        FullCarVectorEnv(num_envs=2, scenario="sine/zero", duration=0.5).step(np.zeros((2, 4)))
+    with pytest.raises(ResetNeeded):
+        TapsVecEnv(num_envs=2, scenario="sine/zero", duration=0.5).step(np.zeros((2, 4), np.float32))
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field", "allowed"),
+    [
+        ({"params": {"m_b": 0}}, "m_b", "> 0"),
+        ({"params": {"m_w": -10.0}}, "m_w", "> 0"),
+        ({"params": {"k_s": -1}}, "k_s", "> 0"),
+        ({"params": {"k_t": 0}}, "k_t", "> 0"),
+        ({"params": {"i_p": 0}}, "i_p", "> 0"),
+        ({"params": {"i_r": -1.0}}, "i_r", "> 0"),
+        ({"params": {"c_s": -1.0}}, "c_s", ">= 0"),
+        ({"params": {"m_b": float("nan")}}, "m_b", "finite"),
+        ({"dt": 0}, "dt", "> 0"),
+        ({"dt": -0.01}, "dt", "> 0"),
+        ({"duration": 0}, "duration", "> 0"),
+        ({"q": [1.0, 2.0]}, "q", "6"),
+        ({"r": [0.0, 1.0, 1.0, 1.0]}, "r[0]", "> 0"),
+        ({"preview_steps": -1}, "preview_steps", ">= 0"),
+        ({"threads": 0}, "threads", ">= 1"),
+    ],
+)
+def test_out_of_range_config_names_the_field_and_range(kwargs, field, allowed):
+    with pytest.raises(ConfigError) as info:
+        FullCarEnv(scenario="sine/zero", **kwargs)
+    message = str(info.value)
+    assert f"`{field}`" in message, message
+    assert "allowed" in message and allowed in message, message
+    assert isinstance(info.value, ValueError)
+
+
+def test_dt_too_large_mentions_the_bound():
+    with pytest.raises(ConfigError, match=r"`dt`") as info:
+        FullCarEnv(scenario="sine/zero", dt=0.05)
+    assert "0.025" in str(info.value)
+    # The bound is 1/omega_c: exactly at it is allowed.
+    FullCarEnv(scenario="sine/zero", dt=0.025, duration=0.5)
+
+
+@pytest.mark.parametrize("kwargs", [{"params": {"m_b": 0}}, {"dt": 0.05}, {"dt": 0.0}])
+def test_linear_system_validates_too(kwargs):
+    with pytest.raises(ConfigError):
+        taps_gym.linear_system(**kwargs)
+
+
+@pytest.mark.parametrize("factory", ["vector", "sb3"])
+def test_all_front_ends_validate_the_same(factory):
+    make = {"vector": FullCarVectorEnv, "sb3": TapsVecEnv}[factory]
+    with pytest.raises(ConfigError, match="`k_s`"):
+        make(num_envs=2, scenario="sine/zero", params={"k_s": -1})
+    with pytest.raises(UnknownNameError):
+        make(num_envs=2, scenario="moon/zero")
+    with pytest.raises(ConfigError, match="num_envs"):
+        make(num_envs=0, scenario="sine/zero")
+
+
+@pytest.mark.parametrize(
+    ("scenario", "kind", "some_valid"),
+    [
+        ("moon/zero", "road", ["flat", "sine", "single-side", "iso-c", "profile"]),
+        ("iso-z/zero", "road", ["iso-a", "iso-h"]),
+        ("flat/wiggle", "reference", ["zero", "step", "sine", "custom"]),
+        ("nonsense", "scenario", ["flat", "iso-c", "zero", "sine/zero"]),
+    ],
+)
+def test_unknown_names_list_the_valid_ones(scenario, kind, some_valid):
+    with pytest.raises(UnknownNameError) as info:
+        FullCarEnv(scenario=scenario)
+    message = str(info.value)
+    assert kind in message
+    bad = scenario.split("/")[0] if kind != "reference" else scenario.split("/")[1]
+    assert bad in message
+    for name in some_valid:
+        assert name in message, (name, message)
+    assert isinstance(info.value, ConfigError)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"params": {"mass": 1.0}}, "mass"),
+        ({"road_hold": "cubic"}, "cubic"),
+        ({"obs_mode": "pixels"}, "pixels"),
+        ({"preset": "racecar"}, "racecar"),
+    ],
+)
+def test_unknown_option_values(kwargs, name):
+    with pytest.raises(UnknownNameError, match=name):
+        FullCarEnv(scenario="sine/zero", **kwargs)
+
+
+def test_unknown_road_option():
+    with pytest.raises(UnknownNameError, match="frequency"):
+        FullCarEnv(scenario="sine/zero", road_options={"frequency": 2.0})
+
+
+@pytest.mark.parametrize(
+    ("text", "line"),
+    [
+        ("x,left,right\n0,0,0\n1,0.1,0.1\n2,abc,0\n3,0,0\n", 4),
+        ("x,left,right\n0,0,0\n1,0.1\n", 3),
+        ("0,0,0\n1,0,0\n1,0.1,0.1\n", 3),  # x must increase strictly
+        ("x,left,right\n0,0,0\n1,nan,0\n", 3),
+    ],
+    ids=["bad-number", "two-columns", "non-increasing", "non-finite"],
+)
+def test_malformed_profile_gives_the_line_number(tmp_path, text, line):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(ProfileError) as info:
+        FullCarEnv(scenario="profile/zero", road_options={"path": str(path)})
+    message = str(info.value)
+    assert re.search(rf"\bline {line}\b", message), message
+    assert "bad.csv" in message
+    assert isinstance(info.value, ConfigError) and isinstance(info.value, ValueError)
+
+
+def test_profile_needs_a_path_and_a_readable_file(tmp_path):
+    with pytest.raises(ConfigError, match="path"):
+        FullCarEnv(scenario="profile/zero")
+    with pytest.raises(ProfileError):
+        FullCarEnv(scenario="profile/zero", road_options={"path": str(tmp_path / "missing.csv")})
+    write_profile(tmp_path / "one.csv", np.array([[0.0, 0.0, 0.0]]))
+    with pytest.raises(ProfileError, match="two rows"):
+        FullCarEnv(scenario="profile/zero", road_options={"path": str(tmp_path / "one.csv")})
+
+
+def test_render_mode_is_rejected():
+    with pytest.raises(ConfigError, match="render_mode"):
+        FullCarEnv(scenario="sine/zero", render_mode="human")
+
+
+# --------------------------------------------------------------------------- property
+
+
+@settings(max_examples=50, deadline=None, derandomize=True)
+@given(
+    actions=arrays(
+        np.float64,
+        st.tuples(st.integers(1, 12), st.just(4)),
+        elements=st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False),
+    ),
+    scenario=st.sampled_from(["single-side/step", "iso-c/sine", "sine/zero"]),
+    as_float32=st.booleans(),
+)
+def test_finite_actions_keep_the_observation_finite(actions, scenario, as_float32):
+    if as_float32:
+        actions = actions.astype(np.float32)
+    env = FullCarEnv(scenario=scenario, duration=0.08)
+    obs, _ = env.reset(seed=0)
+    assert np.isfinite(obs).all()
+    for k, a in enumerate(actions):
+        obs, reward, _, truncated, info = env.step(a)
+        assert np.isfinite(obs).all(), k
+        assert np.isfinite(reward), k
+        assert np.isfinite(env.state).all(), k
+        assert np.all(np.abs(env.state[14:18]) <= 0.25 + 1e-12)  # travel limit
+        assert np.all(np.abs(info["u"]) <= 0.25)
+        assert info["clipped"] == int(np.sum(np.abs(a.astype(np.float64)) > 1.0))
+        if truncated:
+            obs, _ = env.reset()
