@@ -78,6 +78,44 @@ def demo(
     console.print(table)
 
 
+@app.command()
+def leaderboard(
+    suite: str = typer.Option("paper", help="suite name or TOML path"),
+    agents: str = typer.Option(
+        "passive,lqr,mpc", help="comma-separated agents: registry names or SB3 .zip paths"
+    ),
+    seeds: int = typer.Option(5, help="seeds per scenario (0, 1, ..., seeds-1)"),
+    out: str = typer.Option("results", help="output folder"),
+    plots: bool = typer.Option(True, help="write PNG plots per scenario"),
+    ray: str = typer.Option(None, "--ray", help="Ray address: fan the scenarios out as Ray tasks"),
+) -> None:
+    """Run every agent on every scenario of a suite over the same seeds and write the leaderboard."""
+    from pathlib import Path
+
+    from taps_gym.leaderboard import run_leaderboard
+
+    try:
+        s = load_suite(suite)
+        names = [a.strip() for a in agents.split(",") if a.strip()]
+        with progress_bar() as bar:
+            task = bar.add_task("leaderboard", total=len(s) * (len(names) + ("passive" not in names)))
+
+            def step(label: str, done: int, total: int) -> None:
+                bar.update(task, completed=done, total=total, description=label[:22])
+
+            board = run_leaderboard(
+                s, names, seeds, Path(out), plots=plots, on_progress=step, ray_address=ray
+            )
+    except KeyboardInterrupt:
+        console.print(f"[yellow]interrupted:[/yellow] finished scenarios are in {out}/")
+        raise typer.Exit(130) from None
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    console.print(board.markdown())
+    console.print(f"wrote {out}/leaderboard.csv, leaderboard.json, leaderboard.md, index.html and plots/")
+
+
 def main() -> None:  # pragma: no cover
     app()
 

@@ -1,0 +1,522 @@
+"""The benchmark leaderboard: every agent on the same seeded scenarios.
+
+Agents are named by a registry entry (``passive``, ``lqr``, ``lqr:mode=preview``,
+``mpc``, ``mpc:horizon=50``, the shipped ``ppo`` and ``sac``) or by a path to an
+SB3 ``.zip``. Each scenario's seeds run as one batch of the native vector env.
+The score of a scenario is the mean episode cost J (the unscaled eq. 12 cost
+with the env's Q and R) with its spread over seeds; the overall rank is the mean
+over scenarios of J normalized by passive's J on the same scenario.
+
+Results are written after every scenario, so an interrupted run keeps every
+finished scenario on disk.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import json
+import math
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from taps_gym import metrics
+from taps_gym.errors import ConfigError, UnknownNameError
+from taps_gym.rollout import Trajectory, rollout
+from taps_gym.scenarios import ScenarioSpec, Suite
+
+BUILTIN_AGENTS = ("passive", "lqr", "mpc")
+SHIPPED_POLICIES = ("ppo", "sac", "td3")
+AXES = (("heave", 0, "m"), ("pitch", 2, "rad"), ("roll", 4, "rad"))
+ROAD_WAVELENGTH = {"sine": 0.75, "single-side": 0.75}
+
+
+def policies_dir() -> Path:
+    """Where the shipped RL policies live (``benchmarks/policies``)."""
+    return Path(__file__).resolve().parents[2] / "benchmarks" / "policies"
+
+
+def shipped_policy_path(name: str) -> Path | None:
+    """The zip of a shipped policy name, if it exists."""
+    d = policies_dir()
+    for p in (d / f"{name}.zip", d / name / "model.zip"):
+        if p.is_file():
+            return p
+    return None
+
+
+def parse_agent(name: str) -> tuple[str, dict[str, Any]]:
+    """``"mpc:horizon=50,speed_constraints=true"`` → ``("mpc", {"horizon": 50, ...})``."""
+    kind, _, rest = name.partition(":")
+    kwargs: dict[str, Any] = {}
+    for part in filter(None, rest.split(",")):
+        key, eq, raw = part.partition("=")
+        if not eq:
+            raise ConfigError(f"agent option `{part}` in {name!r} must be key=value")
+        low = raw.strip().lower()
+        value: Any
+        if low in ("true", "false"):
+            value = low == "true"
+        else:
+            try:
+                value = int(raw)
+            except ValueError:
+                try:
+                    value = float(raw)
+                except ValueError:
+                    value = raw
+        kwargs[key.strip()] = value
+    return kind.strip(), kwargs
+
+
+def available_agents() -> list[str]:
+    """Registry names usable now (built-ins and the shipped policies that exist)."""
+    return [*BUILTIN_AGENTS, *(n for n in SHIPPED_POLICIES if shipped_policy_path(n) is not None)]
+
+
+@dataclass
+class AgentFactory:
+    """Builds an agent for a scenario's env, and the env options it needs."""
+
+    name: str
+    build: Callable[[Any], Any]
+    env_options: dict[str, Any] = field(default_factory=dict)
+
+
+def resolve_agent(name: str) -> AgentFactory:
+    """The factory of a registry name or an SB3 zip path; unknown names list what exists."""
+    from taps_gym import agents
+
+    kind, kwargs = parse_agent(name)
+    classes = {"passive": agents.Passive, "lqr": agents.LQR, "mpc": agents.MPC}
+    if kind in classes:
+        cls = classes[kind]
+        return AgentFactory(name, lambda env: cls.from_env(env, **kwargs))
+    path: Path | None = None
+    if kind in SHIPPED_POLICIES:
+        path = shipped_policy_path(kind)
+    elif kind.endswith(".zip") or Path(kind).is_file():
+        path = Path(kind)
+        if not path.is_file():
+            raise ConfigError(f"agent {name!r}: no such file {str(path)!r}")
+    if path is None:
+        raise UnknownNameError(
+            f"unknown agent {name!r}; valid: {', '.join(available_agents())}, "
+            "options like mpc:horizon=50, or a path to an SB3 .zip"
+        )
+    from taps_gym.train import load_policy
+
+    policy = load_policy(path)
+    options = dict(getattr(policy, "env_options", {}) or {})
+
+    def build(env: Any) -> Any:
+        check = getattr(policy, "check_env", None)
+        if check is not None:
+            check(env)
+        return policy
+
+    return AgentFactory(name, build, options)
+
+
+@dataclass
+class Row:
+    """The result of one agent on one scenario."""
+
+    agent: str
+    scenario: str
+    seeds: list[int]
+    J_mean: float
+    J_std: float
+    J_per_seed: list[float]
+    metrics: dict[str, float]
+    J_norm: float = float("nan")
+
+    def flat(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "agent": self.agent,
+            "scenario": self.scenario,
+            "J_mean": self.J_mean,
+            "J_std": self.J_std,
+            "J_norm": self.J_norm,
+            "seeds": " ".join(map(str, self.seeds)),
+        }
+        out.update(self.metrics)
+        return out
+
+
+def scenario_metrics(spec: ScenarioSpec, traj: Trajectory, dt: float) -> dict[str, float]:
+    """The domain metrics of a batch of episodes, averaged over seeds (within the fit window)."""
+    t = traj.t
+    mask = (t >= spec.fit_window[0] - 1e-9) & (t <= spec.fit_window[1] + 1e-9)
+    tw = t[mask]
+    out: dict[str, float] = {}
+    ref_kind = spec.reference
+    road_wl = ROAD_WAVELENGTH.get(spec.road)
+    speed = float(spec.params.get("speed", 1.0))
+    for name, col, _ in AXES:
+        y = traj.y[mask, :, col]
+        ref = traj.reference[mask, :, col]
+        out[f"{name}_rms"] = float(metrics.rms(y, axis=0).mean())
+        out[f"{name}_peak"] = float(metrics.peak(y, axis=0).mean())
+        if ref_kind != "zero":
+            out[f"{name}_rmse"] = float(metrics.rmse(y, ref, axis=0).mean())
+            out[f"{name}_cos"] = float(
+                np.mean([metrics.cosine_similarity(y[:, i], ref[:, i]) for i in range(y.shape[1])])
+            )
+        omega = None
+        if ref_kind == "sine":
+            period = float(spec.reference_options.get("period", 2.0))
+            omega = 2 * math.pi / period
+        elif ref_kind == "zero" and road_wl is not None:
+            omega = 2 * math.pi * speed / float(spec.road_options.get("wavelength", road_wl))
+        if omega is not None and tw.size >= 4:
+            fits = [metrics.sine_fit(tw, y[:, i], omega) for i in range(y.shape[1])]
+            out[f"{name}_sine_A"] = float(np.mean([f.amplitude for f in fits]))
+            out[f"{name}_sine_phase"] = float(np.mean([f.phase for f in fits]))
+            out[f"{name}_sine_offset"] = float(np.mean([f.offset for f in fits]))
+            out[f"{name}_sine_sse"] = float(np.mean([f.sse for f in fits]))
+        if ref_kind == "step":
+            target = float(traj.reference[-1, 0, col])
+            t_step = float(spec.reference_options.get("t_step", 1.0))
+            steps = [metrics.step_response(t, traj.y[:, i, col], target, t_step) for i in range(y.shape[1])]
+            out[f"{name}_final"] = float(np.mean([s.final_value for s in steps]))
+            out[f"{name}_overshoot_pct"] = float(np.mean([s.overshoot_pct for s in steps]))
+            out[f"{name}_settling_s"] = float(np.mean([s.settling_time for s in steps]))
+    ext = traj.actuator[:, :, :4]
+    vel = traj.actuator[:, :, 4:]
+    out["act_travel_max"] = float(np.abs(ext).max())
+    out["act_speed_peak"] = float(np.abs(vel).max())
+    # Speed effort ∫ u̇'² dt summed over the four actuators, per episode (m²/s).
+    out["act_energy"] = float((vel**2).sum(axis=(0, 2)).mean() * dt)
+    out["clipped"] = float(traj.clipped.sum(axis=0).mean())
+    out["sat_travel"] = float(traj.saturated_travel.sum(axis=0).mean())
+    out["sat_speed"] = float(traj.saturated_speed.sum(axis=0).mean())
+    per_env_us = traj.step_seconds * 1e6 / max(1, len(traj.seeds))
+    out["compute_us_p50"] = float(np.percentile(per_env_us, 50))
+    out["compute_us_p99"] = float(np.percentile(per_env_us, 99))
+    return out
+
+
+def evaluate(spec: ScenarioSpec, factory: AgentFactory, seeds: Sequence[int]) -> tuple[Row, Trajectory]:
+    """Run one agent on one scenario over ``seeds`` (one batch) and score it."""
+    env = spec.make_vec(num_envs=len(seeds), **factory.env_options)
+    agent = factory.build(env)
+    env.close()
+    traj = rollout(spec, agent, list(seeds), **factory.env_options)
+    j = traj.cost
+    row = Row(
+        agent=factory.name,
+        scenario=spec.name,
+        seeds=list(seeds),
+        J_mean=float(j.mean()),
+        J_std=float(j.std(ddof=1)) if j.size > 1 else 0.0,
+        J_per_seed=[float(v) for v in j],
+        metrics=scenario_metrics(spec, traj, spec.dt),
+    )
+    return row, traj
+
+
+def provenance(suite: Suite, agents: Sequence[str], seeds: Sequence[int]) -> dict[str, Any]:
+    """What makes a leaderboard row reproducible: versions, seeds, commit, command."""
+    import gymnasium
+
+    import taps_gym
+
+    versions = {
+        "taps_gym": taps_gym.__version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+    }
+    versions["gymnasium"] = gymnasium.__version__
+    for mod in ("stable_baselines3", "torch"):
+        try:
+            versions[mod] = __import__(mod).__version__
+        except ImportError:  # pragma: no cover
+            versions[mod] = "not installed"
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).parent,
+        ).stdout.strip()
+        dirty = bool(
+            subprocess.run(
+                ["git", "status", "--porcelain", "--untracked-files=no"],
+                capture_output=True,
+                text=True,
+                cwd=Path(__file__).parent,
+            ).stdout.strip()
+        )
+    except (OSError, subprocess.CalledProcessError):
+        commit, dirty = "unknown", False
+    return {
+        "suite": suite.name,
+        "suite_path": str(suite.path) if suite.path else None,
+        "agents": list(agents),
+        "seeds": list(seeds),
+        "git_commit": commit,
+        "git_dirty": dirty,
+        "versions": versions,
+        "command": " ".join(sys.argv),
+        "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+@dataclass
+class Leaderboard:
+    """Rows of a run, the per-agent ranking, and where they are written."""
+
+    suite: Suite
+    agents: list[str]
+    seeds: list[int]
+    out: Path | None
+    rows: list[Row] = field(default_factory=list)
+    figures: dict[str, Path] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+    complete: bool = False
+
+    def normalize(self) -> None:
+        passive = {r.scenario: r.J_mean for r in self.rows if r.agent == "passive"}
+        for r in self.rows:
+            base = passive.get(r.scenario)
+            r.J_norm = r.J_mean / base if base else float("nan")
+            for name, _, _ in AXES:
+                p = next((x for x in self.rows if x.agent == "passive" and x.scenario == r.scenario), None)
+                if p is not None and f"{name}_rms" in r.metrics:
+                    r.metrics[f"{name}_rms_reduction"] = metrics.reduction(
+                        r.metrics[f"{name}_rms"], p.metrics[f"{name}_rms"]
+                    )
+
+    def ranking(self) -> list[tuple[str, float, int]]:
+        """(agent, mean J/J_passive over scenarios, scenarios) sorted best first."""
+        out = []
+        for a in self.agents:
+            vals = [r.J_norm for r in self.rows if r.agent == a and math.isfinite(r.J_norm)]
+            out.append((a, float(np.mean(vals)) if vals else float("nan"), len(vals)))
+        return sorted(out, key=lambda x: (math.isnan(x[1]), x[1]))
+
+    def markdown(self) -> str:
+        lines = [f"# Leaderboard: suite `{self.suite.name}`", ""]
+        if not self.complete:
+            lines += ["*Partial: the run was interrupted; finished scenarios only.*", ""]
+        lines += ["| rank | agent | mean J / J_passive | scenarios |", "|---:|---|---:|---:|"]
+        for i, (a, v, n) in enumerate(self.ranking(), 1):
+            lines.append(f"| {i} | {a} | {v:.4g} | {n} |")
+        lines += ["", "## Per scenario (mean J ± std over seeds; J / J_passive)", ""]
+        scen = list(dict.fromkeys(r.scenario for r in self.rows))
+        lines.append("| scenario | " + " | ".join(self.agents) + " |")
+        lines.append("|---|" + "---:|" * len(self.agents))
+        for s in scen:
+            cells = []
+            for a in self.agents:
+                r = next((x for x in self.rows if x.agent == a and x.scenario == s), None)
+                cells.append("–" if r is None else f"{r.J_mean:.4g} ± {r.J_std:.2g} ({r.J_norm:.3g})")
+            lines.append(f"| {s} | " + " | ".join(cells) + " |")
+        lines += ["", "## Attitude RMS over the fit window (heave m / pitch rad / roll rad)", ""]
+        lines.append("| scenario | " + " | ".join(self.agents) + " |")
+        lines.append("|---|" + "---:|" * len(self.agents))
+        for s in scen:
+            cells = []
+            for a in self.agents:
+                r = next((x for x in self.rows if x.agent == a and x.scenario == s), None)
+                m = r.metrics if r else {}
+                cells.append(
+                    "–" if r is None else f"{m['heave_rms']:.3g} / {m['pitch_rms']:.3g} / {m['roll_rms']:.3g}"
+                )
+            lines.append(f"| {s} | " + " | ".join(cells) + " |")
+        prov = self.info
+        lines += [
+            "",
+            f"Seeds {self.seeds}; commit `{prov.get('git_commit', '?')}`"
+            + (" (dirty)" if prov.get("git_dirty") else "")
+            + f"; taps_gym {prov.get('versions', {}).get('taps_gym', '?')}.",
+        ]
+        return "\n".join(lines) + "\n"
+
+    def write(self) -> None:
+        """Write CSV, JSON, Markdown and HTML with what is finished so far."""
+        if self.out is None:
+            return
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.normalize()
+        flat = [r.flat() for r in self.rows]
+        keys = list(dict.fromkeys(k for f in flat for k in f))
+        tmp = self.out / "leaderboard.csv.tmp"
+        with tmp.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=keys)
+            w.writeheader()
+            w.writerows(flat)
+        tmp.replace(self.out / "leaderboard.csv")
+        doc = {
+            "provenance": self.info,
+            "complete": self.complete,
+            "ranking": [{"agent": a, "mean_J_over_passive": v, "scenarios": n} for a, v, n in self.ranking()],
+            "rows": [{**r.flat(), "J_per_seed": r.J_per_seed} for r in self.rows],
+        }
+        (self.out / "leaderboard.json").write_text(json.dumps(doc, indent=2, allow_nan=True))
+        md = self.markdown()
+        (self.out / "leaderboard.md").write_text(md)
+        (self.out / "index.html").write_text(render_html(md, self.figures, self.out))
+
+
+def _md_table_to_html(md: str) -> str:
+    html, in_table = [], False
+    for line in md.splitlines():
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if all(set(c) <= set("-:") for c in cells):
+                continue
+            tag = "th" if not in_table else "td"
+            if not in_table:
+                html.append("<table>")
+                in_table = True
+            html.append("<tr>" + "".join(f"<{tag}>{c}</{tag}>" for c in cells) + "</tr>")
+        else:
+            if in_table:
+                html.append("</table>")
+                in_table = False
+            if line.startswith("## "):
+                html.append(f"<h2>{line[3:]}</h2>")
+            elif line.startswith("# "):
+                html.append(f"<h1>{line[2:]}</h1>")
+            elif line.strip():
+                html.append(f"<p>{line.replace('`', '')}</p>")
+    if in_table:
+        html.append("</table>")
+    return "\n".join(html)
+
+
+def render_html(md: str, figures: dict[str, Path], out: Path) -> str:
+    """A self-contained page: the tables, and every plot embedded as base64 (opens offline)."""
+    imgs = []
+    for scen, path in figures.items():
+        p = path if path.is_absolute() else out / path
+        if p.is_file():
+            data = base64.b64encode(p.read_bytes()).decode()
+            imgs.append(f'<h3>{scen}</h3><img alt="{scen}" src="data:image/png;base64,{data}"/>')
+    style = (
+        "body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;margin:1em 0}"
+        "td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
+        "img{max-width:100%}"
+    )
+    return (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>taps-gym leaderboard</title>"
+        f"<style>{style}</style></head><body>{_md_table_to_html(md)}<h2>Plots</h2>{''.join(imgs)}</body></html>"
+    )
+
+
+def plot_scenario(spec: ScenarioSpec, trajs: dict[str, Trajectory], path: Path) -> Path:
+    """Heave, roll, pitch and actuator 1 against the reference for every agent (seed 0), like the paper's figures."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(4, 1, figsize=(8, 7.5), sharex=True, dpi=80)
+    panels = (("heave z [m]", 0), ("roll φ [rad]", 4), ("pitch θ [rad]", 2))
+    any_traj = next(iter(trajs.values()))
+    for ax, (label, col) in zip(axes, panels, strict=False):
+        ax.plot(any_traj.t, any_traj.reference[:, 0, col], "k--", lw=1.2, label="reference")
+        for name, tr in trajs.items():
+            ax.plot(tr.t, tr.y[:, 0, col], lw=1.0, label=name)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    for name, tr in trajs.items():
+        axes[3].plot(tr.t, tr.actuator[:, 0, 0], lw=1.0, label=name)
+    axes[3].set_ylabel("actuator 1 u' [m]")
+    axes[3].set_xlabel("time [s]")
+    axes[3].grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=3)
+    fig.suptitle(f"{spec.name}")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def run_leaderboard(
+    suite: Suite,
+    agents: Sequence[str],
+    seeds: int | Sequence[int],
+    out: Path | None,
+    plots: bool = True,
+    on_progress: Callable[[str, int, int], None] | None = None,
+    ray_address: str | None = None,
+) -> Leaderboard:
+    """Evaluate ``agents`` on every scenario of ``suite``; write the outputs after every scenario."""
+    names = list(agents)
+    if "passive" not in [parse_agent(a)[0] for a in names]:
+        names = ["passive", *names]  # the normalization baseline
+    factories = [resolve_agent(a) for a in names]
+    seed_list = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+    if not seed_list:
+        raise ConfigError("`seeds` must be >= 1")
+    board = Leaderboard(suite=suite, agents=names, seeds=seed_list, out=out)
+    board.info = provenance(suite, names, seed_list)
+    total = len(suite) * len(factories)
+    done = 0
+    if ray_address is not None:
+        from taps_gym.distributed import evaluate_on_ray
+
+        results = evaluate_on_ray(ray_address, suite, names, seed_list)
+        for spec in suite:
+            trajs = {}
+            for f in factories:
+                row, traj = results[(spec.name, f.name)]
+                board.rows.append(row)
+                trajs[f.name] = traj
+            if plots and out is not None:
+                board.figures[spec.name] = plot_scenario(
+                    spec, trajs, out / "plots" / f"{_slug(spec.name)}.png"
+                )
+            board.write()
+        board.complete = True
+        board.write()
+        return board
+    try:
+        for spec in suite:
+            trajs: dict[str, Trajectory] = {}
+            for f in factories:
+                row, traj = evaluate(spec, f, seed_list[: max(1, len(seed_list))])
+                board.rows.append(row)
+                trajs[f.name] = traj
+                done += 1
+                if on_progress is not None:
+                    on_progress(f"{spec.name} {f.name}", done, total)
+            if plots and out is not None:
+                board.figures[spec.name] = plot_scenario(
+                    spec, trajs, out / "plots" / f"{_slug(spec.name)}.png"
+                )
+            board.write()
+        board.complete = True
+    finally:
+        board.write()
+    return board
+
+
+def _slug(name: str) -> str:
+    return name.replace("/", "__")
+
+
+__all__ = [
+    "AgentFactory",
+    "Leaderboard",
+    "Row",
+    "available_agents",
+    "evaluate",
+    "parse_agent",
+    "resolve_agent",
+    "run_leaderboard",
+    "scenario_metrics",
+]
