@@ -19,7 +19,7 @@ setup: $(PY)
 
 # The main job.
 demo: setup
-	$(TAPS) demo
+	$(TAPS) leaderboard --suite paper --agents all --seeds 5 --out results
 
 test-rust:
 	cargo test --workspace --exclude taps-py

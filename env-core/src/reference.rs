@@ -109,6 +109,8 @@ pub enum Reference {
     },
     /// Given arrays, held at their last row after the end.
     Custom(Arc<CustomReference>),
+    /// The sum of several references, e.g. `step+sine`: a sine about a stepped set point.
+    Combined(Vec<Reference>),
 }
 
 /// Names accepted by [`Reference::parse`].
@@ -136,7 +138,22 @@ impl Reference {
     }
 
     /// Parses a reference name with the paper's defaults (`custom` needs arrays, so it is built directly).
+    /// Names joined by `+` (e.g. `step+sine`) give their sum.
     pub fn parse(name: &str) -> Result<Self> {
+        if name.contains('+') {
+            let parts = name
+                .split('+')
+                .map(|p| match p {
+                    "custom" => Err(EnvError::invalid(
+                        "reference",
+                        name,
+                        "a sum of zero, step and sine",
+                    )),
+                    other => Self::parse(other),
+                })
+                .collect::<Result<Vec<_>>>()?;
+            return Ok(Self::Combined(parts));
+        }
         match name {
             "zero" => Ok(Self::Zero),
             "step" => Ok(Self::paper_step()),
@@ -150,12 +167,13 @@ impl Reference {
     }
 
     /// The short name of this reference.
-    pub fn name(&self) -> &'static str {
+    pub fn name(&self) -> String {
         match self {
-            Self::Zero => "zero",
-            Self::Step { .. } => "step",
-            Self::Sine { .. } => "sine",
-            Self::Custom(_) => "custom",
+            Self::Zero => "zero".into(),
+            Self::Step { .. } => "step".into(),
+            Self::Sine { .. } => "sine".into(),
+            Self::Custom(_) => "custom".into(),
+            Self::Combined(parts) => parts.iter().map(Self::name).collect::<Vec<_>>().join("+"),
         }
     }
 
@@ -170,6 +188,7 @@ impl Reference {
         };
         match self {
             Self::Zero | Self::Custom(_) => Ok(()),
+            Self::Combined(parts) => parts.iter().try_for_each(Self::validate),
             Self::Step {
                 z,
                 theta,
@@ -242,6 +261,15 @@ impl Reference {
                 let (p, a) = (c.positions[i], c.accelerations[i]);
                 [p[0], a[0], p[1], a[1], p[2], a[2]]
             }
+            Self::Combined(parts) => {
+                let mut y = [0.0; NY];
+                for part in parts {
+                    for (yi, v) in y.iter_mut().zip(part.at(k, dt)) {
+                        *yi += v;
+                    }
+                }
+                y
+            }
         }
     }
 
@@ -273,6 +301,23 @@ mod tests {
                 assert!((fd - b[acc]).abs() < 1e-4, "{k} {pos}: {fd} vs {}", b[acc]);
             }
         }
+    }
+
+    #[test]
+    fn combined_is_the_sum() {
+        let c = Reference::parse("step+sine").ok();
+        let (s, n) = (Reference::paper_step(), Reference::paper_sine());
+        for k in [0usize, 50, 150, 333] {
+            let want: Vec<f64> = s
+                .at(k, 0.01)
+                .iter()
+                .zip(n.at(k, 0.01))
+                .map(|(a, b)| a + b)
+                .collect();
+            assert_eq!(c.as_ref().map(|c| c.at(k, 0.01).to_vec()), Some(want));
+        }
+        assert_eq!(c.map(|c| c.name()).as_deref(), Some("step+sine"));
+        assert!(Reference::parse("step+wiggle").is_err());
     }
 
     #[test]

@@ -199,7 +199,9 @@ fn reference_from(name: &str, opts: Option<&Bound<'_, PyDict>>, dt: f64) -> PyRe
     let mut r = Reference::parse(name).map_err(env_err)?;
     if let Some(o) = opts {
         match &mut r {
-            Reference::Zero | Reference::Custom(_) => check_keys(o, "reference option", &[])?,
+            Reference::Zero | Reference::Custom(_) | Reference::Combined(_) => {
+                check_keys(o, "reference option", &[])?
+            }
             Reference::Step {
                 z,
                 theta,

@@ -96,7 +96,11 @@ def leaderboard(
 
     try:
         s = load_suite(suite)
+        from taps_gym.leaderboard import available_agents
+
         names = [a.strip() for a in agents.split(",") if a.strip()]
+        if names == ["all"]:
+            names = available_agents()
         with progress_bar() as bar:
             task = bar.add_task("leaderboard", total=len(s) * (len(names) + ("passive" not in names)))
 

@@ -214,7 +214,7 @@ def evaluate(spec: ScenarioSpec, factory: AgentFactory, seeds: Sequence[int]) ->
     j = traj.cost
     row = Row(
         agent=factory.name,
-        scenario=spec.name,
+        scenario=spec.key,
         seeds=list(seeds),
         J_mean=float(j.mean()),
         J_std=float(j.std(ddof=1)) if j.size > 1 else 0.0,
@@ -437,7 +437,7 @@ def plot_scenario(spec: ScenarioSpec, trajs: dict[str, Trajectory], path: Path) 
     axes[3].set_xlabel("time [s]")
     axes[3].grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8, ncol=3)
-    fig.suptitle(f"{spec.name}")
+    fig.suptitle(spec.key)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -473,13 +473,11 @@ def run_leaderboard(
         for spec in suite:
             trajs = {}
             for f in factories:
-                row, traj = results[(spec.name, f.name)]
+                row, traj = results[(spec.key, f.name)]
                 board.rows.append(row)
                 trajs[f.name] = traj
             if plots and out is not None:
-                board.figures[spec.name] = plot_scenario(
-                    spec, trajs, out / "plots" / f"{_slug(spec.name)}.png"
-                )
+                board.figures[spec.key] = plot_scenario(spec, trajs, out / "plots" / f"{_slug(spec.key)}.png")
             board.write()
         board.complete = True
         board.write()
@@ -493,11 +491,9 @@ def run_leaderboard(
                 trajs[f.name] = traj
                 done += 1
                 if on_progress is not None:
-                    on_progress(f"{spec.name} {f.name}", done, total)
+                    on_progress(f"{spec.key} {f.name}", done, total)
             if plots and out is not None:
-                board.figures[spec.name] = plot_scenario(
-                    spec, trajs, out / "plots" / f"{_slug(spec.name)}.png"
-                )
+                board.figures[spec.key] = plot_scenario(spec, trajs, out / "plots" / f"{_slug(spec.key)}.png")
             board.write()
         board.complete = True
     finally:
@@ -506,7 +502,7 @@ def run_leaderboard(
 
 
 def _slug(name: str) -> str:
-    return name.replace("/", "__")
+    return name.replace("/", "__").replace("@", "_at_").replace("+", "_")
 
 
 __all__ = [

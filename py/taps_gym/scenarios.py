@@ -63,6 +63,11 @@ class ScenarioSpec:
     reference_options: dict[str, Any] = field(default_factory=dict)
 
     @property
+    def key(self) -> str:
+        """The scenario's name in results: its label, or its name when it has none."""
+        return self.label or self.name
+
+    @property
     def road(self) -> str:
         return self.name.split("/", 1)[0]
 
