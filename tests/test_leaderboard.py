@@ -7,7 +7,6 @@ import json
 
 import numpy as np
 import pytest
-
 from taps_gym import leaderboard as lb
 from taps_gym.errors import ConfigError, UnknownNameError
 from taps_gym.scenarios import load_suite
