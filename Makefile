@@ -29,7 +29,10 @@ test-py: setup
 
 test: setup test-rust test-py
 
+# Everything, including the Ray tests against a local Ray instance.
 test-all: test
+	$(PIP) install -e '.[test,ray]'
+	$(VENV)/bin/pytest -m ray
 
 lint: setup
 	cargo fmt --all -- --check
