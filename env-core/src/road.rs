@@ -427,6 +427,8 @@ pub struct RoadStream {
     source: FrontSource,
     /// Front samples `[left, right]`, sample n stored at `n & mask`.
     ring: Vec<[f64; 2]>,
+    /// The same samples in f32, so the observation's road preview is a plain copy.
+    ring32: Vec<[f32; 2]>,
     mask: usize,
     /// Index of the next front sample to generate.
     next_index: usize,
@@ -468,6 +470,7 @@ impl RoadStream {
         let mut s = Self {
             source: FrontSource::new(road, dx, seed)?,
             ring: vec![[0.0; 2]; cap],
+            ring32: vec![[0.0; 2]; cap],
             mask: cap - 1,
             next_index: 0,
             dx,
@@ -496,6 +499,7 @@ impl RoadStream {
         self.source = FrontSource::new(road, self.dx, seed)?;
         self.next_index = 0;
         self.ring.iter_mut().for_each(|v| *v = [0.0; 2]);
+        self.ring32.iter_mut().for_each(|v| *v = [0.0; 2]);
         self.fill_behind(road);
         self.fill_ahead(0);
         Ok(())
@@ -506,6 +510,7 @@ impl RoadStream {
             let x = self.next_index as f64 * self.dx;
             let v = self.source.next(x);
             self.ring[self.next_index & self.mask] = v;
+            self.ring32[self.next_index & self.mask] = [v[0] as f32, v[1] as f32];
             self.next_index += 1;
         }
     }
@@ -561,12 +566,10 @@ impl RoadStream {
         let mask = self.mask;
         let rear0 = k - self.delay_whole;
         for (i, o) in out.chunks_exact_mut(NW).take(rows).enumerate() {
-            let f = self.ring[(k + i) & mask];
-            let r = self.ring[(rear0 + i) & mask];
-            o[0] = f[0] as f32;
-            o[1] = f[1] as f32;
-            o[2] = r[0] as f32;
-            o[3] = r[1] as f32;
+            let f = self.ring32[(k + i) & mask];
+            let r = self.ring32[(rear0 + i) & mask];
+            o[..2].copy_from_slice(&f);
+            o[2..].copy_from_slice(&r);
         }
     }
 }

@@ -235,6 +235,8 @@ struct Kernel {
     /// Static equilibrium x = E·w for a level road under each wheel.
     equilibrium: [[f64; NW]; NX],
     reference: Vec<[f64; NY]>,
+    /// The reference table in f32, flat: the observation's preview is a slice copy.
+    reference32: Vec<f32>,
     steps: usize,
     inv_scale: Vec<f32>,
 }
@@ -376,6 +378,7 @@ impl BatchSim {
                 update,
                 output,
                 equilibrium,
+                reference32: reference.iter().flatten().map(|&v| v as f32).collect(),
                 reference,
                 steps,
                 inv_scale,
@@ -652,11 +655,7 @@ fn write_obs(
     };
     let refs = &mut obs[at..at + (h + 1) * NY];
     if car.k + h <= last {
-        for (o, r) in refs.chunks_exact_mut(NY).zip(&table[car.k..=car.k + h]) {
-            for j in 0..NY {
-                o[j] = r[j] as f32;
-            }
-        }
+        refs.copy_from_slice(&ctx.k.reference32[car.k * NY..(car.k + h + 1) * NY]);
     } else {
         for (i, o) in refs.chunks_exact_mut(NY).enumerate() {
             let r = &table[(car.k + i).min(last)];
