@@ -120,6 +120,53 @@ def leaderboard(
     console.print(f"wrote {out}/leaderboard.csv, leaderboard.json, leaderboard.md, index.html and plots/")
 
 
+@app.command()
+def paper(
+    out: str = typer.Option("docs", help="folder for paper-reproduction.md and figures/"),
+    quick: bool = typer.Option(False, "--quick", help="1 seed per case and no figures"),
+) -> None:
+    """Run the paper's simulation cases (§4.1) and print our numbers next to its Tables 2–10."""
+    from taps_gym import paper as repro
+
+    try:
+        suite = load_suite("paper")
+        with progress_bar() as bar:
+            tasks = {
+                spec.name: bar.add_task(spec.name, total=len(repro.agents_for(spec)))
+                for spec in suite
+                if spec.name in repro.FIGURES
+            }
+
+            def step(name: str, agent: str, k: int, n: int) -> None:
+                agents = repro.agents_for(suite[name])
+                bar.update(tasks[name], completed=agents.index(agent) + k / n)
+
+            rep = repro.reproduce(out, quick=quick, suite=suite, on_step=step)
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    for comp in rep.comparisons:
+        console.print(repro.rich_table(comp))
+    claims = Table(title="The paper's claims, checked on our runs", title_justify="left")
+    for col in ("claim", "case", "holds", "numbers"):
+        claims.add_column(col)
+    for cl in rep.claims:
+        verdict = "[green]holds[/green]" if cl.holds else "[red]does NOT hold[/red]"
+        claims.add_row(f"{cl.text}: {verdict}", "", "", "")
+        for case, ok, txt in cl.details:
+            claims.add_row("", case, "yes" if ok else "[red]no[/red]", txt)
+    console.print(claims)
+    if rep.ablation:
+        abl = Table(title="Amplitude reduction [%], plant road under FOH / ZOH", title_justify="left")
+        for col in repro.ABLATION_HEAD:
+            abl.add_column(col, justify="right")
+        for row in repro.ablation_rows(rep.ablation):
+            abl.add_row(*row)
+        console.print(abl)
+    figs = f" and {len(rep.figures)} figures in {out}/figures/" if rep.figures else ""
+    console.print(f"wrote {rep.markdown}{figs} in {rep.runtime_s:.1f} s")
+
+
 def main() -> None:  # pragma: no cover
     app()
 
