@@ -183,6 +183,12 @@ fn solver_settings() -> Result<DefaultSettings<f64>> {
         .direct_solve_method("qdldl".to_string())
         .max_threads(1)
         .max_iter(200)
+        // Tight enough that the constrained plan matches an exact active-set solution
+        // to ~1e-8 in action units (the defaults of 1e-8 leave ~1e-4).
+        .tol_gap_abs(1e-12)
+        .tol_gap_rel(1e-12)
+        .tol_feas(1e-12)
+        .tol_ktratio(1e-10)
         .build()
         .map_err(|e| AgentError::SolverSetup {
             what: "settings",

@@ -21,6 +21,13 @@ fn check_obs(layout: &ObsLayout, obs: &[f32]) -> Result<()> {
             format!("{} entries", obs.len()),
         ));
     }
+    // A branch-free scan (vectorizes); the position is looked up only on failure.
+    let any_bad = obs.iter().fold(false, |bad, v| {
+        bad | (v.to_bits() & 0x7f80_0000 == 0x7f80_0000)
+    });
+    if !any_bad {
+        return Ok(());
+    }
     if let Some(index) = obs.iter().position(|v| !v.is_finite()) {
         let block = layout
             .blocks
