@@ -34,6 +34,7 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 import taps_gym
+from _timing import rate
 from taps_gym import FullCarEnv, FullCarVectorEnv
 from taps_gym.agents import LQR, MPC, solve_dare
 
@@ -191,20 +192,6 @@ def dare_rows(reps: int) -> list[Row]:
             ours < 1000,
         )
     ]
-
-
-def rate(step: Callable[[], object], batch: int, seconds: float) -> float:
-    """Env-steps per second of ``step()`` advancing ``batch`` envs, best of 3 windows."""
-    for _ in range(3):
-        step()
-    best = 0.0
-    for _ in range(3):
-        n, t0 = 0, time.perf_counter()
-        while (dt := time.perf_counter() - t0) < seconds / 3:
-            step()
-            n += 1
-        best = max(best, n * batch / dt)
-    return best
 
 
 def loop_rate(env: FullCarVectorEnv, policy: Callable[[np.ndarray], np.ndarray] | None, seconds: float):

@@ -14,29 +14,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import gymnasium as gym
 import numpy as np
 import taps_gym
+from _timing import rate
 from taps_gym.model import linear_system
 from taps_gym.vector import FullCarVectorEnv
 
 SCENARIO = "single-side/zero"
-
-
-def rate(step, batch: int, seconds: float) -> float:
-    """Env-steps per second of ``step()`` advancing ``batch`` envs, best of 3 windows."""
-    for _ in range(3):
-        step()
-    best = 0.0
-    for _ in range(3):
-        n, t0 = 0, time.perf_counter()
-        while (dt := time.perf_counter() - t0) < seconds / 3:
-            step()
-            n += 1
-        best = max(best, n * batch / dt)
-    return best
 
 
 def native(n: int, threads: int | None, seconds: float) -> float:

@@ -37,11 +37,8 @@ impl<T: Agent + ?Sized> Agent for Box<T> {
     }
 }
 
-/// Acts for a batch: row i of `obs` (N × obs_dim, row-major) goes to
-/// `agents[i]`, its action to row i of `actions` (N × 4). Rows run in parallel
-/// (rayon); each row's arithmetic is the same as a serial `act`, so results do
-/// not depend on the thread count. The first failing row's error is returned.
-pub fn act_batch<A: Agent>(agents: &mut [A], obs: &[f32], actions: &mut [f32]) -> Result<()> {
+/// Checks a batch's shapes; returns the observation length, or `None` for an empty batch.
+fn check_batch<A: Agent>(agents: &[A], obs: &[f32], actions: &[f32]) -> Result<Option<usize>> {
     let n = agents.len();
     if actions.len() != n * NU {
         return Err(AgentError::shape(
@@ -52,7 +49,7 @@ pub fn act_batch<A: Agent>(agents: &mut [A], obs: &[f32], actions: &mut [f32]) -
     }
     if n == 0 {
         return if obs.is_empty() {
-            Ok(())
+            Ok(None)
         } else {
             Err(AgentError::shape(
                 "obs",
@@ -72,6 +69,17 @@ pub fn act_batch<A: Agent>(agents: &mut [A], obs: &[f32], actions: &mut [f32]) -
     if dim == 0 {
         return Err(AgentError::shape("obs", "obs_dim >= 1", 0));
     }
+    Ok(Some(dim))
+}
+
+/// Acts for a batch: row i of `obs` (N × obs_dim, row-major) goes to
+/// `agents[i]`, its action to row i of `actions` (N × 4). Rows run in parallel
+/// (rayon); each row's arithmetic is the same as a serial `act`, so results do
+/// not depend on the thread count. The first failing row's error is returned.
+pub fn act_batch<A: Agent>(agents: &mut [A], obs: &[f32], actions: &mut [f32]) -> Result<()> {
+    let Some(dim) = check_batch(agents, obs, actions)? else {
+        return Ok(());
+    };
     agents
         .par_iter_mut()
         .zip(obs.par_chunks(dim))
@@ -85,33 +93,9 @@ pub fn act_batch_serial<A: Agent>(
     obs: &[f32],
     actions: &mut [f32],
 ) -> Result<()> {
-    let n = agents.len();
-    if actions.len() != n * NU {
-        return Err(AgentError::shape(
-            "actions",
-            format!("({n}, {NU}) = {} entries", n * NU),
-            format!("{} entries", actions.len()),
-        ));
-    }
-    if n == 0 {
-        return if obs.is_empty() {
-            Ok(())
-        } else {
-            Err(AgentError::shape(
-                "obs",
-                "0 entries for 0 agents",
-                obs.len(),
-            ))
-        };
-    }
-    let dim = agents[0].obs_dim();
-    if obs.len() != n * dim || dim == 0 {
-        return Err(AgentError::shape(
-            "obs",
-            format!("({n}, {dim}) = {} entries, one row per agent", n * dim),
-            format!("{} entries", obs.len()),
-        ));
-    }
+    let Some(dim) = check_batch(agents, obs, actions)? else {
+        return Ok(());
+    };
     for ((agent, o), a) in agents
         .iter_mut()
         .zip(obs.chunks(dim))
