@@ -10,6 +10,7 @@ pub mod iso;
 pub mod model;
 pub mod observation;
 pub mod params;
+pub mod randomize;
 pub mod reference;
 pub mod reward;
 pub mod rng;

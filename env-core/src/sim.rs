@@ -13,11 +13,13 @@ use crate::error::{EnvError, Result};
 use crate::model::{ContinuousModel, NU, NW, NX, NY, PH, PHD, TH, THD, UP, UPD, Z, ZD};
 use crate::observation::{ObsLayout, ObsMode};
 use crate::params::VehicleParams;
+use crate::randomize::{ModelCache, Randomization};
 use crate::reference::Reference;
 use crate::reward::CostWeights;
 use crate::rng::Rng;
 use crate::road::RoadStream;
 use crate::scenario::Scenario;
+use std::sync::Arc;
 
 /// Cars per SoA block.
 pub const LANES: usize = 8;
@@ -99,6 +101,8 @@ pub struct SimConfig {
     pub autoreset: AutoReset,
     /// Worker threads for large batches; `None` uses rayon's global pool, `Some(1)` is serial.
     pub threads: Option<usize>,
+    /// Per-car parameters drawn at every reset (empty: every car has `params`).
+    pub randomize: Randomization,
 }
 
 impl Default for SimConfig {
@@ -118,6 +122,7 @@ impl Default for SimConfig {
             weights: CostWeights::default(),
             autoreset: AutoReset::Disabled,
             threads: None,
+            randomize: Randomization::default(),
         }
     }
 }
@@ -227,13 +232,157 @@ impl OutputMatrix {
     }
 }
 
-/// Precomputed, read-only data shared by all blocks.
+/// The plant of one parameter set: built once per set (a matrix exponential), then shared.
 #[derive(Debug, Clone)]
-struct Kernel {
+struct CarModel {
+    params: VehicleParams,
     update: UpdateMatrix,
     output: OutputMatrix,
     /// Static equilibrium x = E·w for a level road under each wheel.
     equilibrium: [[f64; NW]; NX],
+}
+
+impl CarModel {
+    fn new(params: &VehicleParams, dt: f64, hold: RoadHold) -> Result<(Self, DiscreteModel)> {
+        let model = DiscreteModel::new(params, dt)?;
+        let continuous = ContinuousModel::new(params)?;
+        let (dk, dk1) = model.road_weights(hold);
+        let update = UpdateMatrix::new(|i, j| match j {
+            j if j < IN_U => model.ad[(i, j)],
+            j if j < IN_WK => model.bd[(i, j - IN_U)],
+            j if j < IN_WK1 => dk[(i, j - IN_WK)],
+            j => dk1[(i, j - IN_WK1)],
+        })?;
+        let mut c = [[0.0; NX]; NY];
+        for (i, row) in c.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = model.c[(i, j)];
+            }
+        }
+        let mut equilibrium = [[0.0; NW]; NX];
+        for w in 0..NW {
+            let mut unit = [0.0; NW];
+            unit[w] = 1.0;
+            let x = continuous.equilibrium(&[0.0; NU], &unit)?;
+            for i in 0..NX {
+                // Exact zeros where the equilibrium is structurally zero (rates, actuators).
+                equilibrium[i][w] = if x[i].abs() < 1e-12 { 0.0 } else { x[i] };
+            }
+        }
+        Ok((
+            Self {
+                params: *params,
+                update,
+                output: OutputMatrix { c },
+                equilibrium,
+            },
+            model,
+        ))
+    }
+}
+
+/// The coefficients of a block's cars, one value per lane: a randomized batch.
+#[derive(Debug, Clone)]
+struct LaneModel {
+    body: Box<[[Lane; NIN]; UP]>,
+    actuator: [[[Lane; 3]; 2]; NU],
+    output: [[Lane; NX]; NY],
+}
+
+impl LaneModel {
+    fn new() -> Self {
+        Self {
+            body: Box::new([[[0.0; LANES]; NIN]; UP]),
+            actuator: [[[[0.0; LANES]; 3]; 2]; NU],
+            output: [[[0.0; LANES]; NX]; NY],
+        }
+    }
+
+    fn set_lane(&mut self, l: usize, m: &CarModel) {
+        for (row, src) in self.body.iter_mut().zip(m.update.body.iter()) {
+            for (c, v) in row.iter_mut().zip(src) {
+                c[l] = *v;
+            }
+        }
+        for (a, src) in self.actuator.iter_mut().zip(&m.update.actuator) {
+            for (r, sr) in a.iter_mut().zip(src) {
+                for (c, v) in r.iter_mut().zip(sr) {
+                    c[l] = *v;
+                }
+            }
+        }
+        for (row, src) in self.output.iter_mut().zip(&m.output.c) {
+            for (c, v) in row.iter_mut().zip(src) {
+                c[l] = *v;
+            }
+        }
+    }
+}
+
+/// The state update and output of a block: shared by every car, or one set per lane.
+/// Both use the same fused arithmetic in the same order, so a car's result does not
+/// depend on which it runs under.
+trait Coefs {
+    fn update(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]);
+    fn output(&self, x: &[Lane; NX]) -> [Lane; NY];
+}
+
+impl Coefs for CarModel {
+    #[inline]
+    fn update(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]) {
+        self.update.apply(inp, out);
+    }
+
+    #[inline]
+    fn output(&self, x: &[Lane; NX]) -> [Lane; NY] {
+        self.output.lanes(x)
+    }
+}
+
+impl Coefs for LaneModel {
+    #[inline]
+    fn update(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]) {
+        for (o, row) in out.iter_mut().zip(self.body.iter()) {
+            let mut acc = [0.0; LANES];
+            for (c, src) in row.iter().zip(inp.iter()) {
+                for l in 0..LANES {
+                    acc[l] = c[l].mul_add(src[l], acc[l]);
+                }
+            }
+            *o = acc;
+        }
+        for (c, m) in self.actuator.iter().enumerate() {
+            let (pos, vel, dem) = (&inp[UP + c], &inp[UPD + c], &inp[IN_U + c]);
+            for (r, row) in [UP + c, UPD + c].into_iter().enumerate() {
+                let k = &m[r];
+                let mut acc = [0.0; LANES];
+                for l in 0..LANES {
+                    acc[l] = k[0][l].mul_add(pos[l], k[1][l].mul_add(vel[l], k[2][l] * dem[l]));
+                }
+                out[row] = acc;
+            }
+        }
+    }
+
+    #[inline]
+    fn output(&self, x: &[Lane; NX]) -> [Lane; NY] {
+        let mut y = [[0.0; LANES]; NY];
+        for (yi, row) in y.iter_mut().zip(self.output.iter()) {
+            for (c, src) in row.iter().zip(x.iter()) {
+                for l in 0..LANES {
+                    yi[l] = c[l].mul_add(src[l], yi[l]);
+                }
+            }
+        }
+        y
+    }
+}
+
+/// Precomputed, read-only data shared by all blocks.
+#[derive(Debug)]
+struct Kernel {
+    nominal: Arc<CarModel>,
+    cache: ModelCache<CarModel>,
     reference: Vec<[f64; NY]>,
     /// The reference table in f32, flat: the observation's preview is a slice copy.
     reference32: Vec<f32>,
@@ -243,6 +392,8 @@ struct Kernel {
 
 #[derive(Debug, Clone)]
 struct Car {
+    /// This car's plant (the nominal one unless randomized).
+    model: Arc<CarModel>,
     road: RoadStream,
     /// Draws the seeds of automatic resets.
     rng: Rng,
@@ -260,6 +411,8 @@ pub struct BatchSim {
     kernel: Kernel,
     n: usize,
     state: Vec<[Lane; NX]>,
+    /// Per-block lane coefficients of a randomized batch (`None`: the nominal plant).
+    lanes: Vec<Option<Box<LaneModel>>>,
     cars: Vec<Car>,
     terminal_obs: Vec<f32>,
     pool: Option<rayon::ThreadPool>,
@@ -301,32 +454,9 @@ impl BatchSim {
             ));
         }
         let layout = ObsLayout::new(cfg.obs_mode, cfg.preview_steps)?;
-        let model = DiscreteModel::new(&cfg.params, cfg.dt)?;
-        let continuous = ContinuousModel::new(&cfg.params)?;
-        let (dk, dk1) = model.road_weights(cfg.road_hold);
-        let update = UpdateMatrix::new(|i, j| match j {
-            j if j < IN_U => model.ad[(i, j)],
-            j if j < IN_WK => model.bd[(i, j - IN_U)],
-            j if j < IN_WK1 => dk[(i, j - IN_WK)],
-            j => dk1[(i, j - IN_WK1)],
-        })?;
-        let mut c = [[0.0; NX]; NY];
-        for (i, row) in c.iter_mut().enumerate() {
-            for (j, v) in row.iter_mut().enumerate() {
-                *v = model.c[(i, j)];
-            }
-        }
-        let output = OutputMatrix { c };
-        let mut equilibrium = [[0.0; NW]; NX];
-        for w in 0..NW {
-            let mut unit = [0.0; NW];
-            unit[w] = 1.0;
-            let x = continuous.equilibrium(&[0.0; NU], &unit)?;
-            for i in 0..NX {
-                // Exact zeros where the equilibrium is structurally zero (rates, actuators).
-                equilibrium[i][w] = if x[i].abs() < 1e-12 { 0.0 } else { x[i] };
-            }
-        }
+        cfg.randomize.validate(&cfg.params, cfg.dt)?;
+        let (nominal, model) = CarModel::new(&cfg.params, cfg.dt, cfg.road_hold)?;
+        let nominal = Arc::new(nominal);
         let steps = (cfg.scenario.duration / cfg.dt).round() as usize;
         if steps == 0 {
             return Err(EnvError::invalid(
@@ -353,6 +483,7 @@ impl BatchSim {
             0,
         )?;
         let car = Car {
+            model: Arc::clone(&nominal),
             road,
             rng: Rng::new(0),
             k: 0,
@@ -375,9 +506,8 @@ impl BatchSim {
         Ok(Self {
             model,
             kernel: Kernel {
-                update,
-                output,
-                equilibrium,
+                nominal,
+                cache: ModelCache::new(4096),
                 reference32: reference.iter().flatten().map(|&v| v as f32).collect(),
                 reference,
                 steps,
@@ -385,6 +515,9 @@ impl BatchSim {
             },
             n,
             state: vec![[[0.0; LANES]; NX]; blocks],
+            lanes: (0..blocks)
+                .map(|_| (!cfg.randomize.is_empty()).then(|| Box::new(LaneModel::new())))
+                .collect(),
             cars: vec![car; n],
             terminal_obs: vec![0.0; n * layout.dim],
             layout,
@@ -436,6 +569,14 @@ impl BatchSim {
         Ok(x)
     }
 
+    /// The parameters car `i` runs with this episode (drawn at its last reset when randomized).
+    pub fn car_params(&self, i: usize) -> Result<VehicleParams> {
+        self.cars
+            .get(i)
+            .map(|c| c.model.params)
+            .ok_or_else(|| EnvError::invalid("car", i, format!("0..{}", self.n)))
+    }
+
     /// The current step index of car `i`.
     pub fn step_index(&self, i: usize) -> Result<usize> {
         self.cars
@@ -473,8 +614,15 @@ impl BatchSim {
             cfg: &self.cfg,
             layout: &self.layout,
         };
-        reset_car(&ctx, &mut self.cars[i], &mut self.state[b], l, seed)?;
-        let y = self.kernel.output.lane(&self.state[b], l);
+        reset_car(
+            &ctx,
+            &mut self.cars[i],
+            &mut self.state[b],
+            self.lanes[b].as_deref_mut(),
+            l,
+            seed,
+        )?;
+        let y = self.cars[i].model.output.lane(&self.state[b], l);
         write_obs(&ctx, &self.state[b], l, &y, &self.cars[i], obs);
         Ok(())
     }
@@ -529,14 +677,15 @@ impl BatchSim {
             cfg: &self.cfg,
             layout: &self.layout,
         };
-        let work = |(((((xb, cars), acts), obs), stats), (done, term)): BlockArgs<'_, T>| {
-            step_block(&ctx, xb, cars, acts, obs, stats, done, term)
+        let work = |((((((xb, lm), cars), acts), obs), stats), (done, term)): BlockArgs<'_, T>| {
+            step_block(&ctx, xb, lm, cars, acts, obs, stats, done, term)
         };
         let parallel = n >= PARALLEL_THRESHOLD && self.cfg.threads != Some(1);
         let results: Result<()> = if parallel {
             let mut run = || {
                 self.state
                     .par_iter_mut()
+                    .zip(self.lanes.par_iter_mut())
                     .zip(self.cars.par_chunks_mut(LANES))
                     .zip(actions.par_chunks(LANES * NU))
                     .zip(out.obs.par_chunks_mut(LANES * dim))
@@ -555,6 +704,7 @@ impl BatchSim {
         } else {
             self.state
                 .iter_mut()
+                .zip(self.lanes.iter_mut())
                 .zip(self.cars.chunks_mut(LANES))
                 .zip(actions.chunks(LANES * NU))
                 .zip(out.obs.chunks_mut(LANES * dim))
@@ -573,7 +723,13 @@ impl BatchSim {
 type BlockArgs<'a, T> = (
     (
         (
-            ((&'a mut [Lane; NX], &'a mut [Car]), &'a [T]),
+            (
+                (
+                    (&'a mut [Lane; NX], &'a mut Option<Box<LaneModel>>),
+                    &'a mut [Car],
+                ),
+                &'a [T],
+            ),
             &'a mut [f32],
         ),
         &'a mut [f64],
@@ -592,17 +748,39 @@ fn reset_car(
     ctx: &Ctx<'_>,
     car: &mut Car,
     xb: &mut [Lane; NX],
+    lane_model: Option<&mut LaneModel>,
     lane: usize,
     seed: u64,
 ) -> Result<()> {
     car.rng = Rng::new(seed);
+    if !ctx.cfg.randomize.is_empty() {
+        let p = ctx.cfg.randomize.sample(&ctx.cfg.params, seed)?;
+        let model = ctx.k.cache.get_or_build(&p, || {
+            CarModel::new(&p, ctx.cfg.dt, ctx.cfg.road_hold).map(|(m, _)| m)
+        })?;
+        let old = &car.model.params;
+        if p.speed != old.speed || p.wheelbase() != old.wheelbase() {
+            // Speed and wheelbase set the road sampling and the rear delay.
+            car.road = RoadStream::new(
+                &ctx.cfg.scenario.road,
+                p.speed * ctx.cfg.dt,
+                p.wheelbase(),
+                ctx.cfg.preview_steps,
+                0,
+            )?;
+        }
+        if let Some(lm) = lane_model {
+            lm.set_lane(lane, &model);
+        }
+        car.model = model;
+    }
     car.road
         .reset(&ctx.cfg.scenario.road, Rng::derive(seed, 0).next_u64())?;
     car.k = 0;
     car.ready = true;
     car.pending_reset = false;
     let w = car.road.contact(0);
-    for (i, row) in ctx.k.equilibrium.iter().enumerate() {
+    for (i, row) in car.model.equilibrium.iter().enumerate() {
         let mut v = 0.0;
         for j in 0..NW {
             v += row[j] * w[j];
@@ -680,6 +858,7 @@ fn write_obs(
 fn step_block<T: Copy + Into<f64>>(
     ctx: &Ctx<'_>,
     xb: &mut [Lane; NX],
+    lane_model: &mut Option<Box<LaneModel>>,
     cars: &mut [Car],
     acts: &[T],
     obs: &mut [f32],
@@ -687,24 +866,27 @@ fn step_block<T: Copy + Into<f64>>(
     done: &mut [u8],
     term: &mut [f32],
 ) -> Result<()> {
-    let p = &ctx.cfg.params;
     let dim = ctx.layout.dim;
-    let travel = p.travel_limit;
+    let dt = ctx.cfg.dt;
     let mut inp = [[0.0; LANES]; NIN];
     let mut clipped = [0u32; LANES];
     let mut skip = [false; LANES];
+    let mut travel = [ctx.k.nominal.params.travel_limit; LANES];
+    let mut vmax = [ctx.k.nominal.params.speed_limit; LANES];
     inp[..NX].copy_from_slice(xb);
     for (l, car) in cars.iter().enumerate() {
         if car.pending_reset {
             skip[l] = true;
             continue;
         }
+        travel[l] = car.model.params.travel_limit;
+        vmax[l] = car.model.params.speed_limit;
         for j in 0..NU {
             let a: f64 = acts[l * NU + j].into();
             if !(-1.0..=1.0).contains(&a) {
                 clipped[l] += 1;
             }
-            inp[IN_U + j][l] = a.clamp(-1.0, 1.0) * travel;
+            inp[IN_U + j][l] = a.clamp(-1.0, 1.0) * travel[l];
         }
         let wk = car.road.contact(car.k);
         let wk1 = car.road.contact(car.k + 1);
@@ -714,17 +896,20 @@ fn step_block<T: Copy + Into<f64>>(
         }
     }
     let mut next = [[0.0; LANES]; NX];
-    ctx.k.update.apply(&inp, &mut next);
+    match lane_model.as_deref() {
+        Some(lm) => lm.update(&inp, &mut next),
+        None => ctx.k.nominal.update(&inp, &mut next),
+    }
     // Actuator limits act on the actuator state: the servo stops at its end stop or speed limit.
     let mut sat_travel = [0u32; LANES];
     let mut sat_speed = [0u32; LANES];
-    let max_move = p.speed_limit.map(|v| v * ctx.cfg.dt);
     for j in 0..NU {
         for l in 0..LANES {
             let (mut pos, mut vel) = (next[UP + j][l], next[UPD + j][l]);
-            if let (Some(vmax), Some(max_move)) = (p.speed_limit, max_move) {
+            if let Some(vmax) = vmax[l] {
                 // The servo cannot move faster than v_max: bound both the speed state and
                 // the extension travelled over the sample.
+                let max_move = vmax * dt;
                 let prev = inp[UP + j][l];
                 let moved = pos - prev;
                 if moved > max_move || moved < -max_move || vel > vmax || vel < -vmax {
@@ -733,8 +918,9 @@ fn step_block<T: Copy + Into<f64>>(
                     sat_speed[l] += 1;
                 }
             }
-            if pos > travel || pos < -travel {
-                pos = pos.clamp(-travel, travel);
+            let t = travel[l];
+            if pos > t || pos < -t {
+                pos = pos.clamp(-t, t);
                 if vel * pos > 0.0 {
                     vel = 0.0;
                 }
@@ -744,7 +930,10 @@ fn step_block<T: Copy + Into<f64>>(
             next[UPD + j][l] = vel;
         }
     }
-    let y_all = ctx.k.output.lanes(&next);
+    let y_all = match lane_model.as_deref() {
+        Some(lm) => lm.output(&next),
+        None => ctx.k.nominal.output(&next),
+    };
     // Lanes being reset are overwritten below; padding lanes stay at zero.
     *xb = next;
     for (l, car) in cars.iter_mut().enumerate() {
@@ -752,8 +941,8 @@ fn step_block<T: Copy + Into<f64>>(
         let obs_row = &mut obs[l * dim..(l + 1) * dim];
         if skip[l] {
             let seed = car.rng.next_u64();
-            reset_car(ctx, car, xb, l, seed)?;
-            let y = ctx.k.output.lane(xb, l);
+            reset_car(ctx, car, xb, lane_model.as_deref_mut(), l, seed)?;
+            let y = car.model.output.lane(xb, l);
             write_obs(ctx, xb, l, &y, car, obs_row);
             row.iter_mut().for_each(|v| *v = 0.0);
             fill_signals(row, &y, &ctx.k.reference[0], &car.road.contact(0));
@@ -790,8 +979,8 @@ fn step_block<T: Copy + Into<f64>>(
                 AutoReset::SameStep => {
                     term[l * dim..(l + 1) * dim].copy_from_slice(obs_row);
                     let seed = car.rng.next_u64();
-                    reset_car(ctx, car, xb, l, seed)?;
-                    let y0 = ctx.k.output.lane(xb, l);
+                    reset_car(ctx, car, xb, lane_model.as_deref_mut(), l, seed)?;
+                    let y0 = car.model.output.lane(xb, l);
                     write_obs(ctx, xb, l, &y0, car, obs_row);
                 }
             }

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use taps_env_core::observation::ObsLayout;
+use taps_env_core::randomize::{Distribution, Randomization};
 use taps_env_core::reference::CustomReference;
 use taps_env_core::road::{Profile, Tracks};
 use taps_env_core::sim::{done, stat};
@@ -255,6 +256,25 @@ pub fn scenario_from(
     Ok(s)
 }
 
+/// `{"m_b": ("uniform", 130, 190), "k_s": ("scale", 0.8, 1.2)}` → a randomization.
+fn randomization_from(d: Option<&Bound<'_, PyDict>>) -> PyResult<Randomization> {
+    let mut out = Randomization::default();
+    let Some(d) = d else { return Ok(out) };
+    for (k, v) in d.iter() {
+        let name: String = k.extract()?;
+        let (kind, low, high): (String, f64, f64) = v.extract().map_err(|_| {
+            env_err(EnvError::invalid(
+                format!("randomize.{name}"),
+                v.to_string(),
+                "a tuple (\"uniform\" | \"scale\", low, high)",
+            ))
+        })?;
+        let dist = Distribution::parse(&kind, low, high, &name).map_err(env_err)?;
+        out.params.push((name, dist));
+    }
+    Ok(out)
+}
+
 /// The batched TAPS simulator (N cars of one scenario).
 #[pyclass(module = "taps_gym._core")]
 #[derive(Debug)]
@@ -291,7 +311,7 @@ impl Sim {
     #[pyo3(signature = (
         scenario, num_envs=1, *, dt=0.01, duration=None, road_hold="foh", obs_mode="full",
         preview_steps=20, scaled=false, q=None, r=None, preset="default", params=None,
-        road_options=None, reference_options=None, autoreset="disabled", threads=None
+        road_options=None, reference_options=None, autoreset="disabled", threads=None, randomize=None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -311,6 +331,7 @@ impl Sim {
         reference_options: Option<&Bound<'_, PyDict>>,
         autoreset: &str,
         threads: Option<i64>,
+        randomize: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
         if num_envs < 1 {
             return Err(env_err(EnvError::invalid(
@@ -379,6 +400,7 @@ impl Sim {
             weights,
             autoreset,
             threads,
+            randomize: randomization_from(randomize)?,
         };
         Ok(Self {
             inner: BatchSim::new(cfg, num_envs as usize).map_err(env_err)?,
@@ -565,6 +587,11 @@ impl Sim {
             py,
             &self.inner.state(i).map_err(env_err)?,
         ))
+    }
+
+    /// The parameters car `i` runs with this episode (its draw when randomized), as a dict.
+    fn car_params<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
+        params_to_py(py, &self.inner.car_params(i).map_err(env_err)?)
     }
 
     /// The step index of car `i`.

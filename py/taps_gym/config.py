@@ -89,6 +89,7 @@ def build_sim(
     road_options: dict[str, Any] | None = None,
     reference_options: dict[str, Any] | None = None,
     threads: int | None = None,
+    randomize: dict[str, tuple[str, float, float]] | None = None,
 ) -> _core.Sim:
     """Validate the options and build the Rust simulator (errors name the field and range)."""
     if not isinstance(scenario, str):
@@ -119,6 +120,20 @@ def build_sim(
         reference_options=reference_options,
         autoreset=autoreset,
         threads=threads,
+        randomize=None if not randomize else {k: _distribution(k, v) for k, v in randomize.items()},
+    )
+
+
+def _distribution(name: str, spec: Any) -> tuple[str, float, float]:
+    """``("uniform" | "scale", low, high)`` from a tuple, list or TOML array."""
+    if isinstance(spec, (list, tuple)) and len(spec) == 3:
+        kind, low, high = spec
+        try:
+            return str(kind), float(low), float(high)
+        except (TypeError, ValueError):
+            pass
+    raise ConfigError(
+        f'invalid value for `randomize.{name}`: {spec!r} (allowed: ("uniform" | "scale", low, high))'
     )
 
 

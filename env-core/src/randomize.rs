@@ -1,0 +1,276 @@
+//! Per-car parameter randomization: each car of a batch draws its own
+//! parameters at every reset from seeded distributions (domain randomization).
+//!
+//! The draw depends only on the car's episode seed, so a randomized batch is
+//! deterministic and each car equals a single env built with its drawn
+//! parameters. The plant of each drawn set is discretized once, at reset.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use crate::discretize::validate_dt;
+use crate::error::{EnvError, Result};
+use crate::params::{VehicleParams, PARAM_NAMES};
+use crate::rng::Rng;
+
+/// How one parameter is drawn.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Distribution {
+    /// Uniform in [low, high] (absolute value).
+    Uniform { low: f64, high: f64 },
+    /// The nominal value times a factor uniform in [low, high].
+    Scale { low: f64, high: f64 },
+}
+
+impl Distribution {
+    /// Parses `("uniform", low, high)` or `("scale", low, high)`.
+    pub fn parse(kind: &str, low: f64, high: f64, field: &str) -> Result<Self> {
+        if !(low.is_finite() && high.is_finite() && low <= high) {
+            return Err(EnvError::invalid(
+                format!("randomize.{field}"),
+                format!("({kind}, {low}, {high})"),
+                "finite low <= high",
+            ));
+        }
+        match kind {
+            "uniform" => Ok(Self::Uniform { low, high }),
+            "scale" => Ok(Self::Scale { low, high }),
+            _ => Err(EnvError::UnknownName {
+                kind: "distribution",
+                name: kind.into(),
+                valid: "uniform, scale".into(),
+            }),
+        }
+    }
+
+    fn bounds(&self, nominal: f64) -> (f64, f64) {
+        match *self {
+            Self::Uniform { low, high } => (low, high),
+            Self::Scale { low, high } => (nominal * low, nominal * high),
+        }
+    }
+
+    fn draw(&self, nominal: f64, rng: &mut Rng) -> f64 {
+        let (lo, hi) = self.bounds(nominal);
+        lo + (hi - lo) * rng.uniform_open()
+    }
+}
+
+fn nominal_value(p: &VehicleParams, name: &str) -> f64 {
+    match name {
+        "m_b" => p.m_b,
+        "m_w" => p.m_w,
+        "i_p" => p.i_p,
+        "i_r" => p.i_r,
+        "a" => p.a,
+        "b" => p.b,
+        "b_f" => p.b_f,
+        "b_r" => p.b_r,
+        "k_s" => p.k_s,
+        "c_s" => p.c_s,
+        "k_t" => p.k_t,
+        "omega_c" => p.omega_c,
+        "zeta" => p.zeta,
+        "travel_limit" => p.travel_limit,
+        "speed_limit" => p.speed_limit.unwrap_or(crate::params::VEHICLE_SPEED_LIMIT),
+        _ => p.speed,
+    }
+}
+
+/// The parameters to draw, in a fixed order (the order of the draws).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Randomization {
+    /// (parameter name, distribution).
+    pub params: Vec<(String, Distribution)>,
+}
+
+impl Randomization {
+    /// Whether nothing is randomized.
+    pub fn is_empty(&self) -> bool {
+        self.params.is_empty()
+    }
+
+    /// Checks names, and that both ends of every range give a valid car at `dt`.
+    pub fn validate(&self, nominal: &VehicleParams, dt: f64) -> Result<()> {
+        for (name, dist) in &self.params {
+            if !PARAM_NAMES.contains(&name.as_str()) {
+                return Err(EnvError::UnknownName {
+                    kind: "randomized parameter",
+                    name: name.clone(),
+                    valid: PARAM_NAMES.join(", "),
+                });
+            }
+            let (lo, hi) = dist.bounds(nominal_value(nominal, name));
+            for v in [lo, hi] {
+                let mut p = *nominal;
+                p.set(name, v).map_err(|e| match e {
+                    EnvError::InvalidParameter {
+                        field,
+                        value,
+                        allowed,
+                    } => EnvError::InvalidParameter {
+                        field: format!("randomize.{field}"),
+                        value,
+                        allowed: format!("a range whose ends are valid: {allowed}"),
+                    },
+                    other => other,
+                })?;
+                validate_dt(&p, dt)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The parameters of one episode, drawn from the seed's own stream.
+    pub fn sample(&self, nominal: &VehicleParams, seed: u64) -> Result<VehicleParams> {
+        let mut rng = Rng::derive(seed, 3);
+        let mut p = *nominal;
+        for (name, dist) in &self.params {
+            let v = dist.draw(nominal_value(nominal, name), &mut rng);
+            p.set(name, v)?;
+        }
+        Ok(p)
+    }
+}
+
+/// Bit pattern of a parameter set: the key of the model cache.
+pub(crate) fn param_key(p: &VehicleParams) -> [u64; 16] {
+    [
+        p.m_b.to_bits(),
+        p.m_w.to_bits(),
+        p.i_p.to_bits(),
+        p.i_r.to_bits(),
+        p.a.to_bits(),
+        p.b.to_bits(),
+        p.b_f.to_bits(),
+        p.b_r.to_bits(),
+        p.k_s.to_bits(),
+        p.c_s.to_bits(),
+        p.k_t.to_bits(),
+        p.omega_c.to_bits(),
+        p.zeta.to_bits(),
+        p.travel_limit.to_bits(),
+        p.speed_limit.map_or(u64::MAX, f64::to_bits),
+        p.speed.to_bits(),
+    ]
+}
+
+/// A bounded cache of built models by parameter set, shared by the threads of a batch.
+#[derive(Debug)]
+pub(crate) struct ModelCache<M> {
+    map: Mutex<HashMap<[u64; 16], Arc<M>>>,
+    capacity: usize,
+}
+
+impl<M> ModelCache<M> {
+    pub(crate) fn new(capacity: usize) -> Self {
+        Self {
+            map: Mutex::new(HashMap::new()),
+            capacity,
+        }
+    }
+
+    /// The cached model of `p`, or the one `build` makes (then cached).
+    pub(crate) fn get_or_build(
+        &self,
+        p: &VehicleParams,
+        build: impl FnOnce() -> Result<M>,
+    ) -> Result<Arc<M>> {
+        let key = param_key(p);
+        if let Ok(map) = self.map.lock() {
+            if let Some(m) = map.get(&key) {
+                return Ok(Arc::clone(m));
+            }
+        }
+        let m = Arc::new(build()?);
+        if let Ok(mut map) = self.map.lock() {
+            if map.len() >= self.capacity {
+                map.clear();
+            }
+            map.insert(key, Arc::clone(&m));
+        }
+        Ok(m)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn r(list: &[(&str, Distribution)]) -> Randomization {
+        Randomization {
+            params: list.iter().map(|(n, d)| (n.to_string(), *d)).collect(),
+        }
+    }
+
+    #[test]
+    fn draws_are_in_range_and_deterministic() {
+        let nominal = VehicleParams::default();
+        let rz = r(&[
+            (
+                "m_b",
+                Distribution::Uniform {
+                    low: 130.0,
+                    high: 190.0,
+                },
+            ),
+            (
+                "k_s",
+                Distribution::Scale {
+                    low: 0.8,
+                    high: 1.2,
+                },
+            ),
+        ]);
+        rz.validate(&nominal, 0.01).unwrap();
+        for seed in 0..200 {
+            let p = rz.sample(&nominal, seed).unwrap();
+            assert!((130.0..=190.0).contains(&p.m_b));
+            assert!((0.8 * 27_300.0..=1.2 * 27_300.0).contains(&p.k_s));
+            assert_eq!(p, rz.sample(&nominal, seed).unwrap());
+        }
+        assert_ne!(
+            rz.sample(&nominal, 1).unwrap(),
+            rz.sample(&nominal, 2).unwrap()
+        );
+    }
+
+    #[test]
+    fn bad_ranges_are_named() {
+        let nominal = VehicleParams::default();
+        let bad_mass = r(&[(
+            "m_b",
+            Distribution::Uniform {
+                low: -1.0,
+                high: 10.0,
+            },
+        )]);
+        assert!(
+            matches!(bad_mass.validate(&nominal, 0.01), Err(EnvError::InvalidParameter { field, .. }) if field == "randomize.m_b")
+        );
+        let unknown = r(&[(
+            "mass",
+            Distribution::Scale {
+                low: 0.9,
+                high: 1.1,
+            },
+        )]);
+        assert!(matches!(
+            unknown.validate(&nominal, 0.01),
+            Err(EnvError::UnknownName { .. })
+        ));
+        assert!(Distribution::parse("uniform", 2.0, 1.0, "m_b").is_err());
+        assert!(Distribution::parse("gauss", 1.0, 2.0, "m_b").is_err());
+        let fast = r(&[(
+            "omega_c",
+            Distribution::Uniform {
+                low: 40.0,
+                high: 200.0,
+            },
+        )]);
+        assert!(
+            matches!(fast.validate(&nominal, 0.01), Err(EnvError::InvalidParameter { field, .. }) if field == "dt")
+        );
+    }
+}
