@@ -25,8 +25,11 @@ from taps_gym.vector import FullCarVectorEnv
 SCENARIO = "single-side/zero"
 
 
-def native(n: int, threads: int | None, seconds: float) -> float:
-    env = FullCarVectorEnv(num_envs=n, scenario=SCENARIO, threads=threads)
+RANDOMIZE = {"m_b": ("uniform", 130, 190), "k_s": ("scale", 0.8, 1.2), "c_s": ("scale", 0.8, 1.2)}
+
+
+def native(n: int, threads: int | None, seconds: float, randomize: dict | None = None) -> float:
+    env = FullCarVectorEnv(num_envs=n, scenario=SCENARIO, threads=threads, randomize=randomize)
     env.reset(seed=0)
     actions = np.zeros((n, 4), dtype=np.float32)
     return rate(lambda: env.step(actions), n, seconds)
@@ -110,6 +113,12 @@ def main() -> None:
     for n in (1, 64, 1024, 4096):
         rows.append((f"native vector env, N={n}, 1 thread", native(n, 1, args.seconds)))
         rows.append((f"native vector env, N={n}, {cores} threads", native(n, None, args.seconds)))
+    rows.append(
+        (
+            "native vector env, N=1024, 1 thread, per-car randomized m_b, k_s, c_s",
+            native(1024, 1, args.seconds, RANDOMIZE),
+        )
+    )
     sync = sync_vector(64, args.seconds)
     rows.append(("gymnasium SyncVectorEnv over FullCarEnv, N=64", sync))
     npy = numpy_rate(1024, args.seconds)
@@ -128,6 +137,8 @@ def main() -> None:
         f"native N=1024 1 thread vs SyncVectorEnv N=64: {best_1024 / sync:,.0f}x (best native: {best_any / sync:,.0f}x)"
     )
     print(f"native N=1024 1 thread vs NumPy N=1024:       {best_1024 / npy:,.1f}x")
+    randomized = dict(rows)["native vector env, N=1024, 1 thread, per-car randomized m_b, k_s, c_s"]
+    print(f"cost of per-car randomization at N=1024:      {best_1024 / randomized:,.2f}x slower")
 
 
 if __name__ == "__main__":
