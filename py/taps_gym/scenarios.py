@@ -33,9 +33,10 @@ else:  # pragma: no cover
 DEFAULT_DURATION = 15.0
 DEFAULT_FIT_START = 5.0
 
-SUITE_KEYS = {"name", "description", "seeds", "dt", "preset", "params"}
+SUITE_KEYS = {"name", "description", "seeds", "dt", "preset", "params", "randomize"}
 SCENARIO_KEYS = {
     "name", "label", "duration", "fit_window", "seeds", "road_options", "reference_options", "params", "preset",
+    "randomize",
 }  # fmt: skip
 
 
@@ -61,6 +62,7 @@ class ScenarioSpec:
     params: dict[str, Any] = field(default_factory=dict)
     road_options: dict[str, Any] = field(default_factory=dict)
     reference_options: dict[str, Any] = field(default_factory=dict)
+    randomize: dict[str, Any] = field(default_factory=dict)
 
     @property
     def key(self) -> str:
@@ -89,6 +91,8 @@ class ScenarioSpec:
             kw["road_options"] = dict(self.road_options)
         if self.reference_options:
             kw["reference_options"] = dict(self.reference_options)
+        if self.randomize:
+            kw["randomize"] = {k: tuple(v) for k, v in self.randomize.items()}
         kw.update(overrides)
         return kw
 
@@ -196,6 +200,7 @@ def load_suite(name_or_path: str | os.PathLike[str]) -> Suite:
                 params=params,
                 road_options=dict(s.get("road_options", {})),
                 reference_options=dict(s.get("reference_options", {})),
+                randomize={**head.get("randomize", {}), **s.get("randomize", {})},
             )
         )
     if not scenarios:
