@@ -222,7 +222,7 @@ def evaluate(spec: ScenarioSpec, factory: AgentFactory, seeds: Sequence[int]) ->
         metrics=scenario_metrics(spec, traj, spec.dt),
     )
     # The robustness track's tail: the mean J of the worst 10 % of seeds (at least one).
-    worst = np.sort(j)[::-1][: max(1, int(math.ceil(0.1 * j.size)))]
+    worst = np.sort(j)[::-1][: max(1, math.ceil(0.1 * j.size))]
     row.metrics["J_worst_decile"] = float(worst.mean())
     return row, traj
 
