@@ -8,6 +8,7 @@ pub mod discretize;
 pub mod error;
 pub mod iso;
 pub mod model;
+pub mod nonlinear;
 pub mod observation;
 pub mod params;
 pub mod randomize;

@@ -11,6 +11,7 @@ use rayon::prelude::*;
 use crate::discretize::{DiscreteModel, RoadHold};
 use crate::error::{EnvError, Result};
 use crate::model::{ContinuousModel, NU, NW, NX, NY, PH, PHD, TH, THD, UP, UPD, Z, ZD};
+use crate::nonlinear::{NonlinearCar, NonlinearParams, NonlinearReport};
 use crate::observation::{ObsLayout, ObsMode};
 use crate::params::VehicleParams;
 use crate::randomize::{ModelCache, Randomization};
@@ -64,8 +65,14 @@ pub mod stat {
     pub const SAT_SPEED: usize = 25;
     /// The step index after this step (0 right after a reset).
     pub const STEP: usize = 26;
+    /// Wheels off the ground this step (nonlinear plant).
+    pub const LIFT_OFF: usize = 27;
+    /// Suspensions on their end stops this step (nonlinear plant).
+    pub const END_STOP: usize = 28;
+    /// Lateral acceleration in the vehicle frame, m/s² (nonlinear plant; 0 for the linear one).
+    pub const LATERAL_ACC: usize = 29;
     /// Row length.
-    pub const N: usize = 27;
+    pub const N: usize = 30;
 }
 
 /// Bits of the per-car `done` byte.
@@ -76,6 +83,34 @@ pub mod done {
     pub const TERMINATED: u8 = 2;
     /// This step was a NEXT_STEP reset: its action was ignored.
     pub const RESET: u8 = 4;
+}
+
+/// Which plant the batch integrates.
+// A config value built once per batch: its size does not matter.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Plant {
+    /// The linear model of eqs. 1–10 (exact discretization).
+    #[default]
+    Linear,
+    /// The large-angle model with a unilateral tyre, end stops, actuator limits,
+    /// dead time and IMU noise ([`crate::nonlinear`]); `base` is replaced by each car's parameters.
+    Nonlinear(NonlinearParams),
+}
+
+impl Plant {
+    /// Parses `"linear"` or `"nonlinear"` (default nonlinear options).
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "linear" => Ok(Self::Linear),
+            "nonlinear" => Ok(Self::Nonlinear(NonlinearParams::default())),
+            _ => Err(EnvError::UnknownName {
+                kind: "plant",
+                name: name.into(),
+                valid: "linear, nonlinear".into(),
+            }),
+        }
+    }
 }
 
 /// Everything that defines a batch.
@@ -103,6 +138,8 @@ pub struct SimConfig {
     pub threads: Option<usize>,
     /// Per-car parameters drawn at every reset (empty: every car has `params`).
     pub randomize: Randomization,
+    /// The plant: linear (default) or nonlinear.
+    pub plant: Plant,
 }
 
 impl Default for SimConfig {
@@ -123,6 +160,7 @@ impl Default for SimConfig {
             autoreset: AutoReset::Disabled,
             threads: None,
             randomize: Randomization::default(),
+            plant: Plant::Linear,
         }
     }
 }
@@ -394,6 +432,8 @@ struct Kernel {
 struct Car {
     /// This car's plant (the nominal one unless randomized).
     model: Arc<CarModel>,
+    /// The nonlinear plant's state, when the batch runs it.
+    nonlinear: Option<Box<NonlinearCar>>,
     road: RoadStream,
     /// Draws the seeds of automatic resets.
     rng: Rng,
@@ -482,8 +522,20 @@ impl BatchSim {
             cfg.preview_steps,
             0,
         )?;
+        let nonlinear = match &cfg.plant {
+            Plant::Linear => None,
+            Plant::Nonlinear(np) => {
+                let np = NonlinearParams {
+                    base: cfg.params,
+                    ..*np
+                };
+                np.validate(cfg.dt)?;
+                Some(Box::new(NonlinearCar::new(&np, cfg.dt)?))
+            }
+        };
         let car = Car {
             model: Arc::clone(&nominal),
+            nonlinear,
             road,
             rng: Rng::new(0),
             k: 0,
@@ -623,7 +675,7 @@ impl BatchSim {
             seed,
         )?;
         let y = self.cars[i].model.output.lane(&self.state[b], l);
-        write_obs(&ctx, &self.state[b], l, &y, &self.cars[i], obs);
+        write_obs(&ctx, &self.state[b], l, &y, &mut self.cars[i], obs);
         Ok(())
     }
 
@@ -772,6 +824,12 @@ fn reset_car(
         if let Some(lm) = lane_model {
             lm.set_lane(lane, &model);
         }
+        if let (Plant::Nonlinear(np), Some(nl)) = (&ctx.cfg.plant, car.nonlinear.as_mut()) {
+            if nl.params().base != p {
+                let np = NonlinearParams { base: p, ..*np };
+                **nl = NonlinearCar::new(&np, ctx.cfg.dt)?;
+            }
+        }
         car.model = model;
     }
     car.road
@@ -780,6 +838,13 @@ fn reset_car(
     car.ready = true;
     car.pending_reset = false;
     let w = car.road.contact(0);
+    if let Some(nl) = car.nonlinear.as_mut() {
+        nl.reset(w, Rng::derive(seed, 4).next_u64());
+        for (i, v) in nl.state().iter().enumerate() {
+            xb[i][lane] = *v;
+        }
+        return Ok(());
+    }
     for (i, row) in car.model.equilibrium.iter().enumerate() {
         let mut v = 0.0;
         for j in 0..NW {
@@ -795,7 +860,7 @@ fn write_obs(
     xb: &[Lane; NX],
     lane: usize,
     y: &[f64; NY],
-    car: &Car,
+    car: &mut Car,
     obs: &mut [f32],
 ) {
     let h = ctx.layout.preview_steps;
@@ -809,17 +874,21 @@ fn write_obs(
             NX
         }
         ObsMode::Sensor => {
-            let sensors = [
-                xb[Z][lane],
-                xb[TH][lane],
-                xb[PH][lane],
-                xb[ZD][lane],
-                xb[THD][lane],
-                xb[PHD][lane],
-                y[1],
-                y[3],
-                y[5],
-            ];
+            // The nonlinear plant's IMU adds its noise and bias; the linear one reads true values.
+            let sensors = match car.nonlinear.as_mut() {
+                Some(nl) => nl.imu(),
+                None => [
+                    xb[Z][lane],
+                    xb[TH][lane],
+                    xb[PH][lane],
+                    xb[ZD][lane],
+                    xb[THD][lane],
+                    xb[PHD][lane],
+                    y[1],
+                    y[3],
+                    y[5],
+                ],
+            };
             for (o, v) in obs.iter_mut().zip(sensors) {
                 *o = v as f32;
             }
@@ -896,14 +965,31 @@ fn step_block<T: Copy + Into<f64>>(
         }
     }
     let mut next = [[0.0; LANES]; NX];
-    match lane_model.as_deref() {
-        Some(lm) => lm.update(&inp, &mut next),
-        None => ctx.k.nominal.update(&inp, &mut next),
+    let mut nl_report = [NonlinearReport::default(); LANES];
+    let nonlinear = matches!(ctx.cfg.plant, Plant::Nonlinear(_));
+    if nonlinear {
+        for (l, car) in cars.iter_mut().enumerate() {
+            if let (false, Some(nl)) = (skip[l], car.nonlinear.as_mut()) {
+                let u = std::array::from_fn(|j| inp[IN_U + j][l]);
+                let wk = std::array::from_fn(|j| inp[IN_WK + j][l]);
+                let wk1 = std::array::from_fn(|j| inp[IN_WK1 + j][l]);
+                nl_report[l] = nl.step(u, wk, wk1);
+                for (i, v) in nl.state().iter().enumerate() {
+                    next[i][l] = *v;
+                }
+            }
+        }
+    } else {
+        match lane_model.as_deref() {
+            Some(lm) => lm.update(&inp, &mut next),
+            None => ctx.k.nominal.update(&inp, &mut next),
+        }
     }
     // Actuator limits act on the actuator state: the servo stops at its end stop or speed limit.
     let mut sat_travel = [0u32; LANES];
     let mut sat_speed = [0u32; LANES];
-    for j in 0..NU {
+    // The nonlinear plant enforces its own actuator limits inside the step.
+    for j in (0..NU).filter(|_| !nonlinear) {
         for l in 0..LANES {
             let (mut pos, mut vel) = (next[UP + j][l], next[UPD + j][l]);
             if let Some(vmax) = vmax[l] {
@@ -930,10 +1016,21 @@ fn step_block<T: Copy + Into<f64>>(
             next[UPD + j][l] = vel;
         }
     }
-    let y_all = match lane_model.as_deref() {
+    let mut y_all = match lane_model.as_deref() {
         Some(lm) => lm.output(&next),
         None => ctx.k.nominal.output(&next),
     };
+    if nonlinear {
+        for (l, car) in cars.iter().enumerate() {
+            if let (false, Some(nl)) = (skip[l], car.nonlinear.as_ref()) {
+                for (i, v) in nl.outputs().iter().enumerate() {
+                    y_all[i][l] = *v;
+                }
+                let r = &nl_report[l];
+                sat_travel[l] = r.actuator_limited.iter().filter(|b| **b).count() as u32;
+            }
+        }
+    }
     // Lanes being reset are overwritten below; padding lanes stay at zero.
     *xb = next;
     for (l, car) in cars.iter_mut().enumerate() {
@@ -969,6 +1066,10 @@ fn step_block<T: Copy + Into<f64>>(
         row[stat::SAT_TRAVEL] = f64::from(sat_travel[l]);
         row[stat::SAT_SPEED] = f64::from(sat_speed[l]);
         row[stat::STEP] = car.k as f64;
+        let r = &nl_report[l];
+        row[stat::LIFT_OFF] = r.lift_off.iter().filter(|b| **b).count() as f64;
+        row[stat::END_STOP] = r.end_stop.iter().filter(|b| **b).count() as f64;
+        row[stat::LATERAL_ACC] = r.lateral_acc;
         write_obs(ctx, xb, l, &y, car, obs_row);
         let truncated = car.k >= ctx.k.steps;
         done[l] = if truncated { done::TRUNCATED } else { 0 };

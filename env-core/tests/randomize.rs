@@ -9,9 +9,27 @@ use taps_env_core::{AutoReset, BatchSim, Scenario, SimConfig, StepOut};
 fn randomized() -> Randomization {
     Randomization {
         params: vec![
-            ("m_b".into(), Distribution::Uniform { low: 130.0, high: 190.0 }),
-            ("k_s".into(), Distribution::Scale { low: 0.8, high: 1.2 }),
-            ("speed".into(), Distribution::Uniform { low: 0.8, high: 1.5 }),
+            (
+                "m_b".into(),
+                Distribution::Uniform {
+                    low: 130.0,
+                    high: 190.0,
+                },
+            ),
+            (
+                "k_s".into(),
+                Distribution::Scale {
+                    low: 0.8,
+                    high: 1.2,
+                },
+            ),
+            (
+                "speed".into(),
+                Distribution::Uniform {
+                    low: 0.8,
+                    high: 1.5,
+                },
+            ),
         ],
     }
 }
@@ -71,7 +89,10 @@ fn cars_draw_their_own_parameters_deterministically() {
     }
     let masses: Vec<f64> = (0..12).map(|i| a.car_params(i).unwrap().m_b).collect();
     assert!(masses.iter().all(|m| (130.0..=190.0).contains(m)));
-    assert!(masses.windows(2).any(|w| w[0] != w[1]), "cars must differ: {masses:?}");
+    assert!(
+        masses.windows(2).any(|w| w[0] != w[1]),
+        "cars must differ: {masses:?}"
+    );
 }
 
 #[test]
@@ -107,11 +128,16 @@ fn each_car_equals_a_nominal_car_with_its_drawn_parameters() {
                 .unwrap();
             let row = &bo[i * dim..(i + 1) * dim];
             assert!(
-                row.iter().zip(&obs).all(|(x, y)| x.to_bits() == y.to_bits()),
+                row.iter()
+                    .zip(&obs)
+                    .all(|(x, y)| x.to_bits() == y.to_bits()),
                 "car {i} step {k}: obs differ"
             );
             let srow = &bs[i * stat::N..(i + 1) * stat::N];
-            assert!(srow.iter().zip(&stats).all(|(x, y)| x.to_bits() == y.to_bits()));
+            assert!(srow
+                .iter()
+                .zip(&stats)
+                .all(|(x, y)| x.to_bits() == y.to_bits()));
         }
     }
 }
@@ -143,7 +169,101 @@ fn randomized_batch_is_thread_count_independent() {
 #[test]
 fn invalid_ranges_are_rejected_at_construction() {
     let bad = Randomization {
-        params: vec![("m_b".into(), Distribution::Uniform { low: -5.0, high: 100.0 })],
+        params: vec![(
+            "m_b".into(),
+            Distribution::Uniform {
+                low: -5.0,
+                high: 100.0,
+            },
+        )],
     };
     assert!(BatchSim::new(cfg(bad, AutoReset::Disabled), 2).is_err());
+}
+
+mod nonlinear_batch {
+    use super::*;
+    use taps_env_core::sim::Plant;
+
+    fn plant_cfg(plant: Plant, scenario: &str, amplitude: f64) -> SimConfig {
+        let mut scenario = Scenario::parse(scenario).unwrap();
+        scenario.duration = 3.0;
+        if let taps_env_core::Road::SingleSide { amplitude: a, .. } = &mut scenario.road {
+            *a = amplitude;
+        }
+        SimConfig {
+            scenario,
+            plant,
+            ..SimConfig::default()
+        }
+    }
+
+    #[test]
+    fn nonlinear_batch_tracks_the_linear_one_at_small_amplitude() {
+        let nl = Plant::Nonlinear(Default::default());
+        let mut a = BatchSim::new(plant_cfg(Plant::Linear, "single-side/zero", 0.001), 3).unwrap();
+        let mut b = BatchSim::new(plant_cfg(nl, "single-side/zero", 0.001), 3).unwrap();
+        let steps = 300;
+        let mut obs_a = vec![0.0f32; 3 * a.layout().dim];
+        let mut obs_b = obs_a.clone();
+        let (mut sa, mut sb) = (vec![0.0; 3 * stat::N], vec![0.0; 3 * stat::N]);
+        let (mut da, mut db) = (vec![0u8; 3], vec![0u8; 3]);
+        a.reset(&[1, 2, 3], &mut obs_a).unwrap();
+        b.reset(&[1, 2, 3], &mut obs_b).unwrap();
+        let mut peak = 0.0f64;
+        let mut worst = 0.0f64;
+        for k in 0..steps {
+            let acts: Vec<f32> = (0..3)
+                .flat_map(|c| action(c, k).map(|v| v * 0.008))
+                .collect();
+            a.step(
+                &acts,
+                StepOut {
+                    obs: &mut obs_a,
+                    stats: &mut sa,
+                    done: &mut da,
+                },
+            )
+            .unwrap();
+            b.step(
+                &acts,
+                StepOut {
+                    obs: &mut obs_b,
+                    stats: &mut sb,
+                    done: &mut db,
+                },
+            )
+            .unwrap();
+            for c in 0..3 {
+                let (xa, xb) = (a.state(c).unwrap(), b.state(c).unwrap());
+                for i in [0usize, 2, 4] {
+                    peak = peak.max(xa[i].abs());
+                    worst = worst.max((xa[i] - xb[i]).abs());
+                }
+            }
+        }
+        assert!(peak > 1e-4, "the test must excite the car: peak {peak}");
+        assert!(
+            worst <= 0.02 * peak,
+            "nonlinear vs linear attitude: {worst:e} against peak {peak:e}"
+        );
+    }
+
+    #[test]
+    fn nonlinear_batch_reports_lift_off_and_is_deterministic() {
+        let nl = Plant::Nonlinear(Default::default());
+        let mut cfg = plant_cfg(nl, "bump/zero", 0.0);
+        if let taps_env_core::Road::Bump { height, length, .. } = &mut cfg.scenario.road {
+            *height = 0.15;
+            *length = 0.3;
+        }
+        cfg.params.speed = 3.0;
+        let run_once = || {
+            let mut sim = BatchSim::new(cfg.clone(), 2).unwrap();
+            run(&mut sim, &[4, 5], 200)
+        };
+        let (r1, r2) = (run_once(), run_once());
+        assert!(r1 == r2);
+        let lifted: f64 = r1.iter().map(|(_, s)| s[stat::LIFT_OFF]).sum();
+        assert!(lifted > 0.0, "a 0.15 m bump at 3 m/s must lift a wheel");
+    }
 }

@@ -10,7 +10,7 @@ use taps_env_core::observation::ObsLayout;
 use taps_env_core::randomize::{Distribution, Randomization};
 use taps_env_core::reference::CustomReference;
 use taps_env_core::road::{Profile, Tracks};
-use taps_env_core::sim::{done, stat};
+use taps_env_core::sim::{done, stat, Plant};
 use taps_env_core::{
     AutoReset, BatchSim, ContinuousModel, CostWeights, DiscreteModel, EnvError, ObsMode, Reference,
     Road, RoadHold, Scenario, SimConfig, StepOut, VehicleParams,
@@ -256,6 +256,66 @@ pub fn scenario_from(
     Ok(s)
 }
 
+/// `"nonlinear"` with options (actuator_delay, imu_noise, ...) → the plant.
+fn plant_from(name: &str, opts: Option<&Bound<'_, PyDict>>) -> PyResult<Plant> {
+    let mut plant = Plant::parse(name).map_err(env_err)?;
+    match (&mut plant, opts) {
+        (_, None) => {}
+        (Plant::Linear, Some(o)) => check_keys(o, "plant option (the linear plant has none)", &[])?,
+        (Plant::Nonlinear(np), Some(o)) => {
+            check_keys(
+                o,
+                "plant option",
+                &[
+                    "gravity",
+                    "suspension_stroke",
+                    "end_stop_stiffness",
+                    "actuator_accel_limit",
+                    "actuator_delay",
+                    "imu_noise",
+                    "imu_bias",
+                    "substeps",
+                ],
+            )?;
+            for (k, slot) in [
+                ("gravity", &mut np.gravity),
+                ("suspension_stroke", &mut np.suspension_stroke),
+                ("end_stop_stiffness", &mut np.end_stop_stiffness),
+                ("actuator_delay", &mut np.actuator_delay),
+            ] {
+                if let Some(v) = get_f64(o, k)? {
+                    *slot = v;
+                }
+            }
+            if let Some(v) = o.get_item("actuator_accel_limit")? {
+                np.actuator_accel_limit = if v.is_none() {
+                    None
+                } else {
+                    Some(v.extract()?)
+                };
+            }
+            for (k, slot) in [
+                ("imu_noise", &mut np.imu_noise),
+                ("imu_bias", &mut np.imu_bias),
+            ] {
+                if let Some(v) = o.get_item(k)? {
+                    *slot = v.extract().map_err(|_| {
+                        env_err(EnvError::invalid(
+                            format!("plant_options.{k}"),
+                            v.to_string(),
+                            "3 numbers: attitude, rate, acceleration",
+                        ))
+                    })?;
+                }
+            }
+            if let Some(v) = o.get_item("substeps")? {
+                np.substeps = v.extract()?;
+            }
+        }
+    }
+    Ok(plant)
+}
+
 /// `{"m_b": ("uniform", 130, 190), "k_s": ("scale", 0.8, 1.2)}` → a randomization.
 fn randomization_from(d: Option<&Bound<'_, PyDict>>) -> PyResult<Randomization> {
     let mut out = Randomization::default();
@@ -311,7 +371,8 @@ impl Sim {
     #[pyo3(signature = (
         scenario, num_envs=1, *, dt=0.01, duration=None, road_hold="foh", obs_mode="full",
         preview_steps=20, scaled=false, q=None, r=None, preset="default", params=None,
-        road_options=None, reference_options=None, autoreset="disabled", threads=None, randomize=None
+        road_options=None, reference_options=None, autoreset="disabled", threads=None, randomize=None,
+        plant="linear", plant_options=None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -332,6 +393,8 @@ impl Sim {
         autoreset: &str,
         threads: Option<i64>,
         randomize: Option<&Bound<'_, PyDict>>,
+        plant: &str,
+        plant_options: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
         if num_envs < 1 {
             return Err(env_err(EnvError::invalid(
@@ -401,6 +464,7 @@ impl Sim {
             autoreset,
             threads,
             randomize: randomization_from(randomize)?,
+            plant: plant_from(plant, plant_options)?,
         };
         Ok(Self {
             inner: BatchSim::new(cfg, num_envs as usize).map_err(env_err)?,
@@ -692,6 +756,9 @@ pub fn add_constants(m: &Bound<'_, PyModule>) -> PyResult<()> {
         ("SAT_TRAVEL", stat::SAT_TRAVEL),
         ("SAT_SPEED", stat::SAT_SPEED),
         ("STEP", stat::STEP),
+        ("LIFT_OFF", stat::LIFT_OFF),
+        ("END_STOP", stat::END_STOP),
+        ("LATERAL_ACC", stat::LATERAL_ACC),
         ("N", stat::N),
     ] {
         s.set_item(k, v)?;

@@ -39,6 +39,8 @@ class Sim:
         autoreset: str = "disabled",
         threads: int | None = None,
         randomize: dict[str, tuple[str, float, float]] | None = None,
+        plant: str = "linear",
+        plant_options: dict[str, Any] | None = None,
     ) -> None: ...
     @property
     def num_envs(self) -> int: ...

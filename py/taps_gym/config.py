@@ -90,6 +90,8 @@ def build_sim(
     reference_options: dict[str, Any] | None = None,
     threads: int | None = None,
     randomize: dict[str, tuple[str, float, float]] | None = None,
+    plant: str = "linear",
+    plant_options: dict[str, Any] | None = None,
 ) -> _core.Sim:
     """Validate the options and build the Rust simulator (errors name the field and range)."""
     if not isinstance(scenario, str):
@@ -121,6 +123,8 @@ def build_sim(
         autoreset=autoreset,
         threads=threads,
         randomize=None if not randomize else {k: _distribution(k, v) for k, v in randomize.items()},
+        plant=plant,
+        plant_options=plant_options,
     )
 
 
@@ -170,6 +174,7 @@ def info_from_stats(stats: np.ndarray) -> dict[str, Any]:
             "u": stats[_U],
             "cost_tracking": float(stats[s["COST_TRACKING"]]),
             "cost_control": float(stats[s["COST_CONTROL"]]),
+            "lateral_acc": float(stats[s["LATERAL_ACC"]]),
         }
         for key, col in _COUNTS:
             info[key] = int(stats[col])
@@ -181,6 +186,7 @@ def info_from_stats(stats: np.ndarray) -> dict[str, Any]:
         "u": stats[:, _U],
         "cost_tracking": stats[:, s["COST_TRACKING"]],
         "cost_control": stats[:, s["COST_CONTROL"]],
+        "lateral_acc": stats[:, s["LATERAL_ACC"]],
     }
     for key, col in _COUNTS:
         info[key] = stats[:, col].astype(np.int64)
@@ -196,4 +202,6 @@ _COUNTS = (
     ("saturated_travel", STAT["SAT_TRAVEL"]),
     ("saturated_speed", STAT["SAT_SPEED"]),
     ("step", STAT["STEP"]),
+    ("lift_off", STAT["LIFT_OFF"]),
+    ("end_stop", STAT["END_STOP"]),
 )

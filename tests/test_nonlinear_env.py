@@ -1,0 +1,72 @@
+"""The nonlinear plant behind the same env interface."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import taps_gym
+from gymnasium.utils.env_checker import check_env
+from taps_gym.errors import ConfigError, UnknownNameError
+
+
+def test_nonlinear_env_passes_the_checker_and_reports_its_signals():
+    env = gym.make("taps_gym/FullCar-v0", scenario="single-side/zero", plant="nonlinear", duration=0.5)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    for _ in range(30):
+        obs, r, _, _, info = env.step(np.zeros(4, dtype=np.float32))
+    assert np.isfinite(obs).all() and np.isfinite(r)
+    assert {"lateral_acc", "lift_off", "end_stop"} <= set(info)
+    assert info["lateral_acc"] > 0  # left side up on the single-side road: φ > 0, a_y > 0
+
+
+def test_symmetric_road_has_no_lateral_acceleration():
+    env = taps_gym.FullCarEnv("sine/zero", plant="nonlinear", duration=2.0)
+    env.reset(seed=0)
+    acc = [env.step(np.zeros(4, dtype=np.float32))[4]["lateral_acc"] for _ in range(150)]
+    assert np.max(np.abs(acc)) == 0.0
+
+
+def test_small_amplitude_matches_the_linear_plant():
+    opts = {"scenario": "single-side/zero", "road_options": {"amplitude": 0.001}, "duration": 3.0}
+    lin = taps_gym.FullCarEnv(**opts)
+    nl = taps_gym.FullCarEnv(plant="nonlinear", **opts)
+    lin.reset(seed=0)
+    nl.reset(seed=0)
+    peak = worst = 0.0
+    for _ in range(300):
+        lin.step(np.zeros(4, dtype=np.float32))
+        nl.step(np.zeros(4, dtype=np.float32))
+        peak = max(peak, np.abs(lin.state[[0, 2, 4]]).max())
+        worst = max(worst, np.abs(lin.state[[0, 2, 4]] - nl.state[[0, 2, 4]]).max())
+    assert peak > 1e-4 and worst <= 0.02 * peak
+
+
+def test_big_bump_lifts_a_wheel_and_imu_noise_is_seeded():
+    env = taps_gym.FullCarEnv(
+        "bump/zero",
+        plant="nonlinear",
+        params={"speed": 3.0},
+        road_options={"height": 0.15, "length": 0.3},
+        duration=2.0,
+    )
+    env.reset(seed=0)
+    lifted = sum(env.step(np.zeros(4, dtype=np.float32))[4]["lift_off"] for _ in range(150))
+    assert lifted > 0
+    noisy = {"imu_noise": [0.001, 0.01, 0.1]}
+    a = taps_gym.FullCarEnv("flat/zero", plant="nonlinear", plant_options=noisy, obs_mode="sensor")
+    b = taps_gym.FullCarEnv("flat/zero", plant="nonlinear", plant_options=noisy, obs_mode="sensor")
+    oa, _ = a.reset(seed=3)
+    ob, _ = b.reset(seed=3)
+    np.testing.assert_array_equal(oa, ob)
+    assert np.abs(oa[:9]).max() > 0  # the IMU reads noise on flat ground
+
+
+def test_bad_plant_options_are_named():
+    with pytest.raises(UnknownNameError, match="linear, nonlinear"):
+        taps_gym.FullCarEnv("flat/zero", plant="rigid")
+    with pytest.raises(UnknownNameError, match="actuator_delay"):
+        taps_gym.FullCarEnv("flat/zero", plant="nonlinear", plant_options={"delay": 0.1})
+    with pytest.raises(ConfigError, match=r"0\.2"):
+        taps_gym.FullCarEnv("flat/zero", plant="nonlinear", plant_options={"actuator_delay": 0.5})
