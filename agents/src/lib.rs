@@ -9,8 +9,12 @@
 //! Every agent reads x, the reference preview and the road preview from the
 //! env's observation through its [`taps_env_core::ObsLayout`], and returns the
 //! action `u / travel_limit` in [−1, 1]. The internal model is the paper's
-//! eq. 9 (road held constant over a sample); the default cost is the env's
+//! eq. 9 (road held constant over a sample) by default, or the plant's
+//! piecewise-linear road with [`ControlModel::with_road_hold`]`(RoadHold::Foh)`
+//! (the `road_model="foh"` option in Python); the default cost is the env's
 //! reward weights, so every agent is judged on the cost it minimizes.
+//!
+//! [`ControlModel::with_road_hold`]: model::ControlModel::with_road_hold
 
 pub mod agent;
 pub mod error;

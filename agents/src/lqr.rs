@@ -19,6 +19,13 @@
 //! * [`LqrMode::Preview`]: eq. 20 runs backwards over the previewed road w(k+1..k+S)
 //!   and reference y_d(k+1..k+S), from the frozen b of the last previewed values.
 //!
+//! With the first-order-hold road model ([`ControlModel::road_hold`] =
+//! [`RoadHold::Foh`], `x⁺ = A x + B u + D_k w_k + D_{k+1} w_{k+1}`) the road term
+//! `D w_k` of eqs. 20 and 22 becomes `d_k = D_k w_k + D_{k+1} w_{k+1}`: the
+//! current step reads w(k) and w(k+1) (rows 0 and 1 of the road preview, in
+//! frozen mode too), the recursion reads w(k+1..k+S). The frozen tail holds w
+//! constant, where `D_k + D_{k+1} = D_d`, so its b is the same as with ZOH.
+//!
 //! Either way u is linear in x and the previews; every gain is precomputed, so a
 //! step is a few small matrix–vector products. u is in metres; the action is
 //! `u / travel_limit` clipped to [−1, 1].
@@ -26,7 +33,7 @@
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 use taps_env_core::model::{NU, NW, NX, NY};
-use taps_env_core::{CostWeights, DiscreteModel, ObsLayout, SimConfig, VehicleParams};
+use taps_env_core::{CostWeights, DiscreteModel, ObsLayout, RoadHold, SimConfig, VehicleParams};
 
 use crate::agent::Agent;
 use crate::error::{AgentError, Result};
@@ -86,6 +93,7 @@ impl LqrMode {
 pub struct Lqr {
     reader: ObsReader,
     mode: LqrMode,
+    road_hold: RoadHold,
     travel: f64,
     dare: DareSolution,
     a_cl: DMatrix<f64>,
@@ -95,6 +103,12 @@ pub struct Lqr {
     pd: DMatrix<f64>,
     /// `A_clᵀ P D`.
     acl_t_pd: DMatrix<f64>,
+    /// `P D_k` and `P D_{k+1}` of the road model (`P D` and 0 for ZOH).
+    pdk: DMatrix<f64>,
+    pdk1: DMatrix<f64>,
+    /// `A_clᵀ P D_k` and `A_clᵀ P D_{k+1}`.
+    acl_t_pdk: DMatrix<f64>,
+    acl_t_pdk1: DMatrix<f64>,
     /// `CᵀQ`.
     ctq: DMatrix<f64>,
     /// `(I − A_clᵀ)⁻¹ (−CᵀQ)`.
@@ -138,11 +152,20 @@ impl Lqr {
     }
 
     /// The LQR for a simulator configuration: its parameters, dt, reward weights,
-    /// observation layout and scaling.
+    /// observation layout and scaling (internal road model: ZOH, eq. 9).
     pub fn from_config(cfg: &SimConfig, mode: LqrMode) -> Result<Self> {
+        Self::from_config_with_road(cfg, mode, RoadHold::Zoh)
+    }
+
+    /// [`Lqr::from_config`] with the internal road model `road_hold`.
+    pub fn from_config_with_road(
+        cfg: &SimConfig,
+        mode: LqrMode,
+        road_hold: RoadHold,
+    ) -> Result<Self> {
         let layout = ObsLayout::new(cfg.obs_mode, cfg.preview_steps)?;
         Self::from_model(
-            &ControlModel::new(&cfg.params, cfg.dt, &cfg.weights)?,
+            &ControlModel::new(&cfg.params, cfg.dt, &cfg.weights)?.with_road_hold(road_hold)?,
             &layout,
             cfg.scaled,
             mode,
@@ -161,8 +184,8 @@ impl Lqr {
         Self::from_model(&cm, layout, false, mode)
     }
 
-    /// The LQR of a [`ControlModel`]; `scaled` says observations are divided by
-    /// the layout's nominal scales.
+    /// The LQR of a [`ControlModel`] (and its road model); `scaled` says
+    /// observations are divided by the layout's nominal scales.
     pub fn from_model(
         cm: &ControlModel,
         layout: &ObsLayout,
@@ -176,6 +199,14 @@ impl Lqr {
                 agent: "LQR (preview mode)",
                 got: reader.preview_steps(),
                 needed: steps,
+            });
+        }
+        let foh = cm.road_hold == RoadHold::Foh;
+        if foh && steps == 0 && reader.preview_steps() < 1 {
+            return Err(AgentError::PreviewTooShort {
+                agent: "LQR with road_model foh (it reads w(k+1))",
+                got: reader.preview_steps(),
+                needed: 1,
             });
         }
         let m = &cm.model;
@@ -202,27 +233,53 @@ impl Lqr {
         let fy = lu.solve(&(-&ctq)).ok_or_else(singular)?;
         let fw = lu.solve(&acl_t_pd).ok_or_else(singular)?;
 
-        let kw = &g * &pd;
+        // The road term of one step, d_k = D_k w_k + D_{k+1} w_{k+1} (D_k = D, D_{k+1} = 0 for ZOH).
+        let (pdk, pdk1, acl_t_pdk, acl_t_pdk1) = if foh {
+            let (dk, dk1) = cm.road_weights();
+            let (pdk, pdk1) = (p * dk, p * dk1);
+            let (a1, a2) = (&acl_t * &pdk, &acl_t * &pdk1);
+            (pdk, pdk1, a1, a2)
+        } else {
+            let zero = DMatrix::zeros(NX, NW);
+            (pd.clone(), zero.clone(), acl_t_pd.clone(), zero)
+        };
+        let kw = &g * &pdk;
         let (mut lw, mut ly) = (Vec::new(), Vec::new());
         if steps == 0 {
-            lw.push(to_rows::<NW>(&(&kw + &g * &fw)));
+            lw.push(&kw + &g * &fw);
             ly.push(to_rows::<NY>(&(&g * &fy)));
+            if foh {
+                // w(k+1) of d_k.
+                lw.push(&g * &pdk1);
+                ly.push([[0.0; NY]; NU]);
+            }
         } else {
-            lw.push(to_rows::<NW>(&kw));
+            lw.push(kw);
             ly.push([[0.0; NY]; NU]);
             // T_{j−1} = G (A_clᵀ)^{j−1} maps the term of row j into u.
             let mut t = g.clone();
             for _ in 1..steps {
-                lw.push(to_rows::<NW>(&(&t * &acl_t_pd)));
+                lw.push(&t * &acl_t_pdk);
                 ly.push(to_rows::<NY>(&(-(&t * &ctq))));
                 t = &t * &acl_t;
             }
-            lw.push(to_rows::<NW>(&(&t * &fw)));
+            lw.push(&t * &fw);
             ly.push(to_rows::<NY>(&(&t * &fy)));
+            if foh {
+                // w(k+j+1) of d_j: G P D_{k+1} for j = 0, T_{j−1} A_clᵀ P D_{k+1} for j = 1..S−1.
+                lw[1] += &g * &pdk1;
+                let mut t = g.clone();
+                for row in lw.iter_mut().skip(2) {
+                    *row += &t * &acl_t_pdk1;
+                    t = &t * &acl_t;
+                }
+            }
         }
+        let lw = lw.iter().map(to_rows::<NW>).collect();
         Ok(Self {
             reader,
             mode,
+            road_hold: cm.road_hold,
             travel: cm.travel_limit,
             kx: to_rows::<NX>(k),
             dare,
@@ -230,6 +287,10 @@ impl Lqr {
             g,
             pd,
             acl_t_pd,
+            pdk,
+            pdk1,
+            acl_t_pdk,
+            acl_t_pdk1,
             ctq,
             fy,
             fw,
@@ -247,6 +308,11 @@ impl Lqr {
     /// The mode.
     pub fn mode(&self) -> LqrMode {
         self.mode
+    }
+
+    /// The internal road model (ZOH: eq. 9; FOH: the plant's piecewise-linear road).
+    pub fn road_hold(&self) -> RoadHold {
+        self.road_hold
     }
 
     /// The DARE solution (P, K, residual, ρ(A − BK)).
@@ -279,13 +345,15 @@ impl Lqr {
         &self.reader
     }
 
-    /// The frozen tracking vector `b = (I − A_clᵀ)⁻¹ (−CᵀQ y_d + A_clᵀ P D w)` (22).
+    /// The frozen tracking vector `b = (I − A_clᵀ)⁻¹ (−CᵀQ y_d + A_clᵀ P D w)` (22)
+    /// (w constant: the same for either road model).
     pub fn frozen_b(&self, w: &[f64], y_d: &[f64]) -> Result<DVector<f64>> {
         let (w, y) = self.wy(w, y_d)?;
         Ok(&self.fy * y + &self.fw * w)
     }
 
-    /// One backward step of eq. 20: `b_k = A_clᵀ (P D w_k + b_{k+1}) − CᵀQ y_d(k)`.
+    /// One backward step of eq. 20: `b_k = A_clᵀ (P D w_k + b_{k+1}) − CᵀQ y_d(k)`
+    /// (the ZOH road; see [`Lqr::b_step_road`] for the road model's).
     pub fn b_step(&self, b_next: &DVector<f64>, w: &[f64], y_d: &[f64]) -> Result<DVector<f64>> {
         if b_next.len() != NX {
             return Err(AgentError::shape(
@@ -298,7 +366,8 @@ impl Lqr {
         Ok(&self.acl_t_pd * w + self.a_cl.transpose() * b_next - &self.ctq * y)
     }
 
-    /// Eq. 22 literally: `u = −(R + BᵀPB)⁻¹ [BᵀPA x + BᵀPD w + Bᵀ b_next]`, in metres.
+    /// Eq. 22 literally: `u = −(R + BᵀPB)⁻¹ [BᵀPA x + BᵀPD w + Bᵀ b_next]`, in metres
+    /// (the ZOH road; see [`Lqr::u_from_b_road`] for the road model's).
     pub fn u_from_b(&self, x: &[f64], w: &[f64], b_next: &DVector<f64>) -> Result<[f64; NU]> {
         if x.len() != NX || b_next.len() != NX {
             return Err(AgentError::shape(
@@ -315,6 +384,44 @@ impl Lqr {
         Ok(u)
     }
 
+    /// One backward step of eq. 20 with the road model's term
+    /// `d_k = D_k w_k + D_{k+1} w_{k+1}`: `b_k = A_clᵀ (P d_k + b_{k+1}) − CᵀQ y_d(k)`.
+    /// With ZOH `w_next` is unused and this is [`Lqr::b_step`].
+    pub fn b_step_road(
+        &self,
+        b_next: &DVector<f64>,
+        w: &[f64],
+        w_next: &[f64],
+        y_d: &[f64],
+    ) -> Result<DVector<f64>> {
+        let (w1, _) = self.wy(w_next, &[0.0; NY])?;
+        if self.road_hold == RoadHold::Zoh {
+            return self.b_step(b_next, w, y_d);
+        }
+        let b = self.b_step(b_next, &[0.0; NW], y_d)?;
+        let (w, _) = self.wy(w, &[0.0; NY])?;
+        Ok(b + &self.acl_t_pdk * w + &self.acl_t_pdk1 * w1)
+    }
+
+    /// Eq. 22 with the road model's term:
+    /// `u = −(R + BᵀPB)⁻¹ [BᵀPA x + BᵀP (D_k w + D_{k+1} w_next) + Bᵀ b_next]`, in
+    /// metres. With ZOH `w_next` is unused and this is [`Lqr::u_from_b`].
+    pub fn u_from_b_road(
+        &self,
+        x: &[f64],
+        w: &[f64],
+        w_next: &[f64],
+        b_next: &DVector<f64>,
+    ) -> Result<[f64; NU]> {
+        let (w1, _) = self.wy(w_next, &[0.0; NY])?;
+        if self.road_hold == RoadHold::Zoh {
+            return self.u_from_b(x, w, b_next);
+        }
+        let (w0, _) = self.wy(w, &[0.0; NY])?;
+        let d = &self.pdk * w0 + &self.pdk1 * w1;
+        self.u_from_b(x, &[0.0; NW], &(b_next + d))
+    }
+
     fn wy(&self, w: &[f64], y_d: &[f64]) -> Result<(DVector<f64>, DVector<f64>)> {
         if w.len() != NW || y_d.len() != NY {
             return Err(AgentError::shape(
@@ -329,7 +436,7 @@ impl Lqr {
         ))
     }
 
-    /// The preview rows read beyond row 0 (S).
+    /// The preview rows read beyond row 0: S (1 in frozen mode with the FOH road model).
     pub fn preview_rows(&self) -> usize {
         self.lw.len() - 1
     }
@@ -384,7 +491,8 @@ impl Lqr {
 
     /// The control u (m) from SI inputs: `x` (22), `reference` (rows × 6,
     /// row-major, row 0 = y_d(k)) and `road` (rows × 4, row 0 = w(k)), with at
-    /// least S + 1 rows each (1 in frozen mode).
+    /// least [`Lqr::preview_rows`] + 1 rows each (S + 1; 1 in frozen mode, 2 in
+    /// frozen mode with the FOH road model).
     pub fn control(&self, x: &[f64], reference: &[f64], road: &[f64]) -> Result<[f64; NU]> {
         let rows = self.preview_rows() + 1;
         check_parts(x, reference, road, rows, rows)?;

@@ -1,16 +1,22 @@
-//! The controllers' internal model: the paper's eq. 9 (road held constant over a
-//! sample, `x⁺ = A_d x + B_d u + D_d w_k`) and the cost weights as matrices.
+//! The controllers' internal model and the cost weights as matrices.
+//!
+//! By default the model is the paper's eq. 9, the road held constant over a
+//! sample: `x⁺ = A_d x + B_d u + D_d w_k` ([`RoadHold::Zoh`]). With
+//! [`RoadHold::Foh`] the road is taken as piecewise linear between samples, as
+//! the env's plant integrates it: `x⁺ = A_d x + B_d u + D_k w_k + D_{k+1} w_{k+1}`
+//! with `D_k = D_d − Γ₁`, `D_{k+1} = Γ₁` ([`DiscreteModel::road_weights`]).
 
 use nalgebra::DMatrix;
-use taps_env_core::model::{NU, NX, NY};
-use taps_env_core::{CostWeights, DiscreteModel, VehicleParams};
+use taps_env_core::model::{NU, NW, NX, NY};
+use taps_env_core::{CostWeights, DiscreteModel, RoadHold, VehicleParams};
 
 use crate::error::{AgentError, Result};
 
 /// What every model-based agent is built from.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ControlModel {
-    /// The discrete model; the agents use `ad`, `bd`, `dd` (ZOH road) and `c`.
+    /// The discrete model; the agents use `ad`, `bd`, `dd` (ZOH road), `gamma1`
+    /// (FOH road only) and `c`.
     pub model: DiscreteModel,
     /// The cost weights (the env reward's by default).
     pub weights: CostWeights,
@@ -18,6 +24,10 @@ pub struct ControlModel {
     pub travel_limit: f64,
     /// Actuator speed limit, m/s, if any.
     pub speed_limit: Option<f64>,
+    /// How the internal model holds the road over a sample: [`RoadHold::Zoh`]
+    /// (the paper's eq. 9, the default of every constructor) or [`RoadHold::Foh`]
+    /// (the plant's piecewise-linear road; needs the next road sample w(k+1)).
+    pub road_hold: RoadHold,
 }
 
 impl ControlModel {
@@ -56,7 +66,7 @@ impl ControlModel {
         let shapes = [
             ("model.ad", model.ad.shape(), (NX, NX)),
             ("model.bd", model.bd.shape(), (NX, NU)),
-            ("model.dd", model.dd.shape(), (NX, taps_env_core::model::NW)),
+            ("model.dd", model.dd.shape(), (NX, NW)),
             ("model.c", model.c.shape(), (NY, NX)),
         ];
         for (field, got, want) in shapes {
@@ -73,7 +83,30 @@ impl ControlModel {
             weights: *weights,
             travel_limit,
             speed_limit,
+            road_hold: RoadHold::Zoh,
         })
+    }
+
+    /// The same model with the road held by `hold` over a sample. FOH needs
+    /// `model.gamma1` (22 × 4).
+    pub fn with_road_hold(mut self, hold: RoadHold) -> Result<Self> {
+        let (got, want) = (self.model.gamma1.shape(), (NX, NW));
+        if hold == RoadHold::Foh && got != want {
+            return Err(AgentError::shape(
+                "model.gamma1",
+                format!("{} × {}", want.0, want.1),
+                format!("{} × {}", got.0, got.1),
+            ));
+        }
+        self.road_hold = hold;
+        Ok(self)
+    }
+
+    /// The road weights `(D_k, D_{k+1})` of the internal model,
+    /// `x⁺ = A_d x + B_d u + D_k w_k + D_{k+1} w_{k+1}`: `(D_d, 0)` for ZOH,
+    /// `(D_d − Γ₁, Γ₁)` for FOH.
+    pub fn road_weights(&self) -> (DMatrix<f64>, DMatrix<f64>) {
+        self.model.road_weights(self.road_hold)
     }
 
     /// `Q_y = diag(q)`, 6 × 6.

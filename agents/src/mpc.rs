@@ -7,6 +7,13 @@
 //! so `x(k|k) = x(k)` does not depend on W. `W = [w(k); …; w(k+N−1)]` comes
 //! from rows 0..N−1 of the road preview.
 //!
+//! With the first-order-hold road model ([`ControlModel::road_hold`] =
+//! [`RoadHold::Foh`]: `x⁺ = A x + B u + D_k w_k + D_{k+1} w_{k+1}`, the road as the
+//! env's plant integrates it) `W = [w(k); …; w(k+N)]` has N + 1 rows (rows 0..N
+//! of the road preview, which has H + 1 ≥ N + 1 rows) and the contribution of
+//! `w(k+j)` to `x(k+i+1)` is `[j ≤ i] A^{i−j} D_k + [1 ≤ j ≤ i+1] A^{i+1−j} D_{k+1}`.
+//! The default ZOH model (eq. 9) is `D_k = D_d`, `D_{k+1} = 0` with N rows.
+//!
 //! The cost matches the env's reward summed over the horizon: the reward of step
 //! k+i−1 is `−(e(k+i)ᵀQe(k+i) + u(k+i−1)ᵀRu(k+i−1))`, so
 //!
@@ -46,7 +53,7 @@ use clarabel::solver::{
 };
 use nalgebra::{DMatrix, DVector};
 use taps_env_core::model::{NU, NW, NX, NY, UP, UPD};
-use taps_env_core::{CostWeights, ObsLayout, SimConfig, VehicleParams};
+use taps_env_core::{CostWeights, ObsLayout, RoadHold, SimConfig, VehicleParams};
 
 use crate::agent::Agent;
 use crate::error::{AgentError, Result};
@@ -126,7 +133,12 @@ struct Kernel {
     cm: ControlModel,
     horizon: usize,
     options: MpcOptions,
-    /// Length of `z = [x; W; E_d]` = 22 + 4N + 6N.
+    /// Rows of W: N (ZOH road model) or N + 1 (FOH).
+    road_rows: usize,
+    /// The road weights `(D_k, D_{k+1})` of the internal model.
+    dk: DMatrix<f64>,
+    dk1: DMatrix<f64>,
+    /// Length of `z = [x; W; E_d]` = 22 + 4·road_rows + 6N.
     nz: usize,
     /// `U* = K z`, 4N × nz.
     k_unc: DMatrix<f64>,
@@ -265,13 +277,17 @@ impl Kernel {
             )),
             (_, v) => v,
         };
-        let (a, b, d, c) = (&cm.model.ad, &cm.model.bd, &cm.model.dd, &cm.model.c);
+        let (a, b, c) = (&cm.model.ad, &cm.model.bd, &cm.model.c);
+        // D_k (= D_d for ZOH) and D_{k+1} (FOH only).
+        let foh = cm.road_hold == RoadHold::Foh;
+        let (dk, dk1) = cm.road_weights();
+        let road_rows = if foh { n + 1 } else { n };
         let nu_tot = NU * n;
-        let nw_tot = NW * n;
+        let nw_tot = NW * road_rows;
         let ny_tot = NY * n;
         let nz = NX + nw_tot + ny_tot;
 
-        // Powers A^k (k = 0..=N), A^k B and A^k D (k = 0..N−1).
+        // Powers A^k (k = 0..=N), A^k B, A^k D_k and A^k D_{k+1} (k = 0..N−1).
         let mut apow = Vec::with_capacity(n + 1);
         apow.push(DMatrix::<f64>::identity(NX, NX));
         for k in 0..n {
@@ -279,9 +295,15 @@ impl Kernel {
             apow.push(next);
         }
         let ab: Vec<DMatrix<f64>> = apow[..n].iter().map(|p| p * b).collect();
-        let ad: Vec<DMatrix<f64>> = apow[..n].iter().map(|p| p * d).collect();
+        let ad: Vec<DMatrix<f64>> = apow[..n].iter().map(|p| p * &dk).collect();
+        let ad1: Vec<DMatrix<f64>> = if foh {
+            apow[..n].iter().map(|p| p * &dk1).collect()
+        } else {
+            Vec::new()
+        };
         let cab: Vec<DMatrix<f64>> = ab.iter().map(|m| c * m).collect();
         let cad: Vec<DMatrix<f64>> = ad.iter().map(|m| c * m).collect();
+        let cad1: Vec<DMatrix<f64>> = ad1.iter().map(|m| c * m).collect();
 
         // Output predictions over steps 1..N: Y = Φ x + Γ U + Ψ W.
         let mut phi = DMatrix::<f64>::zeros(ny_tot, NX);
@@ -295,6 +317,13 @@ impl Kernel {
                     .copy_from(&cab[i - j]);
                 psi.view_mut((NY * i, NW * j), (NY, NW))
                     .copy_from(&cad[i - j]);
+            }
+            // FOH: w(k+j) also enters x(k+i+1) through D_{k+1}, j = 1..=i+1.
+            if foh {
+                for j in 1..=i + 1 {
+                    let mut blk = psi.view_mut((NY * i, NW * j), (NY, NW));
+                    blk += &cad1[i + 1 - j];
+                }
             }
         }
         // Q̄Γ, then H = 2(ΓᵀQ̄Γ + R̄) and F = 2ΓᵀQ̄ [Φ | Ψ | −I].
@@ -358,7 +387,8 @@ impl Kernel {
         let mut s_u = DMatrix::<f64>::zeros(ns, nu_tot);
         let mut s_lim = Vec::with_capacity(ns);
         for (r, &(i, st, delta, lim)) in rows.iter().enumerate() {
-            // x(k+i+1)[st] = A^{i+1}[st] x + Σ_{j≤i} (A^{i−j}B)[st] u_j + (A^{i−j}D)[st] w_j.
+            // x(k+i+1)[st] = A^{i+1}[st] x + Σ_{j≤i} (A^{i−j}B)[st] u_j + (A^{i−j}D_k)[st] w_j
+            //              (+ Σ_{1≤j≤i+1} (A^{i+1−j}D_{k+1})[st] w_j with FOH).
             let mut add_state = |step: usize, sign: f64| {
                 for j in 0..NX {
                     s_z[(r, j)] += sign * apow[step][(st, j)];
@@ -369,6 +399,13 @@ impl Kernel {
                     }
                     for col in 0..NU {
                         s_u[(r, NU * jb + col)] += sign * ab[step - 1 - jb][(st, col)];
+                    }
+                }
+                if foh {
+                    for jb in 1..=step {
+                        for col in 0..NW {
+                            s_z[(r, NX + NW * jb + col)] += sign * ad1[step - jb][(st, col)];
+                        }
                     }
                 }
             };
@@ -392,6 +429,9 @@ impl Kernel {
             cm,
             horizon,
             options,
+            road_rows,
+            dk,
+            dk1,
             nz,
             k_unc,
             f_lin,
@@ -429,10 +469,11 @@ impl Kernel {
     }
 }
 
-/// Fills `z = [x; w(k..k+N−1); y_d(k+1..k+N)]` from row accessors.
+/// Fills `z = [x; w(k..k+road_rows−1); y_d(k+1..k+N)]` from row accessors.
 fn fill_z(
     z: &mut DVector<f64>,
     n: usize,
+    road_rows: usize,
     x: impl Fn(usize) -> f64,
     reference: impl Fn(usize, usize) -> f64,
     road: impl Fn(usize, usize) -> f64,
@@ -441,12 +482,14 @@ fn fill_z(
     for j in 0..NX {
         z[j] = x(j);
     }
-    for i in 0..n {
+    for i in 0..road_rows {
         for j in 0..NW {
             z[NX + NW * i + j] = road(i, j);
         }
+    }
+    for i in 0..n {
         for j in 0..NY {
-            z[NX + NW * n + NY * i + j] = reference(i + 1, j);
+            z[NX + NW * road_rows + NY * i + j] = reference(i + 1, j);
         }
     }
 }
@@ -472,11 +515,22 @@ impl Mpc {
     }
 
     /// The MPC for a simulator configuration (parameters, dt, reward weights,
-    /// layout and scaling).
+    /// layout and scaling; internal road model: ZOH, eq. 9).
     pub fn from_config(cfg: &SimConfig, horizon: usize, options: MpcOptions) -> Result<Self> {
+        Self::from_config_with_road(cfg, horizon, options, RoadHold::Zoh)
+    }
+
+    /// [`Mpc::from_config`] with the internal road model `road_hold` (also the
+    /// fallback LQR's).
+    pub fn from_config_with_road(
+        cfg: &SimConfig,
+        horizon: usize,
+        options: MpcOptions,
+        road_hold: RoadHold,
+    ) -> Result<Self> {
         let layout = ObsLayout::new(cfg.obs_mode, cfg.preview_steps)?;
         Self::from_model(
-            ControlModel::new(&cfg.params, cfg.dt, &cfg.weights)?,
+            ControlModel::new(&cfg.params, cfg.dt, &cfg.weights)?.with_road_hold(road_hold)?,
             &layout,
             cfg.scaled,
             horizon,
@@ -484,7 +538,7 @@ impl Mpc {
         )
     }
 
-    /// The MPC of a [`ControlModel`].
+    /// The MPC of a [`ControlModel`] (and its road model, which the fallback LQR shares).
     pub fn from_model(
         cm: ControlModel,
         layout: &ObsLayout,
@@ -552,6 +606,16 @@ impl Mpc {
         self.kernel.options
     }
 
+    /// The internal road model (ZOH: eq. 9; FOH: the plant's piecewise-linear road).
+    pub fn road_hold(&self) -> RoadHold {
+        self.kernel.cm.road_hold
+    }
+
+    /// The road preview rows the prediction reads: N (ZOH) or N + 1 (FOH).
+    pub fn road_rows(&self) -> usize {
+        self.kernel.road_rows
+    }
+
     /// The QP Hessian H = 2(ΓᵀQ̄Γ + R̄), 4N × 4N.
     pub fn hessian(&self) -> &DMatrix<f64> {
         &self.kernel.h
@@ -562,7 +626,7 @@ impl Mpc {
         self.kernel.m
     }
 
-    /// The fallback LQR (frozen mode).
+    /// The fallback LQR (frozen mode, the same road model).
     pub fn lqr(&self) -> &Lqr {
         &self.kernel.lqr
     }
@@ -593,11 +657,12 @@ impl Mpc {
         self.plan.as_slice()
     }
 
-    /// Predicts the internal model (eq. 9) from `x` under `plan` (4N) and the
-    /// road rows 0..N−1 of `road` (rows × 4): the states x(k+1..k+N).
+    /// Predicts the internal model (eq. 9, or its FOH road) from `x` under
+    /// `plan` (4N) and the road rows 0..N−1 (ZOH) or 0..N (FOH) of `road`
+    /// (rows × 4): the states x(k+1..k+N).
     pub fn predict(&self, x: &[f64], road: &[f64], plan: &[f64]) -> Result<Vec<[f64; NX]>> {
         let n = self.kernel.horizon;
-        check_parts(x, &[0.0; NY], road, 0, n)?;
+        check_parts(x, &[0.0; NY], road, 0, self.kernel.road_rows)?;
         if plan.len() != NU * n {
             return Err(AgentError::shape(
                 "plan",
@@ -605,13 +670,20 @@ impl Mpc {
                 plan.len(),
             ));
         }
-        let m = &self.kernel.cm.model;
+        let k = &self.kernel;
+        let m = &k.cm.model;
+        let foh = k.cm.road_hold == RoadHold::Foh;
         let mut xs = DVector::from_column_slice(x);
         let mut out = Vec::with_capacity(n);
         for i in 0..n {
             let u = DVector::from_column_slice(&plan[NU * i..NU * (i + 1)]);
             let w = DVector::from_column_slice(&road[NW * i..NW * (i + 1)]);
-            xs = &m.ad * &xs + &m.bd * u + &m.dd * w;
+            xs = if foh {
+                let w1 = DVector::from_column_slice(&road[NW * (i + 1)..NW * (i + 2)]);
+                &m.ad * &xs + &m.bd * u + &k.dk * w + &k.dk1 * w1
+            } else {
+                &m.ad * &xs + &m.bd * u + &m.dd * w
+            };
             let mut row = [0.0; NX];
             row.copy_from_slice(xs.as_slice());
             out.push(row);
@@ -621,13 +693,15 @@ impl Mpc {
 
     /// One MPC step from SI inputs: `x` (22), `reference` (rows × 6, row-major,
     /// row 0 = y_d(k); rows 1..=N are used) and `road` (rows × 4, row 0 = w(k);
-    /// rows 0..N−1 are used).
+    /// rows 0..N−1 are used, 0..N with the FOH road model).
     pub fn solve(&mut self, x: &[f64], reference: &[f64], road: &[f64]) -> Result<MpcStep> {
         let n = self.kernel.horizon;
-        check_parts(x, reference, road, n + 1, n)?;
+        let road_rows = self.kernel.road_rows;
+        check_parts(x, reference, road, n + 1, road_rows)?;
         fill_z(
             &mut self.z,
             n,
+            road_rows,
             |j| x[j],
             |r, j| reference[r * NY + j],
             |r, j| road[r * NW + j],
@@ -644,10 +718,12 @@ impl Mpc {
     pub fn solve_obs(&mut self, obs: &[f32]) -> Result<MpcStep> {
         self.reader.check(obs)?;
         let n = self.kernel.horizon;
+        let road_rows = self.kernel.road_rows;
         let rd = &self.reader;
         fill_z(
             &mut self.z,
             n,
+            road_rows,
             |j| rd.x(obs, j),
             |r, j| rd.reference(obs, r, j),
             |r, j| rd.road(obs, r, j),
@@ -684,7 +760,7 @@ impl Mpc {
         self.stats.steps += 1;
         self.plan.gemv(1.0, &k.k_unc, &self.z, 0.0);
         let ns = k.s_lim.len();
-        let zxw = self.z.rows(0, NX + NW * k.horizon);
+        let zxw = self.z.rows(0, NX + NW * k.road_rows);
         if ns > 0 {
             self.s0.gemv(1.0, &k.s_z, &zxw, 0.0);
         }
@@ -769,13 +845,14 @@ impl Mpc {
         fill_z(
             &mut z,
             n,
+            k.road_rows,
             |j| rd.x(obs, j),
             |r, j| rd.reference(obs, r, j),
             |r, j| rd.road(obs, r, j),
         );
         let q = &k.f_lin * &z;
         let ns = k.s_lim.len();
-        let s0 = &k.s_z * z.rows(0, NX + NW * n);
+        let s0 = &k.s_z * z.rows(0, NX + NW * k.road_rows);
         let mut a = DMatrix::zeros(k.m, nu_tot);
         let mut b = DVector::zeros(k.m);
         for i in 0..nu_tot {

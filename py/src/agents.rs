@@ -8,8 +8,9 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use taps_agents::{act_batch, act_batch_serial, Lqr, LqrMode, Mpc, MpcOptions};
+use taps_env_core::{EnvError, RoadHold};
 
-use crate::errors::{agent_err, raise};
+use crate::errors::{agent_err, env_err, raise};
 use crate::sim::Sim;
 
 fn to_py<'py>(py: Python<'py>, m: &DMatrix<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
@@ -46,6 +47,28 @@ fn slices<'a>(
     Ok((o, a))
 }
 
+/// Parses the agents' internal road model, `"zoh"` (eq. 9) or `"foh"`.
+fn parse_road_model(name: &str) -> PyResult<RoadHold> {
+    RoadHold::parse(name).map_err(|e| {
+        env_err(match e {
+            EnvError::UnknownName { name, valid, .. } => EnvError::UnknownName {
+                kind: "road_model",
+                name,
+                valid,
+            },
+            other => other,
+        })
+    })
+}
+
+/// The name of a road model.
+fn road_model_name(hold: RoadHold) -> &'static str {
+    match hold {
+        RoadHold::Foh => "foh",
+        RoadHold::Zoh => "zoh",
+    }
+}
+
 fn pool(threads: Option<usize>) -> PyResult<Option<rayon::ThreadPool>> {
     match threads {
         Some(t) if t > 1 => rayon::ThreadPoolBuilder::new()
@@ -67,13 +90,19 @@ pub struct LqrAgent {
 #[pymethods]
 impl LqrAgent {
     #[new]
-    #[pyo3(signature = (sim, mode="frozen", preview_steps=None))]
-    fn new(sim: &Sim, mode: &str, preview_steps: Option<usize>) -> PyResult<Self> {
+    #[pyo3(signature = (sim, mode="frozen", preview_steps=None, road_model="zoh"))]
+    fn new(
+        sim: &Sim,
+        mode: &str,
+        preview_steps: Option<usize>,
+        road_model: &str,
+    ) -> PyResult<Self> {
         let cfg = sim.config();
         let steps = preview_steps.unwrap_or(cfg.preview_steps);
         let mode = LqrMode::parse(mode, steps).map_err(agent_err)?;
+        let hold = parse_road_model(road_model)?;
         Ok(Self {
-            inner: Lqr::from_config(cfg, mode).map_err(agent_err)?,
+            inner: Lqr::from_config_with_road(cfg, mode, hold).map_err(agent_err)?,
         })
     }
 
@@ -117,6 +146,12 @@ impl LqrAgent {
     fn mode(&self) -> &'static str {
         self.inner.mode().name()
     }
+
+    /// The internal road model: `"zoh"` (eq. 9) or `"foh"`.
+    #[getter]
+    fn road_model(&self) -> &'static str {
+        road_model_name(self.inner.road_hold())
+    }
 }
 
 /// Condensed MPC (paper eqs. 23–30) on clarabel; one persistent solver per env row.
@@ -131,19 +166,22 @@ pub struct MpcAgent {
 #[pymethods]
 impl MpcAgent {
     #[new]
-    #[pyo3(signature = (sim, horizon=20, speed_constraints=false, travel_state_constraints=false, threads=None))]
+    #[pyo3(signature = (sim, horizon=20, speed_constraints=false, travel_state_constraints=false, threads=None, road_model="zoh"))]
     fn new(
         sim: &Sim,
         horizon: usize,
         speed_constraints: bool,
         travel_state_constraints: bool,
         threads: Option<usize>,
+        road_model: &str,
     ) -> PyResult<Self> {
         let options = MpcOptions {
             speed_constraints,
             travel_state_constraints,
         };
-        let first = Mpc::from_config(sim.config(), horizon, options).map_err(agent_err)?;
+        let hold = parse_road_model(road_model)?;
+        let first =
+            Mpc::from_config_with_road(sim.config(), horizon, options, hold).map_err(agent_err)?;
         Ok(Self {
             agents: vec![first],
             pool: pool(threads)?,
@@ -243,6 +281,12 @@ impl MpcAgent {
     #[getter]
     fn horizon(&self) -> usize {
         self.agents[0].horizon()
+    }
+
+    /// The internal road model: `"zoh"` (eq. 9) or `"foh"`.
+    #[getter]
+    fn road_model(&self) -> &'static str {
+        road_model_name(self.agents[0].road_hold())
     }
 }
 

@@ -8,7 +8,8 @@ evaluation or deploy loop never branches on the kind of agent::
     action, _ = mpc.predict(obs, deterministic=True)   # (obs_dim,) -> (4,), or (N, obs_dim) -> (N, 4)
 
 The controllers are built for the env's own model, cost (Q, R) and layout. Their
-internal model is the paper's eq. 9 (road held over a sample).
+internal model is the paper's eq. 9 (road held over a sample) unless
+``road_model="foh"`` asks for the plant's piecewise-linear road.
 """
 
 from __future__ import annotations
@@ -125,16 +126,28 @@ class LQR(_Agent):
         mode: ``"frozen"`` (default) holds y_d and w constant over the future, exact for constant
             signals; ``"preview"`` runs the b recursion of eq. 20 over the previewed road and reference.
         preview_steps: steps of preview used by ``"preview"`` (default: all the env gives).
+        road_model: the internal model's road between samples. ``"zoh"`` (default) holds it constant,
+            the paper's eq. 9 (``x⁺ = A x + B u + D_d w_k``); ``"foh"`` takes it as piecewise linear,
+            as the env's plant does with its default ``road_hold="foh"``
+            (``x⁺ = A x + B u + D_k w_k + D_{k+1} w_{k+1}``): the road term of eqs. 20 and 22 then
+            also reads the next road sample w(k+1) of the preview (in ``"frozen"`` mode too, so the
+            env needs ``preview_steps >= 1``). Raises ``UnknownNameError`` for other names.
     """
 
     name = "lqr"
 
     def __init__(
-        self, sim: _core.Sim, layout: ObsLayout, mode: str = "frozen", preview_steps: int | None = None
+        self,
+        sim: _core.Sim,
+        layout: ObsLayout,
+        mode: str = "frozen",
+        preview_steps: int | None = None,
+        road_model: str = "zoh",
     ):
         super().__init__(layout)
-        self._inner = _core.LqrAgent(sim, mode=mode, preview_steps=preview_steps)
+        self._inner = _core.LqrAgent(sim, mode=mode, preview_steps=preview_steps, road_model=str(road_model))
         self.mode = self._inner.mode
+        self.road_model = self._inner.road_model
 
     def _act(self, obs: np.ndarray, actions: np.ndarray) -> None:
         self._inner.act(obs, actions)
@@ -159,6 +172,12 @@ class MPC(_Agent):
         speed_constraints: constrain |u̇'| ≤ v_max (needs an env with a speed limit, e.g. ``preset="vehicle"``).
         travel_state_constraints: constrain the predicted extensions |u'| ≤ travel.
         threads: worker threads for batches (None: all cores; 1: serial).
+        road_model: the prediction model's road between samples. ``"zoh"`` (default) holds it
+            constant, the paper's eq. 9; ``"foh"`` takes it as piecewise linear, as the env's plant
+            does with its default ``road_hold="foh"`` (``x⁺ = A x + B u + D_k w_k + D_{k+1} w_{k+1}``),
+            so the prediction reads road rows 0..N of the preview instead of 0..N−1 (the same
+            ``preview_steps >= horizon`` suffices). The fallback LQR uses the same road model.
+            Raises ``UnknownNameError`` for other names.
     """
 
     name = "mpc"
@@ -171,6 +190,7 @@ class MPC(_Agent):
         speed_constraints: bool = False,
         travel_state_constraints: bool = False,
         threads: int | None = None,
+        road_model: str = "zoh",
     ):
         super().__init__(layout)
         self._inner = _core.MpcAgent(
@@ -179,8 +199,10 @@ class MPC(_Agent):
             speed_constraints=bool(speed_constraints),
             travel_state_constraints=bool(travel_state_constraints),
             threads=threads,
+            road_model=str(road_model),
         )
         self.horizon = int(horizon)
+        self.road_model = self._inner.road_model
 
     def _act(self, obs: np.ndarray, actions: np.ndarray) -> None:
         self._inner.act(obs, actions)
