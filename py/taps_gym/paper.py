@@ -1117,10 +1117,152 @@ def _differences(
         "from the observation; box constraints on the actuator travel."
     )
     out.append(
-        "**Not reproduced.** §4.1.5 (Simscape, Table 11: lateral acceleration) needs a nonlinear vehicle "
-        "model; §4.2 (Tables 12–13) is the real car, which is the deploy path's business."
+        "**Not reproduced here.** §4.1.5 (Simscape, Table 11) runs on the nonlinear plant in its own section "
+        "below; §4.2 (Tables 12–13) is the real car, which is the deploy path's business."
     )
     return out
+
+
+# --------------------------------------------------------------------------- §4.1.5, Table 11
+
+#: Table 11 (Simscape, sine road 0.05 m / 1 m, reference 0): (peak, RMS) of roll [rad] and lateral
+#: acceleration [m/s²] for each agent, as printed.
+PAPER_TABLE11: dict[str, dict[str, tuple[float, float]]] = {
+    "passive": {"roll": (0.0016, 7.3283e-4), "lateral_acc": (1.3573, 0.2608)},
+    "lqr": {"roll": (7.0566e-4, 2.8505e-4), "lateral_acc": (1.2219, 0.1478)},
+    "mpc": {"roll": (6.1541e-4, 1.3936e-4), "lateral_acc": (1.0336, 0.1516)},
+}
+TABLE11_CASES = {
+    "sine/zero": "both tracks (the paper's road)",
+    "single-side/zero": "left track only",
+}
+
+
+@dataclass
+class Table11Row:
+    """Peak and RMS roll and lateral acceleration of one agent on the nonlinear plant."""
+
+    case: str
+    agent: str
+    roll_peak: float
+    roll_rms: float
+    lat_peak: float
+    lat_rms: float
+
+
+def table11(seeds: int = 1, duration: float = 15.0, fit_start: float = 5.0) -> list[Table11Row]:
+    """The Table 11 analogue: the 0.05 m, 1 m-wavelength sine road at 1 m/s, reference 0, nonlinear plant.
+
+    Run on the paper's two-track road and on a one-track version of it: our plant has no
+    lateral tyre forces, yaw or steering, so a two-track road excites no roll at all and the
+    lateral acceleration (eq. 11, a_y = (g + z̈)·cos θ·sin φ) stays exactly zero there.
+    """
+    rows = []
+    for name in TABLE11_CASES:
+        spec = ScenarioSpec(
+            name=name,
+            duration=duration,
+            fit_window=(fit_start, duration),
+            seeds=seeds,
+            road_options={"amplitude": 0.05, "wavelength": 1.0},
+        )
+        for agent in AGENTS:
+            policy = None
+            if agent != "passive":
+                from taps_gym import agents as agent_classes
+
+                cls = agent_classes.LQR if agent == "lqr" else agent_classes.MPC
+                policy = cls.from_env(spec.make_vec(num_envs=seeds, plant="nonlinear"))
+            traj = rollout(spec, policy, list(range(seeds)), plant="nonlinear")
+            mask = traj.t >= fit_start
+            roll = traj.y[mask, :, 4]
+            lat = traj.lateral_acc[mask]
+            rows.append(
+                Table11Row(
+                    name,
+                    agent,
+                    float(metrics.peak(roll, axis=0).mean()),
+                    float(metrics.rms(roll, axis=0).mean()),
+                    float(metrics.peak(lat, axis=0).mean()),
+                    float(metrics.rms(lat, axis=0).mean()),
+                )
+            )
+    return rows
+
+
+TABLE11_HEAD = ["road", "agent", "roll peak [rad]", "roll RMS [rad]", "a_y peak [m/s²]", "a_y RMS [m/s²]"]
+
+
+def table11_rows(rows: list[Table11Row]) -> list[list[str]]:
+    """Our rows with the reduction against passive, then the paper's."""
+    out = []
+    for r in rows:
+        base = next(x for x in rows if x.case == r.case and x.agent == "passive")
+
+        def cell(v: float, b: float, agent: str = r.agent) -> str:
+            if agent == "passive" or b == 0:
+                return f"{v:.4g}"
+            return f"{v:.4g} ({100 * metrics.reduction(v, b):.1f}%)"
+
+        out.append(
+            [
+                f"{r.case} ({TABLE11_CASES[r.case]})",
+                AGENT_LABELS[r.agent],
+                cell(r.roll_peak, base.roll_peak),
+                cell(r.roll_rms, base.roll_rms),
+                cell(r.lat_peak, base.lat_peak),
+                cell(r.lat_rms, base.lat_rms),
+            ]
+        )
+    for agent, vals in PAPER_TABLE11.items():
+        p = PAPER_TABLE11["passive"]
+
+        def pcell(key: str, i: int, vals=vals, agent=agent, p=p) -> str:
+            v = vals[key][i]
+            return (
+                f"{v:.4g}"
+                if agent == "passive"
+                else f"{v:.4g} ({100 * metrics.reduction(v, p[key][i]):.1f}%)"
+            )
+
+        out.append(
+            [
+                "paper, Simscape",
+                AGENT_LABELS[agent],
+                pcell("roll", 0),
+                pcell("roll", 1),
+                pcell("lateral_acc", 0),
+                pcell("lateral_acc", 1),
+            ]
+        )
+    return out
+
+
+def table11_markdown(rows: list[Table11Row]) -> str:
+    """The Table 11 section of the report."""
+    lines = [
+        "## §4.1.5, Table 11: the nonlinear plant",
+        "",
+        "The 0.05 m, 1 m-wavelength sine road at 1 m/s with reference 0, on the nonlinear plant "
+        '(`plant="nonlinear"`: large-angle kinematics, unilateral tyres, end stops, actuator limits). '
+        "Reductions against passive in brackets. The controllers use the nominal linear model.",
+        "",
+        "| " + " | ".join(TABLE11_HEAD) + " |",
+        "|---|---|" + "---:|" * (len(TABLE11_HEAD) - 2),
+    ]
+    lines += ["| " + " | ".join(r) + " |" for r in table11_rows(rows)]
+    lines += [
+        "",
+        "**Why ours differs.** On the paper's road both tracks rise together, so our car does not roll at all "
+        "and its lateral acceleration, a_y = (g + z̈)·cos θ·sin φ (eq. 11 with yaw held), is exactly zero. "
+        "The paper's Simscape model rolls by 1.6 mrad and reaches 1.36 m/s² of lateral acceleration "
+        "there: that needs effects our plant leaves out (lateral tyre forces, yaw and steering, an asymmetric "
+        "body). The one-track version shows the mechanism our plant does have: roll tilts gravity into the "
+        "body's lateral axis, and both controllers cut the roll, and with it the lateral acceleration, "
+        "by far more than the paper's 10–24 % peak reductions.",
+        "",
+    ]
+    return "\n".join(lines)
 
 
 def render_markdown(
@@ -1257,6 +1399,7 @@ class Reproduction:
     claims: list[Claim]
     statements: list[Statement]
     ablation: list[HoldAblation]
+    table11: list[Table11Row]
     markdown: Path | None
     figures: dict[str, Path] = field(default_factory=dict)
     runtime_s: float = 0.0
@@ -1279,6 +1422,7 @@ def reproduce(
     claims = check_claims(results)
     statements = paper_statements(results)
     ablation = road_hold_ablation(results)
+    t11 = table11(seeds=1)
     figures: dict[str, Path] = {}
     md_path = None
     if out is not None:
@@ -1290,7 +1434,8 @@ def reproduce(
         runtime = time.perf_counter() - t0
         md_path = out / "paper-reproduction.md"
         rel = {n: p.relative_to(out).as_posix() for n, p in figures.items()}
-        md_path.write_text(render_markdown(results, comps, claims, statements, rel, runtime, quick, ablation))
+        text = render_markdown(results, comps, claims, statements, rel, runtime, quick, ablation)
+        md_path.write_text(text.rstrip("\n") + "\n\n" + table11_markdown(t11))
     return Reproduction(
-        results, comps, claims, statements, ablation, md_path, figures, time.perf_counter() - t0
+        results, comps, claims, statements, ablation, t11, md_path, figures, time.perf_counter() - t0
     )

@@ -15,6 +15,12 @@ import numpy as np
 
 from taps_gym.scenarios import ScenarioSpec
 
+#: The per-step info entries a trajectory records.
+INFO_KEYS = (
+    "y", "reference", "road", "u", "cost_tracking", "cost_control", "clipped", "saturated_travel",
+    "saturated_speed", "lateral_acc",
+)  # fmt: skip
+
 
 class Policy(Protocol):
     """SB3's call shape: every agent (Passive, LQR, MPC, an SB3 model) has it."""
@@ -47,6 +53,7 @@ class Trajectory:
     saturated_speed: np.ndarray
     actuator: np.ndarray
     step_seconds: np.ndarray
+    lateral_acc: np.ndarray
 
     @property
     def cost(self) -> np.ndarray:
@@ -67,10 +74,7 @@ def rollout(
     obs, _ = env.reset(seed=seeds)
     n, steps = env.num_envs, env.max_episode_steps
     layout = env.obs_layout
-    rec: dict[str, list[np.ndarray]] = {k: [] for k in (
-        "y", "reference", "road", "u", "reward", "cost_tracking", "cost_control",
-        "clipped", "saturated_travel", "saturated_speed", "actuator",
-    )}  # fmt: skip
+    rec: dict[str, list[np.ndarray]] = {k: [] for k in (*INFO_KEYS, "reward", "actuator")}
     step_seconds = np.zeros(steps)
     zeros = np.zeros((n, 4), dtype=np.float32)
     act_cols = slice(14, 22)
@@ -82,17 +86,7 @@ def rollout(
             action, _ = policy.predict(obs, deterministic=True)
         step_seconds[k] = time.perf_counter() - t0
         obs, reward, _, truncated, info = env.step(np.asarray(action, dtype=np.float32).reshape(n, 4))
-        for key in (
-            "y",
-            "reference",
-            "road",
-            "u",
-            "cost_tracking",
-            "cost_control",
-            "clipped",
-            "saturated_travel",
-            "saturated_speed",
-        ):
+        for key in INFO_KEYS:
             rec[key].append(np.asarray(info[key]))
         rec["reward"].append(reward)
         rec["actuator"].append(
