@@ -258,3 +258,17 @@ def test_warning_filter_rejects_unexpected_warnings():
             warnings.warn("something else is wrong", UserWarning, stacklevel=1)
     with only_acceptable_warnings():
         warnings.warn("A Box observation space maximum value is infinity.", UserWarning, stacklevel=1)
+
+
+def test_rgb_array_render_shows_the_attitude():
+    env = taps_gym.FullCarEnv("single-side/zero", render_mode="rgb_array")
+    env.reset(seed=0)
+    flat = env.render()
+    assert flat.shape == (160, 320, 3) and flat.dtype == np.uint8
+    for _ in range(40):
+        env.step(np.zeros(4, dtype=np.float32))
+    tilted = env.render()
+    assert not np.array_equal(flat, tilted)
+    assert taps_gym.FullCarEnv("flat/zero").render() is None
+    with pytest.raises(taps_gym.ConfigError, match="rgb_array"):
+        taps_gym.FullCarEnv("flat/zero", render_mode="human")

@@ -163,8 +163,437 @@ def paper(
         for row in repro.ablation_rows(rep.ablation):
             abl.add_row(*row)
         console.print(abl)
+    t11 = Table(title="§4.1.5 Table 11 on the nonlinear plant (reduction vs passive)", title_justify="left")
+    for col in repro.TABLE11_HEAD:
+        t11.add_column(col, justify="right")
+    for row in repro.table11_rows(rep.table11):
+        t11.add_row(*row)
+    console.print(t11)
     figs = f" and {len(rep.figures)} figures in {out}/figures/" if rep.figures else ""
     console.print(f"wrote {rep.markdown}{figs} in {rep.runtime_s:.1f} s")
+
+
+# --------------------------------------------------------------------------- RL: train and eval
+# (self-contained: imports live inside the commands so `taps demo` does not load torch)
+
+BUILTIN_AGENTS = ("passive", "lqr", "mpc")
+
+
+def _parse_hyperparams(items: list[str]) -> dict:
+    """``key=value`` pairs; each value is read as YAML (numbers, booleans, strings)."""
+    import yaml
+
+    from taps_gym.errors import ConfigError
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(
+                f"invalid hyperparameter {item!r} (allowed: key=value, e.g. learning_rate=1e-3)"
+            )
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+@app.command()
+def train(
+    algo: str = typer.Option(..., help="ppo, sac or td3"),
+    suite: str = typer.Option("paper", help="training suite: name or TOML path"),
+    timesteps: int = typer.Option(0, help="total env steps of the run (0: n_timesteps of the YAML)"),
+    seed: int = typer.Option(0, help="seeds SB3 and the training roads"),
+    out: str = typer.Option("", help="run directory (default runs/{algo}-{seed})"),
+    resume: bool = typer.Option(False, "--resume", help="continue from the newest checkpoint in OUT"),
+    n_envs: int = typer.Option(0, "--n-envs", help="cars in all (0: the YAML's n_envs)"),
+    config: str = typer.Option("", help="hyperparameter YAML (default benchmarks/rl/{algo}.yml)"),
+    hyperparams: list[str] = typer.Option(  # noqa: B008
+        [], "--hyperparams", "-p", help="override a YAML key: -p learning_rate=1e-3 (repeatable)"
+    ),
+    eval_every: int = typer.Option(
+        0, help="env steps between MPC-relative evaluations (0: a tenth of the run)"
+    ),
+    eval_seeds: int = typer.Option(0, help="held-out seeds (10000+) per scenario in each evaluation (0: 2)"),
+    checkpoint_every: int = typer.Option(0, help="env steps between checkpoints (0: a tenth of the run)"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress lines"),
+) -> None:
+    """Train PPO, SAC or TD3 on a suite (TensorBoard in OUT/tb, checkpoints, eval against MPC)."""
+    from taps_gym import train as rl
+
+    try:
+        path = rl.train(
+            algo,
+            suite,
+            timesteps or None,
+            seed,
+            out or None,
+            config=config or None,
+            resume=resume,
+            n_envs=n_envs or None,
+            hyperparams=_parse_hyperparams(hyperparams),
+            eval_every=eval_every or None,
+            eval_seeds=eval_seeds or None,
+            checkpoint_every=checkpoint_every or None,
+            log=None if quiet else lambda line: console.print(line, markup=False, highlight=False),
+        )
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    console.print(f"model: {path / 'model.zip'}", markup=False, highlight=False)
+
+
+def _eval_agent(name: str, threads: int):
+    """``(label, make(spec) -> (policy, env_overrides))`` for a built-in agent name or a saved policy."""
+    from taps_gym import agents
+    from taps_gym import train as rl
+
+    key = name.lower()
+    if key in BUILTIN_AGENTS:
+        cls = {"passive": agents.Passive, "lqr": agents.LQR, "mpc": agents.MPC}[key]
+        kwargs = {"threads": threads} if key == "mpc" else {}
+
+        def make(spec, duration):
+            ov = {"threads": threads, **({"duration": duration} if duration else {})}
+            env = spec.make_vec(1, **ov)
+            agent = None if key == "passive" else cls.from_env(env, **kwargs)
+            env.close()
+            return agent, ov
+
+        return key, make
+    policy = rl.load_policy(name)
+
+    def make_rl(spec, duration):
+        ov = {**policy.env_options, "threads": threads, **({"duration": duration} if duration else {})}
+        env = spec.make_vec(1, **ov)
+        policy.check_env(env)
+        env.close()
+        return policy, ov
+
+    return f"{policy.name} ({policy.algo.upper()})", make_rl
+
+
+@app.command("eval")
+def eval_(
+    agents: list[str] = typer.Argument(..., help="saved policies (run dir or .zip) and/or passive, lqr, mpc"),  # noqa: B008
+    suite: str = typer.Option("paper", help="suite name or TOML path"),
+    seeds: int = typer.Option(0, help="seeds 0..N-1 per scenario (0: the suite's own)"),
+    duration: float = typer.Option(0.0, help="episode length override in s (0: the suite's)"),
+    threads: int = typer.Option(1, help="Rust worker threads for the env and MPC"),
+    json_out: str = typer.Option("", "--json", help="also write the results to this JSON file"),
+) -> None:
+    """Evaluate agents on a suite: mean episode cost J (unscaled) per scenario and J/J_passive."""
+    import json
+    from pathlib import Path
+
+    try:
+        s = load_suite(suite)
+        made = [_eval_agent(a, threads) for a in agents]
+        if len({label for label, _ in made}) < len(made):  # e.g. two runs' best/: label by the argument
+            made = [
+                (arg if label not in BUILTIN_AGENTS else label, make)
+                for arg, (label, make) in zip(agents, made, strict=True)
+            ]
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    results: dict[str, dict[str, dict[str, float]]] = {}
+    with progress_bar() as bar:
+        for spec in s:
+            n = seeds or spec.seeds
+            seed_list = list(range(n))
+            task = bar.add_task(spec.name, total=len(made) + 1)
+            ov = {"threads": threads, **({"duration": duration} if duration else {})}
+            j_passive = rollout(spec, None, seed_list, **ov).cost
+            row = {"passive_J": float(j_passive.mean())}
+            bar.update(task, advance=1)
+            for label, make in made:
+                try:
+                    policy, overrides = make(spec, duration)
+                except TapsError as e:
+                    console.print(f"[red]error:[/red] {e}")
+                    raise typer.Exit(2) from None
+                j = rollout(spec, policy, seed_list, **overrides).cost
+                row[label] = float(j.mean())
+                bar.update(task, advance=1)
+            results[spec.name] = row
+    labels = [label for label, _ in made]
+    table = Table(title=f"Episode cost J on suite '{s.name}' (mean over seeds; J/J_passive in brackets)")
+    table.add_column("scenario")
+    table.add_column("passive J", justify="right")
+    for label in labels:
+        table.add_column(f"{label} J", justify="right")
+    for name, row in results.items():
+        cells = [f"{row[label]:.4g} ({row[label] / row['passive_J']:.3g})" for label in labels]
+        table.add_row(name, f"{row['passive_J']:.4g}", *cells)
+    means = [np.mean([row[label] / row["passive_J"] for row in results.values()]) for label in labels]
+    table.add_row("mean J/J_passive", "1", *[f"{m:.3g}" for m in means], end_section=True)
+    console.print(table)
+    if json_out:
+        Path(json_out).write_text(
+            json.dumps({"suite": s.name, "seeds": seeds, "results": results}, indent=2) + "\n"
+        )
+        console.print(f"wrote {json_out}", markup=False, highlight=False)
+
+
+# --------------------------------------------------------------------------- deploy path (DESIGN §9)
+# (self-contained: imports live inside the commands)
+
+
+def _bus_args(items: list[str]) -> dict:
+    """``key=value`` python-can bus arguments (``host=127.0.0.1``, ``port=29536``, ``fd=false``)."""
+    from taps_gym.errors import ConfigError
+
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"invalid bus argument {item!r} (allowed: key=value, e.g. host=127.0.0.1)")
+        low = value.strip().lower()
+        out[key.strip()] = {"true": True, "false": False}.get(
+            low, int(value) if value.strip().isdigit() else value
+        )
+    return out
+
+
+def _stats_row(name: str, s: dict) -> list[str]:
+    f = lambda v: "–" if v != v else f"{v * 1e3:.3f}"  # noqa: E731
+    return [
+        name,
+        str(s.get("n", 0)),
+        f(s.get("p50", float("nan"))),
+        f(s.get("p99", float("nan"))),
+        f(s.get("max", float("nan"))),
+    ]
+
+
+@app.command("sim-car")
+def sim_car(
+    interface: str = typer.Option(
+        "virtual", help="python-can interface: virtual, socketcan, kvaser, pcan, socketcand, ..."
+    ),
+    channel: str = typer.Option("car0", help="bus channel"),
+    bitrate: int = typer.Option(500_000, help="bit rate (interfaces that take one)"),
+    bus_arg: list[str] = typer.Option([], "--bus-arg", help="extra bus argument key=value (repeatable)"),  # noqa: B008
+    road: str = typer.Option("single-side", help="the car's road: flat, sine, single-side, iso-c, bump, ..."),
+    preset: str = typer.Option(
+        "vehicle", help="plant parameter preset (vehicle: actuator speed limit 0.3 m/s)"
+    ),
+    plant: str = typer.Option("linear", help="plant model: linear (the env's) or nonlinear"),
+    seed: int = typer.Option(0, help="road and noise seed"),
+    noise: float = typer.Option(1.0, help="sensor noise, × the default IMU/encoder noise"),
+    fault: list[str] = typer.Option(  # noqa: B008
+        [], "--fault", help="fault injection KIND[:TARGET][=VALUE][@T0[-T1]] (repeatable, see docs/deploy.md)"
+    ),
+    hold: bool = typer.Option(
+        True, "--hold/--no-hold", help="hold the plant at rest until the first ACTIVE command"
+    ),
+    max_time: float = typer.Option(120.0, help="stop after this many seconds"),
+    idle_exit: float = typer.Option(1.0, help="stop when the host has been silent this long"),
+    log: str = typer.Option("", help="MCAP log of the car's true state"),
+    report: str = typer.Option("", help="JSON report of the run"),
+    rt_priority: int = typer.Option(0, help="SCHED_FIFO priority 1..99 (needs the privilege; 0: normal)"),
+) -> None:
+    """Play the car's ECUs on a CAN bus with the env-core plant (hardware-in-the-loop)."""
+    from taps_gym.deploy.simcar import SimCar, SimCarConfig, parse_fault
+
+    try:
+        cfg = SimCarConfig(
+            interface=interface, channel=channel, bitrate=bitrate, bus_kwargs=_bus_args(bus_arg), road=road,
+            preset=preset, plant=plant, seed=seed, noise=noise, faults=[parse_fault(f) for f in fault], hold_until_active=hold,
+            max_time=max_time, idle_exit=idle_exit, log=log or None, report=report or None, rt_priority=rt_priority,
+        )  # fmt: skip
+        car = SimCar(cfg)
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    console.print(f"sim-car on {interface}:{channel}, road {road}; Ctrl-C to stop", highlight=False)
+    rep = car.run()
+    console.print(f"sim-car: {rep.reason}; {rep.to_dict()}", markup=False, highlight=False)
+
+
+@app.command()
+def deploy(
+    agent: str = typer.Option("mpc", help="passive, lqr, mpc, options like mpc:horizon=30, or an SB3 .zip"),
+    interface: str = typer.Option(
+        "virtual", help="python-can interface: virtual, socketcan, kvaser, pcan, socketcand, ..."
+    ),
+    channel: str = typer.Option("car0", help="bus channel (kvaser: the channel number)"),
+    bitrate: int = typer.Option(500_000, help="bit rate (interfaces that take one)"),
+    bus_arg: list[str] = typer.Option([], "--bus-arg", help="extra bus argument key=value (repeatable)"),  # noqa: B008
+    reference: str = typer.Option("step", help="reference: zero, step, sine"),
+    duration: float = typer.Option(20.0, help="seconds of ACTIVE control (the scenario's length)"),
+    rate: float = typer.Option(100.0, help="loop rate, Hz"),
+    preset: str = typer.Option("vehicle", help="model parameter preset of the agent and estimator"),
+    v_max: float = typer.Option(0.0, help="supervisor speed limit, m/s (0: the preset's, else 0.3)"),
+    a_max: float = typer.Option(
+        20.0, help="supervisor rate limit, m/s² (the command changes ≤ a_max·dt per tick)"
+    ),
+    timeout_periods: float = typer.Option(5.0, help="sensor timeout in periods"),
+    deadline: float = typer.Option(
+        0.0, help="controller output deadline after its inputs, s (0: one period)"
+    ),
+    road_profile: str = typer.Option("", help="CSV road profile x,left,right for the road preview"),
+    arm: bool = typer.Option(
+        True, "--arm/--no-arm", help="arm automatically once STANDBY (else OPERATOR_CMD frames)"
+    ),
+    arm_delay: float = typer.Option(0.1, help="seconds in STANDBY before the automatic arm"),
+    max_wait: float = typer.Option(10.0, help="give up if not ACTIVE after this many seconds"),
+    fault_exit: float = typer.Option(
+        0.5, help="after a latched FAULT/ESTOP, send SAFE this long, then exit 3"
+    ),
+    log: str = typer.Option("", help="MCAP log of the session"),
+    report: str = typer.Option("", help="JSON report of the session"),
+    rt_priority: int = typer.Option(0, help="SCHED_FIFO priority 1..99 (needs the privilege; 0: normal)"),
+    sim_car: str = typer.Option(
+        "", help="also run `taps sim-car` on this road in this process (for the in-process virtual bus)"
+    ),
+) -> None:
+    """Run an agent on the car over CAN: estimate, predict, supervise, send, at a fixed rate."""
+    from taps_gym.deploy.loop import DeployConfig, DeployLoop
+
+    try:
+        cfg = DeployConfig(
+            agent=agent, interface=interface, channel=channel, bitrate=bitrate, bus_kwargs=_bus_args(bus_arg),
+            reference=reference, duration=duration, rate=rate, preset=preset, v_max=v_max or None, a_max=a_max,
+            timeout_periods=timeout_periods, deadline=deadline or None, road_profile=road_profile or None, arm=arm, arm_delay=arm_delay,
+            max_wait=max_wait, fault_exit=fault_exit, log=log or None, report=report or None,
+            rt_priority=rt_priority,
+        )  # fmt: skip
+        loop = DeployLoop(cfg)
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    console.print(
+        f"deploy {agent} on {interface}:{channel} at {rate:g} Hz; Ctrl-C sends SAFE and stops",
+        highlight=False,
+    )
+    car_thread = None
+    if sim_car:
+        import threading
+
+        from taps_gym.deploy.simcar import SimCar, SimCarConfig
+
+        car = SimCar(
+            SimCarConfig(
+                interface=interface, channel=channel, bitrate=bitrate, bus_kwargs=_bus_args(bus_arg), road=sim_car,
+                preset=preset, idle_exit=0.5, max_time=duration + max_wait + 30, precise_timing=False,
+            )
+        )  # fmt: skip
+        car_thread = threading.Thread(target=car.run, name="sim-car", daemon=True)
+        car_thread.start()
+    rep = loop.run()
+    if car_thread is not None:
+        car_thread.join(timeout=5.0)
+    for line in rep.events:
+        console.print(line, markup=False, highlight=False)
+    table = Table(
+        title=f"deploy: {rep.reason} (final {rep.final_state}, fault {rep.fault})", title_justify="left"
+    )
+    for col in ("", "n", "p50 [ms]", "p99 [ms]", "max [ms]"):
+        table.add_column(col, justify="right")
+    table.add_row(*_stats_row("period jitter", rep.jitter_s))
+    table.add_row(*_stats_row("sensor→command latency", rep.latency_s))
+    table.add_row(*_stats_row("execution", rep.exec_s))
+    table.add_row(*_stats_row("wake-up lateness", rep.wake_s))
+    console.print(table)
+    console.print(
+        f"ticks {rep.ticks}, ACTIVE {rep.active_ticks}, incomplete {rep.incomplete_ticks}, late {rep.late_ticks}, "
+        f"limited {rep.limited}" + (f"; log {rep.log} ({rep.log_messages} messages)" if rep.log else ""),
+        highlight=False,
+    )
+    raise typer.Exit(rep.exit_code)
+
+
+@app.command()
+def replay(
+    log: str = typer.Argument(..., help="MCAP log of a deploy session or a `taps record`"),
+    agent: str = typer.Option("lqr", help="the agent to replay"),
+    sim_input: str = typer.Option("state", help="sim recordings: state (the env's observation) or estimator"),
+    json_out: str = typer.Option("", "--json", help="write the report as JSON"),
+) -> None:
+    """Re-run an agent and the supervisor on a logged sensor stream; report differences and violations."""
+    import json as _json
+
+    from taps_gym.deploy.replay import replay as run_replay
+
+    try:
+        rep = run_replay(log, agent, sim_input=sim_input)
+    except (TapsError, OSError) as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    table = Table(
+        title=f"replay of {log} ({rep.kind}, logged agent {rep.logged_agent}) with {agent}",
+        title_justify="left",
+    )
+    table.add_column("")
+    table.add_column("value", justify="right")
+    rows = [
+        ("episodes / ticks", f"{rep.episodes} / {rep.ticks}"),
+        ("ACTIVE ticks logged / replay", f"{rep.active_logged} / {rep.active_replay}"),
+        ("demand u difference RMS / max [m]", f"{rep.u_diff_rms:.3g} / {rep.u_diff_max:.3g}"),
+        ("speed command difference RMS / max [m/s]", f"{rep.v_diff_rms:.3g} / {rep.v_diff_max:.3g}"),
+        ("limited commands logged / replay", f"{rep.limited_logged} / {rep.limited_replay}"),
+        ("state mismatches", str(rep.state_mismatches)),
+        ("violations", str(rep.violations)),
+    ]
+    for r in rows:
+        table.add_row(*r)
+    console.print(table)
+    for v in rep.violations_logged + rep.violations_replay + rep.replay_faults:
+        console.print(f"  violation: {v}", markup=False, highlight=False)
+    if rep.truncated:
+        console.print("[yellow]the log was cut off (a crash); replayed up to the cut[/yellow]")
+    if json_out:
+        from pathlib import Path
+
+        Path(json_out).write_text(_json.dumps(rep.to_dict(), indent=2))
+    raise typer.Exit(1 if rep.violations else 0)
+
+
+@app.command()
+def record(
+    agent: str = typer.Argument(..., help="passive, lqr, mpc or an SB3 .zip"),
+    suite: str = typer.Option("smoke", help="suite name or TOML path"),
+    out: str = typer.Option("episodes.mcap", "--out", "--record", help="MCAP file to write"),
+    seeds: int = typer.Option(0, help="seeds per scenario (0: the suite's own)"),
+) -> None:
+    """Run an agent on a suite's sim episodes and write them as MCAP, in the deploy session's schema."""
+    from taps_gym.deploy.record import record_suite
+
+    try:
+        s = record_suite(agent, suite, out, seeds=seeds)
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    costs = ", ".join(f"{k}: J={v:.4g}" for k, v in s.cost.items())
+    console.print(
+        f"wrote {s.path}: {s.episodes} episodes, {s.steps} steps, {s.messages} messages ({costs})",
+        highlight=False,
+    )
+
+
+@app.command("can-hub")
+def can_hub(
+    port: int = typer.Option(29536, help="TCP port on 127.0.0.1"),
+    max_lifetime: float = typer.Option(3600.0, help="stop after this many seconds"),
+    idle_exit: float = typer.Option(60.0, help="stop this long after the last client left"),
+) -> None:
+    """A socketcand-protocol CAN hub on 127.0.0.1: a shared bus for separate processes, no vcan needed."""
+    from taps_gym.deploy.hub import SocketcandHub
+
+    hub = SocketcandHub(port=port, max_lifetime=max_lifetime, idle_exit=idle_exit)
+    console.print(
+        f"socketcand hub on 127.0.0.1:{hub.port}: use --interface socketcand --bus-arg host=127.0.0.1 "
+        f"--bus-arg port={hub.port}",
+        highlight=False,
+    )
+    try:
+        hub.serve()
+    except KeyboardInterrupt:
+        pass
+    console.print(
+        f"hub stopped ({hub.stopped_reason}); {hub.frames} frames, {hub.clients_seen} clients",
+        highlight=False,
+    )
 
 
 def main() -> None:  # pragma: no cover

@@ -52,6 +52,10 @@ class FullCarEnv(gym.Env):
     Static equilibrium on the road under the wheels at x = 0 (flat for the
     built-in roads). ``reset(seed=...)`` fixes the random road.
 
+    ## Rendering
+    ``render_mode="rgb_array"`` returns a 160 × 320 image: a front view (roll) and a side
+    view (pitch) of the body over the road, displacements exaggerated five times.
+
     ## Episode End
     Truncation after the scenario's duration (15 s, 1500 steps by default).
     The linear plant never terminates.
@@ -68,13 +72,15 @@ class FullCarEnv(gym.Env):
     ``saturated_travel`` and ``saturated_speed`` of this step.
     """
 
-    metadata = {"render_modes": [], "render_fps": 100}  # noqa: RUF012
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}  # noqa: RUF012
 
     def __init__(self, scenario: str = "single-side/zero", render_mode: str | None = None, **options: Any):
-        if render_mode is not None:
+        if render_mode not in (None, *self.metadata["render_modes"]):
             from taps_gym.errors import ConfigError
 
-            raise ConfigError(f"invalid value for `render_mode`: {render_mode!r} (allowed: None)")
+            raise ConfigError(
+                f"invalid value for `render_mode`: {render_mode!r} (allowed: None, 'rgb_array')"
+            )
         self.render_mode = render_mode
         self._sim = build_sim(scenario, 1, autoreset="disabled", **options)
         self.scenario = self._sim.scenario_name
@@ -117,6 +123,14 @@ class FullCarEnv(gym.Env):
         stats = self._stats[0].copy()
         truncated = bool(self._done[0] & _core.DONE_TRUNCATED)
         return self._obs[0].copy(), float(stats[STAT["REWARD"]]), False, truncated, info_from_stats(stats)
+
+    def render(self):
+        """With ``render_mode="rgb_array"``: front and side views of the body (displacements x5)."""
+        if self.render_mode != "rgb_array":
+            return None
+        from taps_gym.render import render_attitude
+
+        return render_attitude(self.state, self._stats[0, STAT["ROAD"] : STAT["ROAD"] + 4], self.params)
 
     @property
     def state(self) -> np.ndarray:
