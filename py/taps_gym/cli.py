@@ -215,10 +215,31 @@ def train(
     eval_seeds: int = typer.Option(0, help="held-out seeds (10000+) per scenario in each evaluation (0: 2)"),
     checkpoint_every: int = typer.Option(0, help="env steps between checkpoints (0: a tenth of the run)"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress lines"),
+    ray: str = typer.Option(None, "--ray", help="Ray address (or 'local'): run a sweep as Ray Tune trials"),
+    sweep_seeds: str = typer.Option("", help="with --ray: comma-separated seeds, one trial each"),
+    sweep: list[str] = typer.Option(  # noqa: B008
+        [], help="with --ray: a hyperparameter grid, KEY=V1,V2 (repeatable; crossed with the seeds)"
+    ),
 ) -> None:
     """Train PPO, SAC or TD3 on a suite (TensorBoard in OUT/tb, checkpoints, eval against MPC)."""
     from taps_gym import train as rl
 
+    if ray is not None:
+        _train_sweep(
+            algo,
+            suite,
+            timesteps,
+            seed,
+            out,
+            n_envs,
+            config,
+            hyperparams,
+            eval_every,
+            ray,
+            sweep_seeds,
+            sweep,
+        )
+        return
     try:
         path = rl.train(
             algo,
@@ -239,6 +260,56 @@ def train(
         console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from None
     console.print(f"model: {path / 'model.zip'}", markup=False, highlight=False)
+
+
+def _train_sweep(
+    algo, suite, timesteps, seed, out, n_envs, config, hyperparams, eval_every, ray, seeds, grid
+):
+    """Seeds × hyperparameter grid as Ray Tune trials; prints each trial's best J/J_MPC."""
+    import itertools
+
+    from taps_gym.distributed import sweep_on_ray
+
+    seed_list = [int(s) for s in seeds.split(",") if s.strip()] or [seed]
+    axes = []
+    for item in grid:
+        key, _, values = item.partition("=")
+        if not values:
+            console.print(f"[red]error:[/red] --sweep {item!r} must be KEY=V1,V2")
+            raise typer.Exit(2)
+        axes.append([(key, v) for v in values.split(",")])
+    base = out or f"runs/{algo}-sweep"
+    runs = []
+    for s, combo in itertools.product(seed_list, itertools.product(*axes) if axes else [()]):
+        hp = _parse_hyperparams([*hyperparams, *(f"{k}={v}" for k, v in combo)])
+        tag = "-".join([f"seed{s}", *(f"{k}{v}" for k, v in combo)])
+        runs.append(
+            {
+                "algo": algo,
+                "suite": suite,
+                "timesteps": timesteps or None,
+                "seed": s,
+                "out": f"{base}/{tag}",
+                "config": config or None,
+                "n_envs": n_envs or None,
+                "hyperparams": hp,
+                "eval_every": eval_every or None,
+                "log": None,
+            }
+        )
+    try:
+        results = sweep_on_ray(ray, runs)
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    table = Table(title=f"sweep of {len(runs)} {algo} runs on Ray")
+    for col in ("run", "best J/J_mpc", "error"):
+        table.add_column(col)
+    for r in results:
+        table.add_row(
+            r["run"]["out"], f"{r.get('cost_ratio_vs_mpc', float('nan')):.4g}", str(r.get("error", ""))
+        )
+    console.print(table)
 
 
 def _eval_agent(name: str, threads: int):
@@ -432,6 +503,7 @@ def deploy(
         0.0, help="controller output deadline after its inputs, s (0: one period)"
     ),
     road_profile: str = typer.Option("", help="CSV road profile x,left,right for the road preview"),
+    road_preview: str = typer.Option("hold", help="without a profile: hold the estimated road, or zero"),
     arm: bool = typer.Option(
         True, "--arm/--no-arm", help="arm automatically once STANDBY (else OPERATOR_CMD frames)"
     ),
@@ -454,7 +526,8 @@ def deploy(
         cfg = DeployConfig(
             agent=agent, interface=interface, channel=channel, bitrate=bitrate, bus_kwargs=_bus_args(bus_arg),
             reference=reference, duration=duration, rate=rate, preset=preset, v_max=v_max or None, a_max=a_max,
-            timeout_periods=timeout_periods, deadline=deadline or None, road_profile=road_profile or None, arm=arm, arm_delay=arm_delay,
+            timeout_periods=timeout_periods, deadline=deadline or None, road_profile=road_profile or None,
+            road_preview=road_preview, arm=arm, arm_delay=arm_delay,
             max_wait=max_wait, fault_exit=fault_exit, log=log or None, report=report or None,
             rt_priority=rt_priority,
         )  # fmt: skip

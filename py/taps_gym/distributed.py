@@ -55,15 +55,45 @@ def evaluate_on_ray(address: str, suite: Any, agents: Sequence[str], seeds: Sequ
     return dict(zip(futures, ray.get(list(futures.values())), strict=True))
 
 
-def _train_one(kwargs: dict[str, Any]) -> dict[str, Any]:
+def _tune_trainable(config: dict[str, Any]) -> None:
+    """One Ray Tune trial: a whole ``taps train`` run, reporting its final MPC-relative cost."""
+    import json
+    from pathlib import Path
+
+    from ray import tune
+
     from taps_gym.train import train
 
-    result = train(**kwargs)
-    return {"out": str(kwargs.get("out")), "seed": kwargs.get("seed"), "result": result}
+    out = Path(train(**config["run"]))
+    ratio = float("nan")
+    metrics_file = out / "config.json"
+    if metrics_file.is_file():
+        history = json.loads(metrics_file.read_text()).get("eval", {}).get("history", [])
+        ratios = [float(e["cost_ratio_vs_mpc"]) for e in history if "cost_ratio_vs_mpc" in e]
+        ratio = min(ratios) if ratios else ratio
+    tune.report({"cost_ratio_vs_mpc": ratio, "out": str(out)})
 
 
-def sweep_on_ray(address: str, runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Train each keyword set of ``runs`` (seeds or hyperparameters) as a Ray task; results in order."""
-    ray = connect(address)
-    task = ray.remote(num_cpus=1)(_train_one)
-    return ray.get([task.remote(dict(r)) for r in runs])
+def sweep_on_ray(
+    address: str, runs: Sequence[dict[str, Any]], storage: str | None = None
+) -> list[dict[str, Any]]:
+    """Train each keyword set of ``runs`` (seeds or hyperparameters) as a Ray Tune trial, 1 CPU each.
+
+    Returns one dict per run, in order: its keyword set, output folder and final
+    held-out cost relative to MPC (NaN when the run did not evaluate).
+    """
+    connect(address)
+    from ray import tune
+
+    tuner = tune.Tuner(
+        tune.with_resources(_tune_trainable, {"cpu": 1}),
+        param_space={"run": tune.grid_search([dict(r) for r in runs])},
+        tune_config=tune.TuneConfig(metric="cost_ratio_vs_mpc", mode="min"),
+        run_config=tune.RunConfig(storage_path=storage, verbose=0) if storage else tune.RunConfig(verbose=0),
+    )
+    grid = tuner.fit()
+    by_run = {}
+    for result in grid:
+        key = repr(sorted(result.config["run"].items()))
+        by_run[key] = {"run": result.config["run"], **(result.metrics or {}), "error": repr(result.error)}
+    return [by_run.get(repr(sorted(dict(r).items())), {"run": dict(r), "error": "missing"}) for r in runs]
