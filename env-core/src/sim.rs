@@ -216,27 +216,79 @@ impl UpdateMatrix {
 
     #[inline]
     fn apply(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]) {
-        for (o, row) in out.iter_mut().zip(self.body.iter()) {
-            let mut acc = [0.0; LANES];
-            for (c, src) in row.iter().zip(inp.iter()) {
-                for l in 0..LANES {
-                    acc[l] = c.mul_add(src[l], acc[l]);
-                }
+        apply_update(&self.body, &self.actuator, inp, out);
+    }
+}
+
+/// A coefficient seen from one lane: the same scalar for every car, or one per car.
+trait LaneCoef: Copy {
+    fn at(self, lane: usize) -> f64;
+}
+
+impl LaneCoef for &f64 {
+    #[inline(always)]
+    fn at(self, _lane: usize) -> f64 {
+        *self
+    }
+}
+
+impl LaneCoef for &Lane {
+    #[inline(always)]
+    fn at(self, lane: usize) -> f64 {
+        self[lane]
+    }
+}
+
+/// `out = [A_d | B_d | D_k | D_{k+1}]·inp` lane-wise: dense body rows, 2 × 3 actuator blocks.
+/// One implementation for shared and per-car coefficients, so both give the same bits.
+#[inline(always)]
+fn apply_update<C>(
+    body: &[[C; NIN]; UP],
+    actuator: &[[[C; 3]; 2]; NU],
+    inp: &[Lane; NIN],
+    out: &mut [Lane; NX],
+) where
+    for<'a> &'a C: LaneCoef,
+{
+    for (o, row) in out.iter_mut().zip(body.iter()) {
+        let mut acc = [0.0; LANES];
+        for (c, src) in row.iter().zip(inp.iter()) {
+            for l in 0..LANES {
+                acc[l] = c.at(l).mul_add(src[l], acc[l]);
             }
-            *o = acc;
         }
-        for (c, m) in self.actuator.iter().enumerate() {
-            let (pos, vel, dem) = (&inp[UP + c], &inp[UPD + c], &inp[IN_U + c]);
-            for (r, row) in [UP + c, UPD + c].into_iter().enumerate() {
-                let k = &m[r];
-                let mut acc = [0.0; LANES];
-                for l in 0..LANES {
-                    acc[l] = k[0].mul_add(pos[l], k[1].mul_add(vel[l], k[2] * dem[l]));
-                }
-                out[row] = acc;
+        *o = acc;
+    }
+    for (c, m) in actuator.iter().enumerate() {
+        let (pos, vel, dem) = (&inp[UP + c], &inp[UPD + c], &inp[IN_U + c]);
+        for (r, row) in [UP + c, UPD + c].into_iter().enumerate() {
+            let k = &m[r];
+            let mut acc = [0.0; LANES];
+            for l in 0..LANES {
+                acc[l] = k[0]
+                    .at(l)
+                    .mul_add(pos[l], k[1].at(l).mul_add(vel[l], k[2].at(l) * dem[l]));
+            }
+            out[row] = acc;
+        }
+    }
+}
+
+/// `y = C·x` lane-wise, for shared or per-car coefficients.
+#[inline(always)]
+fn apply_output<C>(c: &[[C; NX]; NY], xb: &[Lane; NX]) -> [Lane; NY]
+where
+    for<'a> &'a C: LaneCoef,
+{
+    let mut y = [[0.0; LANES]; NY];
+    for (yi, row) in y.iter_mut().zip(c.iter()) {
+        for (c, src) in row.iter().zip(xb.iter()) {
+            for l in 0..LANES {
+                yi[l] = c.at(l).mul_add(src[l], yi[l]);
             }
         }
     }
+    y
 }
 
 /// y = C·x, dense, with the same fused arithmetic for one lane or all.
@@ -248,15 +300,7 @@ struct OutputMatrix {
 impl OutputMatrix {
     #[inline]
     fn lanes(&self, xb: &[Lane; NX]) -> [Lane; NY] {
-        let mut y = [[0.0; LANES]; NY];
-        for (yi, row) in y.iter_mut().zip(self.c.iter()) {
-            for (c, src) in row.iter().zip(xb.iter()) {
-                for l in 0..LANES {
-                    yi[l] = c.mul_add(src[l], yi[l]);
-                }
-            }
-        }
-        y
+        apply_output(&self.c, xb)
     }
 
     fn lane(&self, xb: &[Lane; NX], lane: usize) -> [f64; NY] {
@@ -380,39 +424,12 @@ impl Coefs for CarModel {
 impl Coefs for LaneModel {
     #[inline]
     fn update(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]) {
-        for (o, row) in out.iter_mut().zip(self.body.iter()) {
-            let mut acc = [0.0; LANES];
-            for (c, src) in row.iter().zip(inp.iter()) {
-                for l in 0..LANES {
-                    acc[l] = c[l].mul_add(src[l], acc[l]);
-                }
-            }
-            *o = acc;
-        }
-        for (c, m) in self.actuator.iter().enumerate() {
-            let (pos, vel, dem) = (&inp[UP + c], &inp[UPD + c], &inp[IN_U + c]);
-            for (r, row) in [UP + c, UPD + c].into_iter().enumerate() {
-                let k = &m[r];
-                let mut acc = [0.0; LANES];
-                for l in 0..LANES {
-                    acc[l] = k[0][l].mul_add(pos[l], k[1][l].mul_add(vel[l], k[2][l] * dem[l]));
-                }
-                out[row] = acc;
-            }
-        }
+        apply_update(&self.body, &self.actuator, inp, out);
     }
 
     #[inline]
     fn output(&self, x: &[Lane; NX]) -> [Lane; NY] {
-        let mut y = [[0.0; LANES]; NY];
-        for (yi, row) in y.iter_mut().zip(self.output.iter()) {
-            for (c, src) in row.iter().zip(x.iter()) {
-                for l in 0..LANES {
-                    yi[l] = c[l].mul_add(src[l], yi[l]);
-                }
-            }
-        }
-        y
+        apply_output(&self.output, x)
     }
 }
 

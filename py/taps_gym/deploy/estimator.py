@@ -1,0 +1,362 @@
+"""State estimation and observation building for the deploy path.
+
+- :class:`SteadyStateKalman`: a steady-state Kalman filter on the discrete model
+  (Ad, Bd, Dd at the deploy dt) that estimates the full 22-entry state from the
+  17 sensor entries the car measures (attitude, rates, accelerations, actuator
+  positions and speeds) and the applied demand. The road is unknown: it enters
+  as process noise through Dd. The gain comes from the dual DARE, solved by
+  :func:`taps_gym.agents.solve_dare`.
+- :class:`ActuatorLpf`: the actuator low-pass filter (DESIGN §2, eq. 6) per corner.
+  The agent's action is the extension demand u; the car's servo takes a speed. The
+  host sends the speed the LPF reaches at the end of the period under u, and maps
+  a (supervised) speed back to the demand that produces it.
+- :class:`ObservationBuilder`: the env's FULL-mode observation (same layout, same
+  scaling) from the estimate, with the reference preview of the env's own
+  reference generator. The road preview comes from a road profile when one is given;
+  without one it holds the estimated current road (``road_preview="hold"``, the
+  default) or is zero (``"zero"``, which the agents cannot work with: they read the
+  wheel states against the road they are told, see ``docs/deploy.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from taps_gym.config import ObsLayout, build_sim, layout_of
+from taps_gym.model import LinearSystem, linear_system
+
+__all__ = [
+    "DEFAULT_SENSOR_NOISE",
+    "ActuatorLpf",
+    "ObservationBuilder",
+    "SteadyStateKalman",
+    "evaluate_estimator",
+    "sensor_matrix",
+]
+
+NX, NU = 22, 4
+#: State indices of the sensor entries that pick out a state (the rest are accelerations).
+_PICK = {
+    0: 0,
+    1: 2,
+    2: 4,
+    3: 1,
+    4: 3,
+    5: 5,
+    **{9 + i: 14 + i for i in range(4)},
+    **{13 + i: 18 + i for i in range(4)},
+}
+#: Output rows of C for the accelerations z̈, θ̈, φ̈ (sensor entries 6, 7, 8).
+_ACCEL_ROWS = {6: 1, 7: 3, 8: 5}
+
+#: Default one-sigma sensor noise of the car (IMU and actuator encoders), in SI units, in sensor order.
+DEFAULT_SENSOR_NOISE = np.array(
+    [2e-5, 2e-4, 2e-4, 1e-3, 2e-3, 2e-3, 0.02, 0.05, 0.05] + [1e-5] * 4 + [1e-4] * 4, dtype=np.float64
+)
+
+
+def sensor_matrix(system: LinearSystem) -> np.ndarray:
+    """C_s (17 × 22): the env's sensor entries as functions of the state (no feedthrough)."""
+    c = np.zeros((17, NX))
+    for row, col in _PICK.items():
+        c[row, col] = 1.0
+    for row, out in _ACCEL_ROWS.items():
+        c[row] = system.Cd[out]
+    return c
+
+
+class SteadyStateKalman:
+    """Current-estimate steady-state Kalman filter ``x̂(k|k)`` on the deploy model, with the road.
+
+    The filter state is ``[x (22); w (4)]``: the car's state and the road heights under the
+    four wheels, the road modelled as unknown first-order Gauss–Markov process noise
+    ``w⁺ = ρ w + ξ`` (ρ close to 1; the warp combination of the road is not observable from
+    the body, and ρ < 1 keeps it detectable). The car's state sees the road through Dd.
+
+    Args:
+        system: the model at the deploy dt (``linear_system(params, dt)``).
+        sensor_noise: one-sigma noise of the 17 sensor entries (default: :data:`DEFAULT_SENSOR_NOISE`).
+        road_step_sigma: one-sigma change of the road height per period, m.
+        road_rho: ρ of the road model.
+        process_sigma: a small extra white noise on every car state.
+        resolution: quantization steps of the sensors (their variance step²/12 is added to R).
+    """
+
+    def __init__(
+        self,
+        system: LinearSystem,
+        sensor_noise: np.ndarray | None = None,
+        road_step_sigma: float = 0.005,
+        road_rho: float = 0.995,
+        process_sigma: float = 1e-5,
+        resolution: np.ndarray | None = None,
+    ):
+        from taps_gym.agents import solve_dare
+
+        self.system = system
+        n = NX + 4
+        a = np.zeros((n, n))
+        a[:NX, :NX] = system.Ad
+        a[:NX, NX:] = system.Dd
+        a[NX:, NX:] = road_rho * np.eye(4)
+        b = np.zeros((n, NU))
+        b[:NX] = system.Bd
+        self.A, self.B = a, b
+        self.Cx = sensor_matrix(system)
+        self.C = np.hstack([self.Cx, np.zeros((17, 4))])
+        noise = DEFAULT_SENSOR_NOISE if sensor_noise is None else np.asarray(sensor_noise, dtype=np.float64)
+        var = noise**2
+        if resolution is not None:
+            var = var + np.asarray(resolution, dtype=np.float64) ** 2 / 12.0
+        self.R = np.diag(np.maximum(var, 1e-14))
+        q = np.full(n, process_sigma**2)
+        q[NX:] = road_step_sigma**2
+        self.Q = np.diag(q)
+        # The filter DARE is the dual of the control DARE: (Aᵀ, Cᵀ, Q, R).
+        sol = solve_dare(self.A.T, self.C.T, self.Q, self.R)
+        self.P = np.asarray(sol["P"])  # a-priori error covariance
+        s = self.C @ self.P @ self.C.T + self.R
+        self.L = np.linalg.solve(s, self.C @ self.P).T  # x̂(k|k) = x̂(k|k-1) + L (y - C x̂(k|k-1))
+        self.spectral_radius = float(np.max(np.abs(np.linalg.eigvals(self.A - self.A @ self.L @ self.C))))
+        self._n = n
+        self.z_pred = np.zeros(n)
+        self.z = np.zeros(n)
+        self.updates = 0
+        self.skipped = 0
+
+    @property
+    def x(self) -> np.ndarray:
+        """The current estimate of the car's state (22)."""
+        return self.z[:NX]
+
+    @property
+    def road(self) -> np.ndarray:
+        """The current estimate of the road heights under the wheels (4)."""
+        return self.z[NX:]
+
+    def reset(self, x0: np.ndarray | None = None) -> None:
+        self.z_pred = np.zeros(self._n)
+        if x0 is not None:
+            self.z_pred[:NX] = np.asarray(x0, dtype=np.float64)
+        self.z = self.z_pred.copy()
+
+    def update(self, y: np.ndarray | None) -> np.ndarray:
+        """The measurement update with this period's sensors (None: no complete set, predict only)."""
+        if y is None:
+            self.z = self.z_pred.copy()
+            self.skipped += 1
+        else:
+            self.z = self.z_pred + self.L @ (np.asarray(y, dtype=np.float64) - self.C @ self.z_pred)
+            self.updates += 1
+        return self.x
+
+    def predict(self, u: np.ndarray) -> None:
+        """The time update with the demand u applied over the period."""
+        self.z_pred = self.A @ self.z + self.B @ np.asarray(u, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class ActuatorLpf:
+    """The per-corner actuator LPF over one period: [u', u̇']⁺ = Φ [u', u̇'] + Γ u."""
+
+    a00: float
+    a01: float
+    a10: float
+    a11: float
+    b0: float
+    b1: float
+    travel: float
+
+    @classmethod
+    def from_system(cls, system: LinearSystem) -> ActuatorLpf:
+        ad, bd = system.Ad, system.Bd
+        return cls(
+            float(ad[14, 14]), float(ad[14, 18]), float(ad[18, 14]), float(ad[18, 18]),
+            float(bd[14, 0]), float(bd[18, 0]), float(system.params["travel_limit"]),
+        )  # fmt: skip
+
+    def speed_for_demand(self, pos: np.ndarray, vel: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The actuator speed at the end of the period under demand u (the command the host sends)."""
+        return self.a10 * pos + self.a11 * vel + self.b1 * u
+
+    def demand_for_speed(self, pos: np.ndarray, vel: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The demand u that brings the actuator speed to v at the end of the period."""
+        return (v - self.a10 * pos - self.a11 * vel) / self.b1
+
+    def step(self, pos: np.ndarray, vel: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.a00 * pos + self.a01 * vel + self.b0 * u, self.a10 * pos + self.a11 * vel + self.b1 * u
+
+
+class ObservationBuilder:
+    """The env's FULL-mode observation from an estimated state.
+
+    The reference (and, with a road profile, the road) preview comes from a shadow
+    simulator of the same scenario, stepped once per ACTIVE period, so the preview is
+    exactly what the env gives at the same step. Without a profile the road preview is 0.
+    """
+
+    def __init__(
+        self,
+        layout: ObsLayout,
+        reference: str = "zero",
+        *,
+        dt: float = 0.01,
+        duration: float = 60.0,
+        preset: str = "default",
+        params: dict[str, Any] | None = None,
+        reference_options: dict[str, Any] | None = None,
+        road_profile: str | None = None,
+    ):
+        if layout.mode != "full":
+            from taps_gym.errors import ConfigError
+
+            raise ConfigError(
+                "the deploy observation is the env's 'full' mode (an agent built for 'sensor' mode needs no estimator)"
+            )
+        self.layout = layout
+        road = "profile" if road_profile else "flat"
+        self._sim = build_sim(
+            f"{road}/{reference}",
+            1,
+            autoreset="disabled",
+            dt=dt,
+            duration=duration + (layout.preview_steps + 2) * dt,
+            obs_mode="full",
+            preview_steps=layout.preview_steps,
+            preset=preset,
+            params=params,
+            reference_options=reference_options,
+            road_options={"path": road_profile} if road_profile else None,
+        )
+        self._shadow_layout = layout_of(self._sim, False)
+        self._row = np.zeros((1, self._sim.obs_dim), dtype=np.float32)
+        self._stats = np.zeros((1, int(_stat_n())), dtype=np.float64)
+        self._done = np.zeros(1, dtype=np.uint8)
+        self._zero = np.zeros((1, 4), dtype=np.float32)
+        self._sim.reset([0], self._row)
+        self._scales = layout.scales().astype(np.float32) if layout.scaled else None
+        self.use_road = bool(road_profile)
+        self.k = 0
+
+    def reference_now(self) -> np.ndarray:
+        """y_d at the current step (6,)."""
+        return self._shadow_layout["reference"].take(self._row[0])[0].astype(np.float64)
+
+    def road_now(self) -> np.ndarray:
+        if not self.use_road:
+            return np.zeros(4)
+        return self._shadow_layout["road"].take(self._row[0])[0].astype(np.float64)
+
+    def build(self, x_hat: np.ndarray, road: np.ndarray | None = None) -> np.ndarray:
+        """The observation for ``x_hat`` at the current step (float32, the agent's layout).
+
+        The road preview: the profile's when one was given; else ``road``: the estimated
+        current road (4) held over the preview, or a whole preview ((H+1) × 4); else zero.
+        """
+        obs = np.zeros(self.layout.dim, dtype=np.float32)
+        lay, src = self.layout, self._shadow_layout
+        obs[lay["state"].slice] = x_hat
+        obs[lay["reference"].slice] = self._row[0, src["reference"].slice]
+        if self.use_road:
+            obs[lay["road"].slice] = self._row[0, src["road"].slice]
+        elif road is not None:
+            r = np.asarray(road, dtype=np.float32)
+            obs[lay["road"].slice] = r.ravel() if r.ndim == 2 else np.tile(r, lay["road"].shape[0])
+        if self._scales is not None:
+            obs /= self._scales
+        return obs
+
+    def advance(self) -> None:
+        """Move the previews one period on (call once per ACTIVE period)."""
+        self._sim.step(self._zero, self._row, self._stats, self._done)
+        self.k += 1
+
+
+def _stat_n() -> int:
+    from taps_gym.config import STAT
+
+    return STAT["N"]
+
+
+WAYS = ("full", "no_lookahead", "zero_road", "estimated")
+
+
+def evaluate_estimator(
+    agent_name: str,
+    scenario: str,
+    *,
+    seeds: tuple[int, ...] = (0,),
+    duration: float | None = None,
+    sensor_noise: np.ndarray | None = None,
+    noise_scale: float = 1.0,
+    resolution: np.ndarray | None = None,
+    env_options: dict[str, Any] | None = None,
+    ways: tuple[str, ...] = WAYS,
+) -> dict[str, dict[str, float]]:
+    """Episode cost J and attitude tracking RMS of one agent on one scenario, several ways, in the env.
+
+    - ``full``: the env's own observation (true state, true road preview);
+    - ``no_lookahead``: the true state, the road preview held at the true current road;
+    - ``zero_road``: the true state, the road preview all zero;
+    - ``estimated``: what the deploy loop does: the Kalman estimate of the state and the
+      current road from noisy (and, with ``resolution``, quantized) sensors, preview held.
+
+    Returns ``{way: {"J": ..., "rms_z": ..., "rms_theta": ..., "rms_phi": ...}}`` averaged
+    over seeds; the RMS is of the tracking error y_d − y over the whole episode.
+    """
+    from taps_gym.envs import FullCarEnv
+    from taps_gym.leaderboard import resolve_agent
+
+    opts = dict(env_options or {})
+    if duration is not None:
+        opts["duration"] = duration
+    factory = resolve_agent(agent_name)
+    opts = {**factory.env_options, **opts}
+    results: dict[str, list[dict[str, float]]] = {w: [] for w in ways}
+    rng = np.random.default_rng(12345)
+    for seed in seeds:
+        for way in ways:
+            env = FullCarEnv(scenario, **opts)
+            agent = factory.build(env)
+            system = linear_system(env.params, env.dt)
+            layout = env.obs_layout
+            noise = (DEFAULT_SENSOR_NOISE if sensor_noise is None else sensor_noise) * noise_scale
+            kf = SteadyStateKalman(system, noise, resolution=resolution)
+            scales = layout.scales() if layout.scaled else np.ones(layout.dim)
+            st, rd = layout["state"].slice, layout["road"].slice
+            rows = layout["road"].shape[0]
+            obs, _ = env.reset(seed=seed)
+            errs, J = [], 0.0
+            for _ in range(env.max_episode_steps):
+                o = layout.unscale(obs)
+                if way == "no_lookahead":
+                    o[rd] = np.tile(o[rd][:4], rows)
+                elif way == "zero_road":
+                    o[rd] = 0.0
+                elif way == "estimated":
+                    y = kf.Cx @ env.state + rng.normal(0.0, 1.0, 17) * noise
+                    if resolution is not None:
+                        y = np.round(y / resolution) * resolution
+                    o[st] = kf.update(y)
+                    o[rd] = np.tile(kf.road, rows)
+                action, _ = agent.predict((o / scales).astype(np.float32), deterministic=True)
+                action = np.clip(np.asarray(action, dtype=np.float64).reshape(4), -1.0, 1.0)
+                kf.predict(action * env.params["travel_limit"])
+                obs, reward, _, truncated, info = env.step(action.astype(np.float32))
+                J -= reward
+                errs.append(np.asarray(info["reference"], dtype=np.float64) - np.asarray(info["y"]))
+                if truncated:
+                    break
+            e = np.array(errs)
+            results[way].append(
+                {
+                    "J": J,
+                    "rms_z": float(np.sqrt(np.mean(e[:, 0] ** 2))),
+                    "rms_theta": float(np.sqrt(np.mean(e[:, 2] ** 2))),
+                    "rms_phi": float(np.sqrt(np.mean(e[:, 4] ** 2))),
+                }
+            )
+    return {way: {k: float(np.mean([r[k] for r in rows])) for k in rows[0]} for way, rows in results.items()}

@@ -1,0 +1,185 @@
+"""``taps deploy`` against ``taps sim-car`` closed loop, over the in-process virtual bus (two threads)
+and over a socketcand hub on 127.0.0.1 (two separate processes). No timing asserts: timing is
+reported, the loop's correctness is asserted.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from taps_gym.deploy.estimator import evaluate_estimator
+from taps_gym.deploy.harness import car_attitude_errors, run_closed_loop
+from taps_gym.deploy.host import CarConfig, HostConfig, run_lockstep
+from taps_gym.deploy.mcaplog import read_log
+from taps_gym.deploy.supervisor import Fault, Mode, Output, State, check_outputs
+
+TRANSPORTS = ["virtual", "socketcand"]
+DURATION = 2.0
+#: Relative tolerance of the attitude RMS over CAN against the same loop without a bus.
+RMS_RTOL = 0.10
+
+
+def _outputs(log: Path) -> list[Output]:
+    return [
+        Output(Mode[m["mode"]], np.array(m["v"], dtype=float), State[m["state"]], Fault.NONE, m["limited"], 0)
+        for _, m in read_log(log)["/command/supervised"]
+    ]
+
+
+def _summary(run) -> str:
+    d = run.deploy
+    return (
+        f"{run.transport}: exit {d.get('exit_code')} {d.get('reason')}; ticks {d.get('ticks')}, "
+        f"incomplete {d.get('incomplete_ticks')}, car stale {run.car.get('stale_ticks')}; "
+        f"jitter p99 {d.get('jitter_s', {}).get('p99', float('nan')) * 1e3:.2f} ms, "
+        f"latency p99 {d.get('latency_s', {}).get('p99', float('nan')) * 1e3:.2f} ms; {run.wall_s:.1f} s"
+    )
+
+
+@pytest.fixture(scope="module")
+def lockstep():
+    return run_lockstep(
+        HostConfig(agent="lqr", reference="zero", duration=DURATION), CarConfig(road="single-side")
+    )
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_closed_loop_over_can_reproduces_the_simulated_controller(transport, tmp_path, lockstep):
+    run = run_closed_loop(
+        transport, tmp_path, agent="lqr", reference="zero", road="single-side", duration=DURATION
+    )
+    print("\n" + _summary(run))
+    d = run.deploy
+    assert d["exit_code"] == 0, run.output or d
+    assert d["active_ticks"] == round(DURATION / 0.01) and d["fault"] == "NONE", d["events"]
+    assert run.car["commands"] >= d["active_ticks"] and run.car["bad_commands"] == 0
+    n = d["active_ticks"]
+    err = car_attitude_errors(run.car_log, n)
+    assert len(err) == n
+    can_rms = np.sqrt(np.mean(err**2, axis=0))
+    lock_rms = lockstep.rms_error()[[0, 2, 4]]
+    env = evaluate_estimator("lqr", "single-side/zero", duration=DURATION, env_options={"preset": "vehicle"})
+    print(f"{'attitude RMS':24} {'heave [m]':>10} {'pitch [rad]':>12} {'roll [rad]':>11}")
+    print(f"{'CAN closed loop':24} {can_rms[0]:10.4g} {can_rms[1]:12.4g} {can_rms[2]:11.4g}")
+    print(f"{'lockstep (no bus)':24} {lock_rms[0]:10.4g} {lock_rms[1]:12.4g} {lock_rms[2]:11.4g}")
+    e, f = env["estimated"], env["full"]
+    print(f"{'env + estimator':24} {e['rms_z']:10.4g} {e['rms_theta']:12.4g} {e['rms_phi']:11.4g}")
+    print(f"{'env, full state':24} {f['rms_z']:10.4g} {f['rms_theta']:12.4g} {f['rms_phi']:11.4g}")
+    # Pitch and roll, the controlled attitude, within 10 % of the same loop without a bus and of the env.
+    np.testing.assert_allclose(can_rms[1:], lock_rms[1:], rtol=RMS_RTOL)
+    np.testing.assert_allclose(can_rms[1:], [e["rms_theta"], e["rms_phi"]], rtol=RMS_RTOL)
+    # Every command sent obeys the supervisor's invariants.
+    assert check_outputs(_outputs(run.deploy_log), 0.3, 20.0 * 0.01) == []
+
+
+FAULTS = [
+    ("drop:BODY_RATES@0.3", "TIMEOUT"),
+    ("corrupt-crc:ACT_STATUS_2@0.3", "BAD_FRAMES"),
+    ("foreign@0.3", "FOREIGN_SENDER"),
+    ("slow:BODY_ACCEL=8@0.3", "TIMEOUT"),
+    ("repeat-counter:BODY_ATTITUDE@0.3", "BAD_FRAMES"),
+    ("freeze:BODY_ATTITUDE@0.3", "FROZEN"),
+    ("range:PITCH_RATE@0.3", "RANGE"),
+    ("actuator:3@0.3", "ACTUATOR"),
+    ("delay:ACT_STATUS_1=0.2@0.3", "TIMEOUT"),
+]
+CROSS_PROCESS_FAULTS = {"drop:BODY_RATES@0.3", "corrupt-crc:ACT_STATUS_2@0.3", "foreign@0.3"}
+
+
+@pytest.mark.parametrize(
+    ("transport", "fault", "code"),
+    [("virtual", f, c) for f, c in FAULTS]
+    + [("socketcand", f, c) for f, c in FAULTS if f in CROSS_PROCESS_FAULTS],
+)
+def test_injected_faults_latch_fault_and_the_car_gets_safe_frames(transport, fault, code, tmp_path):
+    run = run_closed_loop(transport, tmp_path, duration=3.0, faults=[fault], car_log=False)
+    print("\n" + _summary(run))
+    d = run.deploy
+    assert d["exit_code"] == 3, run.output or d
+    assert d["fault"] == code, d["events"]
+    # It faulted after the fault started (0.3 s of plant time) and well before the end.
+    assert 20 <= d["active_ticks"] < 100, d["events"]
+    outs = _outputs(run.deploy_log)
+    assert check_outputs(outs, 0.3, 0.2) == []
+    first = next(i for i, o in enumerate(outs) if o.state == State.FAULT)
+    assert all(o.mode == Mode.SAFE and not o.speeds.any() for o in outs[first:])
+
+
+@pytest.mark.parametrize("transport", ["virtual"])
+def test_noise_and_bus_load_are_tolerated(transport, tmp_path):
+    run = run_closed_loop(
+        transport, tmp_path, duration=1.0, faults=["noise=3", "bus-load=0.0002"], car_log=False
+    )
+    print("\n" + _summary(run))
+    assert run.deploy["exit_code"] == 0 and run.deploy["fault"] == "NONE", run.deploy["events"]
+
+
+class _FailingBus:
+    """A virtual bus whose receive breaks after a while (a pulled USB interface); sends are recorded."""
+
+    def __init__(self, channel: str, fail_after: int):
+        import can
+
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.fail_after = fail_after
+        self.calls = 0
+        self.sent: list = []
+
+    def recv(self, timeout=None):
+        import can
+
+        self.calls += 1
+        if self.calls > self.fail_after:
+            raise can.CanOperationError("interface gone")
+        return self.inner.recv(timeout)
+
+    def send(self, msg, timeout=None):
+        self.sent.append(msg)
+        self.inner.send(msg, timeout)
+
+    def shutdown(self):
+        self.inner.shutdown()
+
+
+def test_a_fatal_error_sends_safe_frames_then_closes_the_log(tmp_path):
+    import threading
+    import uuid
+
+    import can
+    from taps_gym.deploy.codec import Codec
+    from taps_gym.deploy.loop import DeployConfig, DeployLoop
+    from taps_gym.deploy.simcar import SimCar, SimCarConfig
+
+    channel = f"fatal-{uuid.uuid4().hex[:6]}"
+    car = SimCar(
+        SimCarConfig(interface="virtual", channel=channel, idle_exit=0.3, max_time=20, precise_timing=False)
+    )
+    bus = _FailingBus(channel, fail_after=400)
+    log = tmp_path / "fatal.mcap"
+    loop = DeployLoop(
+        DeployConfig(
+            agent="lqr",
+            reference="zero",
+            duration=10.0,
+            channel=channel,
+            log=str(log),
+            timeout_periods=10,
+            deadline=0.1,
+        ),
+        bus=bus,  # type: ignore[arg-type]
+    )
+    th = threading.Thread(target=car.run, daemon=True)
+    th.start()
+    with pytest.raises(can.CanOperationError):
+        loop.run()
+    th.join(timeout=10)
+    bus.shutdown()
+    assert loop.report.exit_code == 1 and "interface gone" in loop.report.reason
+    codec = Codec()
+    last = [codec.decode(m, 0.0) for m in bus.sent if m.arbitration_id == codec.frame_id("SUSP_CMD")][-3:]
+    assert all(f.signals["MODE"] == 0 and not any(f.signals[f"V_CMD_{i}"] for i in range(1, 5)) for f in last)
+    data = read_log(log)
+    assert not data.truncated and data["/command/supervised"]
+    assert car.model.cmd.mode == Mode.SAFE

@@ -1,0 +1,135 @@
+"""``taps deploy`` and ``taps sim-car`` as separate processes on a socketcand hub: crash and Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from taps_gym.deploy.codec import Codec
+from taps_gym.deploy.hub import SocketcandHub
+from taps_gym.deploy.mcaplog import read_log
+from taps_gym.deploy.replay import replay
+
+mcap_reader = pytest.importorskip("mcap.reader")
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "taps_gym.cli", *args]
+
+
+def _bus(hub: SocketcandHub) -> list[str]:
+    return [
+        "--interface",
+        "socketcand",
+        "--channel",
+        "can0",
+        "--bus-arg",
+        "host=127.0.0.1",
+        "--bus-arg",
+        f"port={hub.port}",
+    ]
+
+
+def _wait_active(log: Path, timeout: float = 20.0) -> None:
+    """Until the deploy log (flushed twice a second) shows ACTIVE ticks."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if log.exists():
+            sup = read_log(log)["/command/supervised"]
+            if sum(m["state"] == "ACTIVE" for _, m in sup) > 50:
+                return
+        time.sleep(0.2)
+    raise AssertionError("deploy did not reach ACTIVE")
+
+
+def _start(
+    hub: SocketcandHub, tmp: Path, car_log: bool = False
+) -> tuple[subprocess.Popen, subprocess.Popen, Path]:
+    car = subprocess.Popen(
+        _cli("sim-car", *_bus(hub), "--idle-exit", "0.5", "--max-time", "60",
+             *(["--log", str(tmp / "car.mcap")] if car_log else [])),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    log = tmp / "session.mcap"
+    dep = subprocess.Popen(
+        _cli("deploy", *_bus(hub), "--agent", "lqr", "--reference", "zero", "--duration", "30",
+             "--timeout-periods", "10", "--deadline", "0.1", "--log", str(log), "--report", str(tmp / "report.json")),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    return car, dep, log
+
+
+def test_sigkill_of_the_deploy_process_leaves_a_readable_log_losing_at_most_one_second(tmp_path):
+    with SocketcandHub(max_lifetime=90, idle_exit=5) as hub:
+        car, dep, log = _start(hub, tmp_path)
+        try:
+            _wait_active(log)
+            time.sleep(1.0)
+            t_kill = time.time_ns()
+            os.kill(dep.pid, signal.SIGKILL)
+            dep.wait(timeout=10)
+        finally:
+            if dep.poll() is None:
+                dep.kill()
+            car.communicate(timeout=20)
+    assert dep.returncode == -signal.SIGKILL
+    data = read_log(log)
+    lost = (t_kill - data.last_time_ns()) / 1e9
+    ticks = [m["tick"] for _, m in data["/command/supervised"]]
+    print(f"\ndeploy SIGKILL: {len(ticks)} ticks kept, last {lost:.3f} s lost, truncated {data.truncated}")
+    assert lost <= 1.0
+    assert ticks == list(range(len(ticks)))
+    # The prefix replays.
+    rep = replay(log, "lqr")
+    assert rep.ticks == len(ticks) and rep.violations == 0 and rep.u_diff_max < 1e-9, rep.to_dict()
+    assert rep.truncated == data.truncated
+    # A killed host cannot send SAFE: the car's own command timeout zeroes its speeds.
+    # (The car process exits once the host is silent; it did, or communicate() would have raised.)
+    assert car.returncode == 0
+
+
+def test_sigint_sends_safe_frames_and_closes_bus_and_log(tmp_path):
+    with SocketcandHub(max_lifetime=90, idle_exit=5) as hub:
+        car, dep, log = _start(hub, tmp_path, car_log=True)
+        try:
+            _wait_active(log)
+            dep.send_signal(signal.SIGINT)
+            out, _ = dep.communicate(timeout=20)
+        finally:
+            if dep.poll() is None:
+                dep.kill()
+            car.communicate(timeout=20)
+    assert dep.returncode == 130, out
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["reason"] == "interrupted" and report["exit_code"] == 130
+    # The log was closed: it has its summary and footer.
+    with open(log, "rb") as f:
+        summary = mcap_reader.make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count > 0
+    data = read_log(log)
+    assert not data.truncated
+    codec = Codec()
+    tx = [
+        bytes.fromhex(m["data"])
+        for _, m in data["/can/frames"]
+        if m["dir"] == "tx" and m["name"] == "SUSP_CMD"
+    ]
+    last = [codec.decode(_msg(codec, d), 0.0) for d in tx[-3:]]
+    assert all(f is not None and f.crc_ok and f.signals["MODE"] == 0 for f in last)
+    assert all(f.signals[f"V_CMD_{i}"] == 0 for f in last for i in range(1, 5))
+    # And the car applied them: its last commands were SAFE.
+    car_cmds = [m for _, m in read_log(tmp_path / "car.mcap")["/command/supervised"]]
+    assert car_cmds[-1]["mode"] == "SAFE" and car_cmds[-1]["state"] == "ESTOP"
+    assert "ACTIVE" in {m["mode"] for m in car_cmds}
+
+
+def _msg(codec: Codec, data: bytes):
+    import can
+
+    return can.Message(arbitration_id=codec.frame_id("SUSP_CMD"), data=data, is_extended_id=False)
