@@ -325,6 +325,16 @@ class Leaderboard:
                 r = next((x for x in self.rows if x.agent == a and x.scenario == s), None)
                 cells.append("–" if r is None else f"{r.J_mean:.4g} ± {r.J_std:.2g} ({r.J_norm:.3g})")
             lines.append(f"| {s} | " + " | ".join(cells) + " |")
+        if any("J_worst_decile" in r.metrics for r in self.rows):
+            lines += ["", "## Worst-decile J (mean J of the worst 10 % of seeds)", ""]
+            lines.append("| scenario | " + " | ".join(self.agents) + " |")
+            lines.append("|---|" + "---:|" * len(self.agents))
+            for s in scen:
+                cells = []
+                for a in self.agents:
+                    r = next((x for x in self.rows if x.agent == a and x.scenario == s), None)
+                    cells.append("–" if r is None else f"{r.metrics['J_worst_decile']:.4g}")
+                lines.append(f"| {s} | " + " | ".join(cells) + " |")
         lines += ["", "## Attitude RMS over the fit window (heave m / pitch rad / roll rad)", ""]
         lines.append("| scenario | " + " | ".join(self.agents) + " |")
         lines.append("|---|" + "---:|" * len(self.agents))

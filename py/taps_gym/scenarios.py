@@ -33,10 +33,10 @@ else:  # pragma: no cover
 DEFAULT_DURATION = 15.0
 DEFAULT_FIT_START = 5.0
 
-SUITE_KEYS = {"name", "description", "seeds", "dt", "preset", "params", "randomize"}
+SUITE_KEYS = {"name", "description", "seeds", "dt", "preset", "params", "randomize", "plant", "plant_options"}
 SCENARIO_KEYS = {
     "name", "label", "duration", "fit_window", "seeds", "road_options", "reference_options", "params", "preset",
-    "randomize",
+    "randomize", "plant", "plant_options",
 }  # fmt: skip
 
 
@@ -63,6 +63,8 @@ class ScenarioSpec:
     road_options: dict[str, Any] = field(default_factory=dict)
     reference_options: dict[str, Any] = field(default_factory=dict)
     randomize: dict[str, Any] = field(default_factory=dict)
+    plant: str = "linear"
+    plant_options: dict[str, Any] = field(default_factory=dict)
 
     @property
     def key(self) -> str:
@@ -93,6 +95,10 @@ class ScenarioSpec:
             kw["reference_options"] = dict(self.reference_options)
         if self.randomize:
             kw["randomize"] = {k: tuple(v) for k, v in self.randomize.items()}
+        if self.plant != "linear":
+            kw["plant"] = self.plant
+        if self.plant_options:
+            kw["plant_options"] = dict(self.plant_options)
         kw.update(overrides)
         return kw
 
@@ -201,6 +207,8 @@ def load_suite(name_or_path: str | os.PathLike[str]) -> Suite:
                 road_options=dict(s.get("road_options", {})),
                 reference_options=dict(s.get("reference_options", {})),
                 randomize={**head.get("randomize", {}), **s.get("randomize", {})},
+                plant=str(s.get("plant", head.get("plant", "linear"))),
+                plant_options={**head.get("plant_options", {}), **s.get("plant_options", {})},
             )
         )
     if not scenarios:
