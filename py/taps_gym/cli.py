@@ -215,6 +215,9 @@ def train(
     eval_seeds: int = typer.Option(0, help="held-out seeds (10000+) per scenario in each evaluation (0: 2)"),
     checkpoint_every: int = typer.Option(0, help="env steps between checkpoints (0: a tenth of the run)"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress lines"),
+    randomize: str = typer.Option(
+        "", help="a suite whose plant and per-car randomization the training cars take (e.g. robustness)"
+    ),
     ray: str = typer.Option(None, "--ray", help="Ray address (or 'local'): run a sweep as Ray Tune trials"),
     sweep_seeds: str = typer.Option("", help="with --ray: comma-separated seeds, one trial each"),
     sweep: list[str] = typer.Option(  # noqa: B008
@@ -224,6 +227,14 @@ def train(
     """Train PPO, SAC or TD3 on a suite (TensorBoard in OUT/tb, checkpoints, eval against MPC)."""
     from taps_gym import train as rl
 
+    if randomize:
+        from taps_gym.scenarios import with_randomization
+
+        try:
+            suite = with_randomization(load_suite(suite), load_suite(randomize))
+        except TapsError as e:
+            console.print(f"[red]error:[/red] {e}")
+            raise typer.Exit(2) from None
     if ray is not None:
         _train_sweep(
             algo,

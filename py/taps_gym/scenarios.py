@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 import re
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -131,6 +131,33 @@ class Suite:
         raise UnknownNameError(
             f"unknown scenario {name!r} in suite {self.name!r}; valid: {', '.join(s.name for s in self.scenarios)}"
         )
+
+
+def with_randomization(suite: Suite, source: Suite) -> Suite:
+    """``suite``'s scenarios with the plant, preset and parameter randomization of ``source``.
+
+    ``taps train --randomize robustness`` trains on the paper's scenarios with the robustness
+    track's randomized cars; the source takes its settings from its first scenario.
+    """
+    if not len(source):
+        raise ConfigError(f"suite {source.name!r} has no scenarios to take a randomization from")
+    ref = source.scenarios[0]
+    scenarios = tuple(
+        replace(
+            s,
+            randomize=dict(ref.randomize),
+            plant=ref.plant,
+            plant_options=dict(ref.plant_options),
+            preset=ref.preset,
+        )
+        for s in suite
+    )
+    return Suite(
+        name=f"{suite.name}+{source.name}",
+        description=f"{suite.description} (randomized as {source.name})",
+        scenarios=scenarios,
+        path=suite.path,
+    )
 
 
 def available_suites() -> list[str]:
