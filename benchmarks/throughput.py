@@ -28,8 +28,10 @@ SCENARIO = "single-side/zero"
 RANDOMIZE = {"m_b": ("uniform", 130, 190), "k_s": ("scale", 0.8, 1.2), "c_s": ("scale", 0.8, 1.2)}
 
 
-def native(n: int, threads: int | None, seconds: float, randomize: dict | None = None) -> float:
-    env = FullCarVectorEnv(num_envs=n, scenario=SCENARIO, threads=threads, randomize=randomize)
+def native(
+    n: int, threads: int | None, seconds: float, randomize: dict | None = None, copy: bool = True
+) -> float:
+    env = FullCarVectorEnv(num_envs=n, scenario=SCENARIO, threads=threads, randomize=randomize, copy=copy)
     env.reset(seed=0)
     actions = np.zeros((n, 4), dtype=np.float32)
     return rate(lambda: env.step(actions), n, seconds)

@@ -205,3 +205,19 @@ def test_same_seed_same_results_for_any_thread_count(duration, det_action_table)
             assert np.array_equal(o1, out[t][0]), f"obs differ at step {k} with threads={t}"
             assert np.array_equal(r1, out[t][1]), f"rewards differ at step {k} with threads={t}"
             assert np.array_equal(out[1][3], out[t][3])
+
+
+def test_copy_false_reuses_buffers_and_gives_the_same_results():
+    fresh = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.3)
+    reused = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.3, copy=False)
+    fresh.reset(seed=1)
+    reused.reset(seed=1)
+    actions = np.full((3, 4), 0.2, dtype=np.float32)
+    first = None
+    for _ in range(40):
+        a = fresh.step(actions)
+        b = reused.step(actions)
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+        first = b[0] if first is None else first
+    assert first is b[0]  # the same buffer, overwritten in place

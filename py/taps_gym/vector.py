@@ -36,14 +36,20 @@ class FullCarVectorEnv(VectorEnv):
     Same observation, action, reward and options as :class:`taps_gym.envs.FullCarEnv`;
     episodes autoreset with Gymnasium's ``NEXT_STEP`` mode (the step after a
     truncation resets that car, ignores its action and returns reward 0).
-    Observations and infos are fresh arrays each step. ``threads`` (None: all
-    cores) sets the Rust worker threads; results do not depend on it.
+    ``threads`` (None: all cores) sets the Rust worker threads; results do not depend on it.
+
+    With ``copy=True`` (default, as in Gymnasium's ``SyncVectorEnv``) observations and
+    infos are fresh arrays each step. ``copy=False`` returns the env's own buffers,
+    overwritten by the next step: faster for loops that consume each step at once.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}  # noqa: RUF012
 
-    def __init__(self, num_envs: int = 1, scenario: str = "single-side/zero", **options: Any):
+    def __init__(
+        self, num_envs: int = 1, scenario: str = "single-side/zero", copy: bool = True, **options: Any
+    ):
         options.pop("render_mode", None)
+        self.copy = bool(copy)
         self._sim = build_sim(scenario, num_envs, autoreset="next_step", **options)
         self.num_envs = self._sim.num_envs
         self.scenario = self._sim.scenario_name
@@ -61,6 +67,11 @@ class FullCarVectorEnv(VectorEnv):
         self.options = dict(options)
         self.spec = None
         self._obs = np.zeros((self.num_envs, dim), dtype=np.float32)
+        self._buffers = (
+            np.zeros((self.num_envs, dim), dtype=np.float32),
+            np.zeros((self.num_envs, STAT["N"]), dtype=np.float64),
+            np.zeros(self.num_envs, dtype=np.uint8),
+        )
         self._all_true = np.ones(self.num_envs, dtype=bool)
         self._all_true.flags.writeable = False
         self._was_reset = False
@@ -93,9 +104,12 @@ class FullCarVectorEnv(VectorEnv):
             raise ActionError(
                 f"`action` has the wrong shape: expected ({self.num_envs}, 4), got {actions.shape}"
             )
-        obs = np.empty((self.num_envs, self._sim.obs_dim), dtype=np.float32)
-        stats = np.empty((self.num_envs, STAT["N"]), dtype=np.float64)
-        done = np.empty(self.num_envs, dtype=np.uint8)
+        if self.copy:
+            obs = np.empty((self.num_envs, self._sim.obs_dim), dtype=np.float32)
+            stats = np.empty((self.num_envs, STAT["N"]), dtype=np.float64)
+            done = np.empty(self.num_envs, dtype=np.uint8)
+        else:
+            obs, stats, done = self._buffers
         self._sim.step(np.ascontiguousarray(actions), obs, stats, done)
         self._obs = obs
         rewards = stats[:, STAT["REWARD"]].copy()
