@@ -115,6 +115,10 @@ def main() -> None:
     for n in (1, 64, 1024, 4096):
         rows.append((f"native vector env, N={n}, 1 thread", native(n, 1, args.seconds)))
         rows.append((f"native vector env, N={n}, {cores} threads", native(n, None, args.seconds)))
+    rows.append(("native vector env, N=256, 1 thread, copy=False", native(256, 1, args.seconds, copy=False)))
+    rows.append(
+        ("native vector env, N=1024, 1 thread, copy=False", native(1024, 1, args.seconds, copy=False))
+    )
     rows.append(
         (
             "native vector env, N=1024, 1 thread, per-car randomized m_b, k_s, c_s",
@@ -126,7 +130,10 @@ def main() -> None:
     npy = numpy_rate(1024, args.seconds)
     rows.append(("hand-batched NumPy, N=1024", npy))
     single = single_step_us(args.seconds)
-    best_1024 = dict(rows)["native vector env, N=1024, 1 thread"]
+    best_1024 = max(
+        dict(rows)[k]
+        for k in ("native vector env, N=1024, 1 thread", "native vector env, N=1024, 1 thread, copy=False")
+    )
     best_any = max(r for _, r in rows)
     print(f"scenario {SCENARIO}, full observation (232 floats), {cores} cores\n")
     print("| configuration | env-steps/s |")
