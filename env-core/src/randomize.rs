@@ -10,8 +10,12 @@ use std::sync::{Arc, Mutex};
 
 use crate::discretize::validate_dt;
 use crate::error::{EnvError, Result};
+use crate::nonlinear::MAX_ACTUATOR_DELAY;
 use crate::params::{VehicleParams, PARAM_NAMES};
 use crate::rng::Rng;
+
+/// The randomizable parameter of the nonlinear plant (a pure dead time on the demand, s).
+pub const ACTUATOR_DELAY: &str = "actuator_delay";
 
 /// How one parameter is drawn.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -91,13 +95,35 @@ impl Randomization {
     }
 
     /// Checks names, and that both ends of every range give a valid car at `dt`.
-    pub fn validate(&self, nominal: &VehicleParams, dt: f64) -> Result<()> {
+    /// `actuator_delay` (a nonlinear-plant parameter) is allowed only when `nonlinear`.
+    pub fn validate(&self, nominal: &VehicleParams, dt: f64, nonlinear: bool) -> Result<()> {
         for (name, dist) in &self.params {
+            if name == ACTUATOR_DELAY {
+                if !nonlinear {
+                    return Err(EnvError::invalid(
+                        "randomize.actuator_delay",
+                        "with plant=linear",
+                        "only with plant=\"nonlinear\" (the linear plant has no dead time)",
+                    ));
+                }
+                let (lo, hi) = dist.bounds(0.0);
+                if !(lo >= 0.0 && hi <= MAX_ACTUATOR_DELAY) {
+                    return Err(EnvError::invalid(
+                        "randomize.actuator_delay",
+                        format!("[{lo}, {hi}] s"),
+                        format!("a range within 0..={MAX_ACTUATOR_DELAY} s (uniform; the delay buffer holds at most {MAX_ACTUATOR_DELAY} s)"),
+                    ));
+                }
+                continue;
+            }
             if !PARAM_NAMES.contains(&name.as_str()) {
                 return Err(EnvError::UnknownName {
                     kind: "randomized parameter",
                     name: name.clone(),
-                    valid: PARAM_NAMES.join(", "),
+                    valid: format!(
+                        "{}, {ACTUATOR_DELAY} (nonlinear plant)",
+                        PARAM_NAMES.join(", ")
+                    ),
                 });
             }
             let (lo, hi) = dist.bounds(nominal_value(nominal, name));
@@ -121,15 +147,25 @@ impl Randomization {
         Ok(())
     }
 
-    /// The parameters of one episode, drawn from the seed's own stream.
-    pub fn sample(&self, nominal: &VehicleParams, seed: u64) -> Result<VehicleParams> {
+    /// The parameters of one episode, drawn from the seed's own stream, and the
+    /// actuator dead time when it is randomized.
+    pub fn sample(
+        &self,
+        nominal: &VehicleParams,
+        seed: u64,
+    ) -> Result<(VehicleParams, Option<f64>)> {
         let mut rng = Rng::derive(seed, 3);
         let mut p = *nominal;
+        let mut delay = None;
         for (name, dist) in &self.params {
+            if name == ACTUATOR_DELAY {
+                delay = Some(dist.draw(0.0, &mut rng));
+                continue;
+            }
             let v = dist.draw(nominal_value(nominal, name), &mut rng);
             p.set(name, v)?;
         }
-        Ok(p)
+        Ok((p, delay))
     }
 }
 
@@ -223,12 +259,12 @@ mod tests {
                 },
             ),
         ]);
-        rz.validate(&nominal, 0.01).unwrap();
+        rz.validate(&nominal, 0.01, false).unwrap();
         for seed in 0..200 {
-            let p = rz.sample(&nominal, seed).unwrap();
+            let p = rz.sample(&nominal, seed).unwrap().0;
             assert!((130.0..=190.0).contains(&p.m_b));
             assert!((0.8 * 27_300.0..=1.2 * 27_300.0).contains(&p.k_s));
-            assert_eq!(p, rz.sample(&nominal, seed).unwrap());
+            assert_eq!(p, rz.sample(&nominal, seed).unwrap().0);
         }
         assert_ne!(
             rz.sample(&nominal, 1).unwrap(),
@@ -247,7 +283,7 @@ mod tests {
             },
         )]);
         assert!(
-            matches!(bad_mass.validate(&nominal, 0.01), Err(EnvError::InvalidParameter { field, .. }) if field == "randomize.m_b")
+            matches!(bad_mass.validate(&nominal, 0.01, false), Err(EnvError::InvalidParameter { field, .. }) if field == "randomize.m_b")
         );
         let unknown = r(&[(
             "mass",
@@ -257,7 +293,7 @@ mod tests {
             },
         )]);
         assert!(matches!(
-            unknown.validate(&nominal, 0.01),
+            unknown.validate(&nominal, 0.01, false),
             Err(EnvError::UnknownName { .. })
         ));
         assert!(Distribution::parse("uniform", 2.0, 1.0, "m_b").is_err());
@@ -270,7 +306,7 @@ mod tests {
             },
         )]);
         assert!(
-            matches!(fast.validate(&nominal, 0.01), Err(EnvError::InvalidParameter { field, .. }) if field == "dt")
+            matches!(fast.validate(&nominal, 0.01, false), Err(EnvError::InvalidParameter { field, .. }) if field == "dt")
         );
     }
 }

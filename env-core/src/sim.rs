@@ -511,7 +511,11 @@ impl BatchSim {
             ));
         }
         let layout = ObsLayout::new(cfg.obs_mode, cfg.preview_steps)?;
-        cfg.randomize.validate(&cfg.params, cfg.dt)?;
+        cfg.randomize.validate(
+            &cfg.params,
+            cfg.dt,
+            matches!(cfg.plant, Plant::Nonlinear(_)),
+        )?;
         let (nominal, model) = CarModel::new(&cfg.params, cfg.dt, cfg.road_hold)?;
         let nominal = Arc::new(nominal);
         let steps = (cfg.scenario.duration / cfg.dt).round() as usize;
@@ -823,7 +827,7 @@ fn reset_car(
 ) -> Result<()> {
     car.rng = Rng::new(seed);
     if !ctx.cfg.randomize.is_empty() {
-        let p = ctx.cfg.randomize.sample(&ctx.cfg.params, seed)?;
+        let (p, delay) = ctx.cfg.randomize.sample(&ctx.cfg.params, seed)?;
         let model = ctx.k.cache.get_or_build(&p, || {
             CarModel::new(&p, ctx.cfg.dt, ctx.cfg.road_hold).map(|(m, _)| m)
         })?;
@@ -842,8 +846,12 @@ fn reset_car(
             lm.set_lane(lane, &model);
         }
         if let (Plant::Nonlinear(np), Some(nl)) = (&ctx.cfg.plant, car.nonlinear.as_mut()) {
-            if nl.params().base != p {
-                let np = NonlinearParams { base: p, ..*np };
+            let np = NonlinearParams {
+                base: p,
+                actuator_delay: delay.unwrap_or(np.actuator_delay),
+                ..*np
+            };
+            if *nl.params() != np {
                 **nl = NonlinearCar::new(&np, ctx.cfg.dt)?;
             }
         }

@@ -249,6 +249,37 @@ mod nonlinear_batch {
     }
 
     #[test]
+    fn actuator_delay_is_randomized_on_the_nonlinear_plant_only() {
+        let delay = Randomization {
+            params: vec![(
+                "actuator_delay".into(),
+                Distribution::Uniform {
+                    low: 0.0,
+                    high: 0.05,
+                },
+            )],
+        };
+        let nl = Plant::Nonlinear(Default::default());
+        let mut cfg = plant_cfg(nl, "single-side/zero", 0.05);
+        cfg.randomize = delay.clone();
+        let mut sim = BatchSim::new(cfg.clone(), 4).unwrap();
+        let a = run(&mut sim, &[1, 2, 3, 4], 100);
+        let mut again = BatchSim::new(cfg.clone(), 4).unwrap();
+        assert!(a == run(&mut again, &[1, 2, 3, 4], 100));
+        let linear = SimConfig {
+            plant: Plant::Linear,
+            ..cfg.clone()
+        };
+        assert!(BatchSim::new(linear, 1).is_err());
+        cfg.randomize.params[0].1 = Distribution::Uniform {
+            low: 0.0,
+            high: 0.5,
+        };
+        let err = BatchSim::new(cfg, 1).unwrap_err().to_string();
+        assert!(err.contains("0.2"), "{err}");
+    }
+
+    #[test]
     fn nonlinear_batch_reports_lift_off_and_is_deterministic() {
         let nl = Plant::Nonlinear(Default::default());
         let mut cfg = plant_cfg(nl, "bump/zero", 0.0);
