@@ -361,6 +361,12 @@ def eval_(
     duration: float = typer.Option(0.0, help="episode length override in s (0: the suite's)"),
     threads: int = typer.Option(1, help="Rust worker threads for the env and MPC"),
     json_out: str = typer.Option("", "--json", help="also write the results to this JSON file"),
+    record_out: str = typer.Option(
+        "",
+        "--record",
+        help="also write the episodes as MCAP (as `taps record`; with several agents, one file each: "
+        "PATH's stem + -AGENT)",
+    ),
 ) -> None:
     """Evaluate agents on a suite: mean episode cost J (unscaled) per scenario and J/J_passive."""
     import json
@@ -368,6 +374,12 @@ def eval_(
 
     try:
         s = load_suite(suite)
+        if record_out and not Path(record_out).resolve().parent.is_dir():
+            from taps_gym.errors import ConfigError
+
+            raise ConfigError(
+                f"--record {record_out!r}: the folder {str(Path(record_out).parent)!r} does not exist"
+            )
         made = [_eval_agent(a, threads) for a in agents]
         if len({label for label, _ in made}) < len(made):  # e.g. two runs' best/: label by the argument
             made = [
@@ -403,10 +415,15 @@ def eval_(
     table.add_column("passive J", justify="right")
     for label in labels:
         table.add_column(f"{label} J", justify="right")
+
+    def ratio(row: dict, label: str) -> float:
+        # Passive costs nothing when the episode ends before its step or road starts.
+        return row[label] / row["passive_J"] if row["passive_J"] > 0 else float("nan")
+
     for name, row in results.items():
-        cells = [f"{row[label]:.4g} ({row[label] / row['passive_J']:.3g})" for label in labels]
+        cells = [f"{row[label]:.4g} ({ratio(row, label):.3g})" for label in labels]
         table.add_row(name, f"{row['passive_J']:.4g}", *cells)
-    means = [np.mean([row[label] / row["passive_J"] for row in results.values()]) for label in labels]
+    means = [np.nanmean([ratio(row, label) for row in results.values()]) for label in labels]
     table.add_row("mean J/J_passive", "1", *[f"{m:.3g}" for m in means], end_section=True)
     console.print(table)
     if json_out:
@@ -414,6 +431,42 @@ def eval_(
             json.dumps({"suite": s.name, "seeds": seeds, "results": results}, indent=2) + "\n"
         )
         console.print(f"wrote {json_out}", markup=False, highlight=False)
+    if record_out:
+        for arg, path in zip(agents, _record_paths(record_out, labels), strict=True):
+            _record(arg, suite, path, seeds, duration)
+
+
+def _record_paths(out: str, labels: list[str]) -> list[str]:
+    """``out`` for one agent; else ``out``'s stem + ``-LABEL`` (made file-name safe and unique) each."""
+    import re
+    from pathlib import Path
+
+    if len(labels) == 1:
+        return [out]
+    p = Path(out)
+    safe = [re.sub(r"[^\w.-]+", "_", label).strip("_") or "agent" for label in labels]
+    safe = [f"{n}-{i}" if safe.count(n) > 1 else n for i, n in enumerate(safe)]
+    return [str(p.with_name(f"{p.stem}-{n}{p.suffix or '.mcap'}")) for n in safe]
+
+
+def _record(agent: str, suite: str, out: str, seeds: int, duration: float = 0.0) -> None:
+    """Write ``agent``'s episodes on ``suite`` as MCAP (``taps record``, ``taps eval --record``)."""
+    from pathlib import Path
+
+    from taps_gym.deploy.record import record_suite
+
+    if Path(agent).is_dir():  # a run directory, as `taps eval` takes it
+        agent = str(Path(agent) / "model.zip")
+    try:
+        s = record_suite(agent, suite, out, seeds=seeds, duration=duration or None)
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    costs = ", ".join(f"{k}: J={v:.4g}" for k, v in s.cost.items())
+    console.print(
+        f"wrote {s.path}: {s.episodes} episodes, {s.steps} steps, {s.messages} messages ({costs})",
+        highlight=False,
+    )
 
 
 # --------------------------------------------------------------------------- deploy path (DESIGN §9)
@@ -473,15 +526,32 @@ def sim_car(
     log: str = typer.Option("", help="MCAP log of the car's true state"),
     report: str = typer.Option("", help="JSON report of the run"),
     rt_priority: int = typer.Option(0, help="SCHED_FIFO priority 1..99 (needs the privilege; 0: normal)"),
+    randomize: str = typer.Option(
+        "",
+        help="a suite (e.g. robustness) whose first scenario's plant, plant options, preset and per-car "
+        "randomization the car takes (over --plant and --preset); it draws its parameters from --seed",
+    ),
 ) -> None:
     """Play the car's ECUs on a CAN bus with the env-core plant (hardware-in-the-loop)."""
     from taps_gym.deploy.simcar import SimCar, SimCarConfig, parse_fault
+    from taps_gym.errors import ConfigError
 
     try:
+        car_opts: dict = {"preset": preset, "plant": plant}
+        if randomize:  # as `taps train --randomize`: the settings of the suite's first scenario
+            src = load_suite(randomize)
+            if not len(src):
+                raise ConfigError(f"suite {src.name!r} has no scenarios to take a randomization from")
+            ref = src.scenarios[0]
+            car_opts = {
+                "randomize": {k: list(v) for k, v in ref.randomize.items()} or None,
+                "plant": ref.plant, "plant_options": dict(ref.plant_options) or None, "preset": ref.preset,
+            }  # fmt: skip
         cfg = SimCarConfig(
             interface=interface, channel=channel, bitrate=bitrate, bus_kwargs=_bus_args(bus_arg), road=road,
-            preset=preset, plant=plant, seed=seed, noise=noise, faults=[parse_fault(f) for f in fault], hold_until_active=hold,
+            seed=seed, noise=noise, faults=[parse_fault(f) for f in fault], hold_until_active=hold,
             max_time=max_time, idle_exit=idle_exit, log=log or None, report=report or None, rt_priority=rt_priority,
+            **car_opts,
         )  # fmt: skip
         car = SimCar(cfg)
     except TapsError as e:
@@ -641,18 +711,7 @@ def record(
     seeds: int = typer.Option(0, help="seeds per scenario (0: the suite's own)"),
 ) -> None:
     """Run an agent on a suite's sim episodes and write them as MCAP, in the deploy session's schema."""
-    from taps_gym.deploy.record import record_suite
-
-    try:
-        s = record_suite(agent, suite, out, seeds=seeds)
-    except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(2) from None
-    costs = ", ".join(f"{k}: J={v:.4g}" for k, v in s.cost.items())
-    console.print(
-        f"wrote {s.path}: {s.episodes} episodes, {s.steps} steps, {s.messages} messages ({costs})",
-        highlight=False,
-    )
+    _record(agent, suite, out, seeds)
 
 
 @app.command("can-hub")

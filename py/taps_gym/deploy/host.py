@@ -283,6 +283,10 @@ class CarConfig:
     cmd_timeout_periods: float = 5.0
     hold_until_active: bool = True
     plant: str = "linear"
+    plant_options: dict[str, Any] | None = None
+    #: Per-car parameter randomization, name → (kind, low, high) as an env's ``randomize``:
+    #: the car draws its parameters from ``seed`` at reset, like an env's car.
+    randomize: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -322,16 +326,22 @@ class CarModel:
             params=cfg.params,
             road_options=cfg.road_options,
             plant=cfg.plant,
+            plant_options=cfg.plant_options,
+            randomize=cfg.randomize,
         )
-        self.params = dict(self.sim.params())
-        self.system = linear_system(self.params, cfg.dt)
-        self.lpf = ActuatorLpf.from_system(self.system)
-        self.cs = sensor_matrix(self.system)
-        self.travel = float(self.params["travel_limit"])
         self._obs = np.zeros((1, self.sim.obs_dim), dtype=np.float32)
         self._stats = np.zeros((1, _stat("N")), dtype=np.float64)
         self._done = np.zeros(1, dtype=np.uint8)
         self.sim.reset([cfg.seed], self._obs)
+        # The servo model is the nominal one (the shared speed ↔ demand convention, so the drawn
+        # car answers the agent's demand as the env's drawn car does); the sensors measure the
+        # drawn car (its accelerations).
+        self.params = dict(self.sim.params())
+        self.car_params = dict(self.sim.car_params(0))
+        self.system = linear_system(self.params, cfg.dt)
+        self.lpf = ActuatorLpf.from_system(self.system)
+        self.cs = sensor_matrix(linear_system(self.car_params, cfg.dt) if cfg.randomize else self.system)
+        self.travel = float(self.params["travel_limit"])
         noise = (
             DEFAULT_SENSOR_NOISE
             if cfg.sensor_noise is None

@@ -38,9 +38,14 @@ def record_suite(
     out: str | Path,
     *,
     seeds: int = 0,
+    duration: float | None = None,
     on_episode: Callable[[str, int, int], None] | None = None,
 ) -> RecordSummary:
-    """Run ``agent_name`` on every scenario × seed of ``suite`` and write one MCAP file."""
+    """Run ``agent_name`` on every scenario × seed of ``suite`` and write one MCAP file.
+
+    ``seeds``: per scenario (0: the suite's own); ``duration``: the episode length in s (None: the
+    suite's).
+    """
     from taps_gym.envs import FullCarEnv
     from taps_gym.leaderboard import resolve_agent
     from taps_gym.scenarios import load_suite
@@ -50,7 +55,7 @@ def record_suite(
     plan: list[dict[str, Any]] = []
     for spec in s:
         for seed in range(seeds or spec.seeds):
-            kw = {**spec.env_kwargs(), **factory.env_options}
+            kw = {**spec.env_kwargs(**({"duration": duration} if duration else {})), **factory.env_options}
             plan.append({"episode": len(plan), "scenario": spec.key, "seed": seed, "env": kw})
     log = SessionLog(out, "sim", {"agent": agent_name, "suite": s.name, "episodes": plan})
     t_ns = 1_000_000_000

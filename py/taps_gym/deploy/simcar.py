@@ -12,11 +12,17 @@ times in s of scenario time (plant steps × dt):
 
 - ``drop:MSG`` stop sending MSG;             - ``slow:MSG=HZ`` send MSG at HZ only;
 - ``delay:MSG=S`` send MSG S seconds late (rounded to periods);
+- ``jitter[:MSG]=S`` hold each sensor frame (of MSG, or of every message) back by a random
+  extra delay, uniform in [0, S] s, drawn from the car's seed (a message's frames keep their order);
 - ``corrupt-crc:MSG`` wrong CRC;             - ``repeat-counter:MSG`` counter stuck;
 - ``freeze:MSG`` repeat the last values;     - ``range:SIGNAL`` an out-of-range value;
 - ``actuator:I`` fault bits on actuator I;   - ``foreign`` send a SUSP_CMD from the car;
 - ``noise=SCALE`` extra sensor noise (× the default noise);
 - ``bus-load=S`` a delay of S seconds before each frame (a loaded bus).
+
+``randomize`` (``taps sim-car --randomize SUITE``: the plant, plant options, preset and
+per-car randomization of the suite's first scenario) makes the car draw its parameters
+from ``seed`` as an env's car does at reset; the report's ``car_params`` has the draw.
 """
 
 from __future__ import annotations
@@ -42,8 +48,12 @@ from taps_gym.errors import ConfigError
 
 __all__ = ["FaultSpec", "SimCar", "SimCarConfig", "SimCarReport", "parse_fault"]
 
+#: The jitter draws' own random stream (next to the car's seed), apart from the sensor noise.
+JITTER_STREAM = 0x7A
+
 FAULT_KINDS = (
-    "drop", "slow", "delay", "corrupt-crc", "repeat-counter", "freeze", "range", "actuator", "foreign", "noise", "bus-load",
+    "drop", "slow", "delay", "jitter", "corrupt-crc", "repeat-counter", "freeze", "range", "actuator", "foreign", "noise",
+    "bus-load",
 )  # fmt: skip
 
 
@@ -83,12 +93,18 @@ def parse_fault(text: str) -> FaultSpec:
     signals = {s for _, s in SENSOR_SIGNALS}
     if kind in ("drop", "slow", "delay", "corrupt-crc", "repeat-counter", "freeze") and target not in names:
         raise ConfigError(f"fault {text!r}: target must be one of {', '.join(SENSOR_MESSAGES)}")
+    if kind == "jitter" and target is not None and target not in names:
+        raise ConfigError(
+            f"fault {text!r}: target must be one of {', '.join(SENSOR_MESSAGES)} (or none: all)"
+        )
     if kind == "range" and target not in signals:
         raise ConfigError(f"fault {text!r}: target must be a sensor signal: {', '.join(sorted(signals))}")
     if kind == "actuator" and target not in ("1", "2", "3", "4"):
         raise ConfigError(f"fault {text!r}: target must be an actuator 1..4")
-    if kind in ("slow", "delay", "noise", "bus-load") and val is None:
+    if kind in ("slow", "delay", "jitter", "noise", "bus-load") and val is None:
         raise ConfigError(f"fault {text!r} needs =VALUE")
+    if kind == "jitter" and val is not None and not 0.0 <= val <= 1.0:
+        raise ConfigError(f"fault {text!r}: the jitter must be 0..1 s")
     return FaultSpec(kind, target, val, t0, t1)
 
 
@@ -124,8 +140,11 @@ class SimCarReport:
     overruns: int = 0
     saturated_speed: int = 0
     saturated_travel: int = 0
+    jittered: int = 0
     reason: str = ""
     rms: dict[str, float] = field(default_factory=dict)
+    #: The car's parameters (drawn from the seed when randomized, else the nominal ones).
+    car_params: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -144,13 +163,21 @@ class SimCar:
         self.bus = (
             bus if bus is not None else open_bus(cfg.interface, cfg.channel, cfg.bitrate, **cfg.bus_kwargs)
         )
-        self.log = SessionLog(cfg.log, "sim-car", cfg.to_dict()) if cfg.log else None
+        self.report = SimCarReport(car_params=dict(self.model.car_params))
+        self.log = (
+            SessionLog(cfg.log, "sim-car", {**cfg.to_dict(), "car_params": self.report.car_params})
+            if cfg.log
+            else None
+        )
         self._stop = threading.Event()
         self._pending: list[tuple[int, can.Message]] = []
+        # Jittered frames, (due time on the car's clock, message name, frame), in sending order.
+        self._held: list[tuple[float, str, can.Message]] = []
+        self._jitter_rng = np.random.default_rng([cfg.seed, JITTER_STREAM])
+        self._bus_load = 0.0
         self._frozen: dict[str, dict[str, float]] = {}
         self._last_sent: dict[str, int] = {}
         self._counter_stuck: dict[str, int] = {}
-        self.report = SimCarReport()
         self._t0_wall = time.time()
         self._t0 = clock()
         self._ys: list[np.ndarray] = []
@@ -168,6 +195,47 @@ class SimCar:
             time.sleep(remaining - 0.001)
         while self.clock() < t:
             time.sleep(0)  # releases the GIL: the deploy thread of an in-process run keeps running
+
+    def _wait(self, t: float) -> None:
+        """Sleep until ``t``, sending each held-back (jittered) frame when it comes due."""
+        while self._held and self._held[0][0] < t:
+            self._sleep_until(self._held[0][0])
+            self._release(self.clock())
+        self._sleep_until(t)
+
+    def _send(self, msg: can.Message) -> None:
+        if self._bus_load > 0:
+            time.sleep(self._bus_load)
+        self.bus.send(msg)
+
+    def _release(self, now: float) -> None:
+        """Send the held-back frames due by ``now``, in order."""
+        while self._held and self._held[0][0] <= now:
+            self._send(self._held.pop(0)[2])
+
+    def _jitter(self, name: str, t: float) -> float:
+        """The largest active jitter bound for message ``name`` (0: none)."""
+        bounds = [float(f.value or 0.0) for f in self._faults("jitter", t) if f.target in (None, name)]
+        return max(bounds, default=0.0)
+
+    def _dispatch(self, frames: list[can.Message], t_s: float) -> None:
+        """Send this period's frames now, or hold each jittered one back by its random delay."""
+        now = self.clock()
+        self._release(now)
+        for msg in frames:
+            name = self.model.codec.name_of(msg.arbitration_id)
+            spread = self._jitter(name, t_s) if name in SENSOR_MESSAGES else 0.0
+            before = [due for due, n, _ in self._held if n == name]
+            if spread <= 0.0 and not before:
+                self._send(msg)
+                continue
+            due = now + (float(self._jitter_rng.uniform(0.0, spread)) if spread > 0.0 else 0.0)
+            # A message's frames keep their order: none overtakes one held back before it.
+            self._held.append((max([due, *before]), name, msg))
+            self._held.sort(key=lambda h: h[0])  # stable: equal times keep the sending order
+            if spread > 0.0:
+                self.report.jittered += 1
+        self._release(self.clock())
 
     def _ns(self, t: float) -> int:
         return int((self._t0_wall + (t - self._t0)) * 1e9)
@@ -274,11 +342,8 @@ class SimCar:
                     self._ys.append(m.y[[0, 2, 4]].copy())
                 t_s = m.k * dt
                 frames = self._publish(tick, t_s)
-                bus_load = sum(float(f.value or 0.0) for f in self._faults("bus-load", t_s))
-                for f in frames:
-                    if bus_load > 0:
-                        time.sleep(bus_load)
-                    self.bus.send(f)
+                self._bus_load = sum(float(f.value or 0.0) for f in self._faults("bus-load", t_s))
+                self._dispatch(frames, t_s)
                 if self.log is not None:
                     ns = self._ns(self.clock())
                     self.log.body(ns, m.k, m.sensors(), active=m.started, x=m.x, y=m.y)
@@ -293,7 +358,7 @@ class SimCar:
                     rep.overruns += 1
                     t_next = now
                 elif t_next > now:
-                    self._sleep_until(t_next)
+                    self._wait(t_next)
         except KeyboardInterrupt:
             rep.reason = "interrupted"
         finally:
