@@ -16,6 +16,20 @@ use crate::rng::Rng;
 
 /// The randomizable parameter of the nonlinear plant (a pure dead time on the demand, s).
 pub const ACTUATOR_DELAY: &str = "actuator_delay";
+/// A factor on every road height of the car. ISO 8608 classes are a factor 2 apart in height
+/// (4 in Gq), so `("uniform", 0.5, 2.0)` on an `iso-c` road spans classes B to D.
+pub const ROAD_SCALE: &str = "road_scale";
+
+/// One car's draw: its parameters, and the extras that are not vehicle parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Draw {
+    /// The vehicle parameters.
+    pub params: VehicleParams,
+    /// The nonlinear plant's actuator dead time, s, when randomized.
+    pub actuator_delay: Option<f64>,
+    /// The factor on the road heights, when randomized.
+    pub road_scale: Option<f64>,
+}
 
 /// How one parameter is drawn.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -98,6 +112,17 @@ impl Randomization {
     /// `actuator_delay` (a nonlinear-plant parameter) is allowed only when `nonlinear`.
     pub fn validate(&self, nominal: &VehicleParams, dt: f64, nonlinear: bool) -> Result<()> {
         for (name, dist) in &self.params {
+            if name == ROAD_SCALE {
+                let (lo, hi) = dist.bounds(1.0);
+                if !(lo > 0.0 && hi.is_finite()) {
+                    return Err(EnvError::invalid(
+                        "randomize.road_scale",
+                        format!("[{lo}, {hi}]"),
+                        "a range of factors > 0",
+                    ));
+                }
+                continue;
+            }
             if name == ACTUATOR_DELAY {
                 if !nonlinear {
                     return Err(EnvError::invalid(
@@ -147,25 +172,25 @@ impl Randomization {
         Ok(())
     }
 
-    /// The parameters of one episode, drawn from the seed's own stream, and the
-    /// actuator dead time when it is randomized.
-    pub fn sample(
-        &self,
-        nominal: &VehicleParams,
-        seed: u64,
-    ) -> Result<(VehicleParams, Option<f64>)> {
+    /// The draw of one episode, from the seed's own stream.
+    pub fn sample(&self, nominal: &VehicleParams, seed: u64) -> Result<Draw> {
         let mut rng = Rng::derive(seed, 3);
-        let mut p = *nominal;
-        let mut delay = None;
+        let mut draw = Draw {
+            params: *nominal,
+            actuator_delay: None,
+            road_scale: None,
+        };
         for (name, dist) in &self.params {
-            if name == ACTUATOR_DELAY {
-                delay = Some(dist.draw(0.0, &mut rng));
-                continue;
+            match name.as_str() {
+                ACTUATOR_DELAY => draw.actuator_delay = Some(dist.draw(0.0, &mut rng)),
+                ROAD_SCALE => draw.road_scale = Some(dist.draw(1.0, &mut rng)),
+                _ => {
+                    let v = dist.draw(nominal_value(nominal, name), &mut rng);
+                    draw.params.set(name, v)?;
+                }
             }
-            let v = dist.draw(nominal_value(nominal, name), &mut rng);
-            p.set(name, v)?;
         }
-        Ok((p, delay))
+        Ok(draw)
     }
 }
 
@@ -261,10 +286,10 @@ mod tests {
         ]);
         rz.validate(&nominal, 0.01, false).unwrap();
         for seed in 0..200 {
-            let p = rz.sample(&nominal, seed).unwrap().0;
+            let p = rz.sample(&nominal, seed).unwrap().params;
             assert!((130.0..=190.0).contains(&p.m_b));
             assert!((0.8 * 27_300.0..=1.2 * 27_300.0).contains(&p.k_s));
-            assert_eq!(p, rz.sample(&nominal, seed).unwrap().0);
+            assert_eq!(p, rz.sample(&nominal, seed).unwrap().params);
         }
         assert_ne!(
             rz.sample(&nominal, 1).unwrap(),

@@ -442,6 +442,8 @@ pub struct RoadStream {
     /// Front samples at x < 0 (index −1, −2, …) that the rear wheels start on:
     /// zero for the built-in roads, the measured heights for a profile.
     behind: Vec<[f64; 2]>,
+    /// Factor on every height (a randomized car's road roughness; 1 by default).
+    scale: f64,
 }
 
 impl RoadStream {
@@ -478,6 +480,7 @@ impl RoadStream {
             delay_frac,
             lookahead,
             behind: vec![[0.0; 2]; delay_whole + 2],
+            scale: 1.0,
         };
         s.fill_behind(road);
         s.fill_ahead(0);
@@ -486,12 +489,20 @@ impl RoadStream {
 
     fn fill_behind(&mut self, road: &Road) {
         let mut cursor = 0;
+        let k = self.scale;
         for (i, v) in self.behind.iter_mut().enumerate() {
             *v = match road {
-                Road::Profile(p) => p.at(-((i + 1) as f64) * self.dx, &mut cursor),
+                Road::Profile(p) => p
+                    .at(-((i + 1) as f64) * self.dx, &mut cursor)
+                    .map(|h| h * k),
                 _ => [0.0, 0.0],
             };
         }
+    }
+
+    /// Scales every height of the next [`RoadStream::reset`] by `scale` (> 0).
+    pub fn set_scale(&mut self, scale: f64) {
+        self.scale = scale;
     }
 
     /// Restarts the road at x = 0 with a new seed (no allocation).
@@ -508,7 +519,7 @@ impl RoadStream {
     fn fill_ahead(&mut self, k: usize) {
         while self.next_index <= k + self.lookahead {
             let x = self.next_index as f64 * self.dx;
-            let v = self.source.next(x);
+            let v = self.source.next(x).map(|h| h * self.scale);
             self.ring[self.next_index & self.mask] = v;
             self.ring32[self.next_index & self.mask] = [v[0] as f32, v[1] as f32];
             self.next_index += 1;

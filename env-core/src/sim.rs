@@ -827,7 +827,8 @@ fn reset_car(
 ) -> Result<()> {
     car.rng = Rng::new(seed);
     if !ctx.cfg.randomize.is_empty() {
-        let (p, delay) = ctx.cfg.randomize.sample(&ctx.cfg.params, seed)?;
+        let draw = ctx.cfg.randomize.sample(&ctx.cfg.params, seed)?;
+        let (p, delay) = (draw.params, draw.actuator_delay);
         let model = ctx.k.cache.get_or_build(&p, || {
             CarModel::new(&p, ctx.cfg.dt, ctx.cfg.road_hold).map(|(m, _)| m)
         })?;
@@ -842,6 +843,7 @@ fn reset_car(
                 0,
             )?;
         }
+        car.road.set_scale(draw.road_scale.unwrap_or(1.0));
         if let Some(lm) = lane_model {
             lm.set_lane(lane, &model);
         }

@@ -298,3 +298,52 @@ mod nonlinear_batch {
         assert!(lifted > 0.0, "a 0.15 m bump at 3 m/s must lift a wheel");
     }
 }
+
+#[test]
+fn road_scale_multiplies_each_cars_road_by_its_draw() {
+    let scaled = Randomization {
+        params: vec![(
+            "road_scale".into(),
+            Distribution::Uniform {
+                low: 0.5,
+                high: 2.0,
+            },
+        )],
+    };
+    let seeds: Vec<u64> = (0..5).map(|i| 40 + i).collect();
+    let mut a = BatchSim::new(cfg(Randomization::default(), AutoReset::Disabled), 5).unwrap();
+    let mut b = BatchSim::new(cfg(scaled, AutoReset::Disabled), 5).unwrap();
+    let (ra, rb) = (run(&mut a, &seeds, 80), run(&mut b, &seeds, 80));
+    let mut factors = Vec::new();
+    for car in 0..5 {
+        let mut ratio = None;
+        for ((_, sa), (_, sb)) in ra.iter().zip(&rb) {
+            let (wa, wb) = (
+                sa[car * stat::N + stat::ROAD],
+                sb[car * stat::N + stat::ROAD],
+            );
+            if wa.abs() > 1e-6 {
+                let r = wb / wa;
+                let r0 = *ratio.get_or_insert(r);
+                assert!(
+                    (r - r0).abs() < 1e-12,
+                    "car {car}: the factor must be constant"
+                );
+            }
+        }
+        let r = ratio.expect("the road must rise");
+        assert!((0.5..=2.0).contains(&r));
+        factors.push(r);
+    }
+    assert!(factors.windows(2).any(|w| w[0] != w[1]));
+    let bad = Randomization {
+        params: vec![(
+            "road_scale".into(),
+            Distribution::Uniform {
+                low: -1.0,
+                high: 2.0,
+            },
+        )],
+    };
+    assert!(BatchSim::new(cfg(bad, AutoReset::Disabled), 1).is_err());
+}
