@@ -315,38 +315,35 @@ class Leaderboard:
         lines += ["| rank | agent | mean J / J_passive | scenarios |", "|---:|---|---:|---:|"]
         for i, (a, v, n) in enumerate(self.ranking(), 1):
             lines.append(f"| {i} | {a} | {v:.4g} | {n} |")
-        lines += ["", "## Per scenario (mean J ± std over seeds; J / J_passive)", ""]
         scen = list(dict.fromkeys(r.scenario for r in self.rows))
-        lines.append("| scenario | " + " | ".join(self.agents) + " |")
-        lines.append("|---|" + "---:|" * len(self.agents))
-        for s in scen:
-            cells = []
-            for a in self.agents:
-                r = next((x for x in self.rows if x.agent == a and x.scenario == s), None)
-                cells.append("–" if r is None else f"{r.J_mean:.4g} ± {r.J_std:.2g} ({r.J_norm:.3g})")
-            lines.append(f"| {s} | " + " | ".join(cells) + " |")
-        if any("J_worst_decile" in r.metrics for r in self.rows):
-            lines += ["", "## Worst-decile J (mean J of the worst 10 % of seeds)", ""]
-            lines.append("| scenario | " + " | ".join(self.agents) + " |")
-            lines.append("|---|" + "---:|" * len(self.agents))
+
+        def table(title: str, cell: Callable[[Row], str]) -> list[str]:
+            """One per-scenario table: a row per scenario, a column per agent."""
+            out = ["", f"## {title}", "", "| scenario | " + " | ".join(self.agents) + " |"]
+            out.append("|---|" + "---:|" * len(self.agents))
             for s in scen:
                 cells = []
                 for a in self.agents:
                     r = next((x for x in self.rows if x.agent == a and x.scenario == s), None)
-                    cells.append("–" if r is None else f"{r.metrics['J_worst_decile']:.4g}")
-                lines.append(f"| {s} | " + " | ".join(cells) + " |")
-        lines += ["", "## Attitude RMS over the fit window (heave m / pitch rad / roll rad)", ""]
-        lines.append("| scenario | " + " | ".join(self.agents) + " |")
-        lines.append("|---|" + "---:|" * len(self.agents))
-        for s in scen:
-            cells = []
-            for a in self.agents:
-                r = next((x for x in self.rows if x.agent == a and x.scenario == s), None)
-                m = r.metrics if r else {}
-                cells.append(
-                    "–" if r is None else f"{m['heave_rms']:.3g} / {m['pitch_rms']:.3g} / {m['roll_rms']:.3g}"
-                )
-            lines.append(f"| {s} | " + " | ".join(cells) + " |")
+                    cells.append("–" if r is None else cell(r))
+                out.append(f"| {s} | " + " | ".join(cells) + " |")
+            return out
+
+        lines += table(
+            "Per scenario (mean J ± std over seeds; J / J_passive)",
+            lambda r: f"{r.J_mean:.4g} ± {r.J_std:.2g} ({r.J_norm:.3g})",
+        )
+        if any("J_worst_decile" in r.metrics for r in self.rows):
+            lines += table(
+                "Worst-decile J (mean J of the worst 10 % of seeds)",
+                lambda r: f"{r.metrics['J_worst_decile']:.4g}",
+            )
+        lines += table(
+            "Attitude RMS over the fit window (heave m / pitch rad / roll rad)",
+            lambda r: (
+                f"{r.metrics['heave_rms']:.3g} / {r.metrics['pitch_rms']:.3g} / {r.metrics['roll_rms']:.3g}"
+            ),
+        )
         prov = self.info
         lines += [
             "",
