@@ -209,19 +209,12 @@ fn long_horizon_foh_mpc_first_move_equals_foh_preview_lqr_on_a_sine_road() {
     let y_d = [0.002, 0.0, 0.003, 0.0, -0.002, 0.0];
     let reference = common::repeat_row(&y_d, n + 1);
     let road = sine_road(n + 1, 17);
-    let mut st = 21u64;
-    let x: Vec<f64> = (0..NX).map(|_| 0.002 * common::rand_pm1(&mut st)).collect();
-    let ul = lqr.control(&x, &reference, &road).unwrap();
-    let step = mpc.solve(&x, &reference, &road).unwrap();
-    assert_eq!(step.status, MpcStatus::Unconstrained);
-    let d = common::max_abs_diff(&ul, &step.u);
-    assert!(d < 1e-6, "MPC {:?} vs LQR {ul:?}: {d}", step.u);
-    assert!(
-        ul.iter().any(|v| v.abs() > 1e-4),
-        "the test needs a nonzero move: {ul:?}"
-    );
+    let ul = common::assert_first_move_matches_lqr(&lqr, &mut mpc, &reference, &road);
     // The road model matters here: the ZOH MPC's move is far from the FOH LQR's.
-    let uz = zoh_mpc.solve(&x, &reference, &road).unwrap().u;
+    let uz = zoh_mpc
+        .solve(&common::first_move_state(), &reference, &road)
+        .unwrap()
+        .u;
     assert!(common::max_abs_diff(&ul, &uz) > 1e-4, "{ul:?} vs {uz:?}");
 }
 

@@ -24,17 +24,7 @@ fn long_horizon_mpc_first_move_equals_frozen_lqr() {
     let w = [0.004, 0.0, 0.002, -0.001];
     let reference = common::repeat_row(&y_d, n + 1);
     let road = common::repeat_row(&w, n + 1);
-    let mut st = 21u64;
-    let x: Vec<f64> = (0..NX).map(|_| 0.002 * common::rand_pm1(&mut st)).collect();
-    let ul = lqr.control(&x, &reference, &road).unwrap();
-    let step = mpc.solve(&x, &reference, &road).unwrap();
-    assert_eq!(step.status, MpcStatus::Unconstrained);
-    let d = common::max_abs_diff(&ul, &step.u);
-    assert!(d < 1e-6, "MPC {:?} vs LQR {ul:?}: {d}", step.u);
-    assert!(
-        ul.iter().any(|v| v.abs() > 1e-4),
-        "the test needs a nonzero move: {ul:?}"
-    );
+    common::assert_first_move_matches_lqr(&lqr, &mut mpc, &reference, &road);
 }
 
 #[test]

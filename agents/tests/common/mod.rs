@@ -92,3 +92,30 @@ pub fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
 pub fn rel_diff(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
     (a - b).norm() / a.norm().max(b.norm()).max(1e-300)
 }
+
+/// From a small random state, MPC's first move equals LQR's to 1e-6 (unconstrained, nonzero);
+/// returns that move.
+pub fn assert_first_move_matches_lqr(
+    lqr: &taps_agents::Lqr,
+    mpc: &mut taps_agents::Mpc,
+    reference: &[f64],
+    road: &[f64],
+) -> [f64; NU] {
+    let x = first_move_state();
+    let ul = lqr.control(&x, reference, road).unwrap();
+    let step = mpc.solve(&x, reference, road).unwrap();
+    assert_eq!(step.status, taps_agents::MpcStatus::Unconstrained);
+    let d = max_abs_diff(&ul, &step.u);
+    assert!(d < 1e-6, "MPC {:?} vs LQR {ul:?}: {d}", step.u);
+    assert!(
+        ul.iter().any(|v| v.abs() > 1e-4),
+        "the test needs a nonzero move: {ul:?}"
+    );
+    ul
+}
+
+/// The small random state used by [`assert_first_move_matches_lqr`].
+pub fn first_move_state() -> Vec<f64> {
+    let mut st = 21u64;
+    (0..NX).map(|_| 0.002 * rand_pm1(&mut st)).collect()
+}
