@@ -2,7 +2,9 @@
 //!
 //! * [`riccati`]: the DARE (eq. 21) by the structured doubling algorithm.
 //! * [`lqr`]: LQR tracking (eqs. 13–22) with road and reference feedforward.
-//! * [`mpc`]: the condensed QP (eqs. 23–30, errata fixed) solved with clarabel.
+//! * [`mpc`]: the condensed QP (eqs. 23–30, errata fixed), solved by [`qp`]
+//!   (a dual active-set method on the factored Hessian) with clarabel as the
+//!   reference and fallback.
 //! * [`passive`]: u = 0.
 //! * [`agent`]: the common [`Agent`] trait and the batched [`act_batch`].
 //!
@@ -23,13 +25,17 @@ pub mod model;
 pub mod mpc;
 pub mod obs;
 pub mod passive;
+pub mod qp;
 pub mod riccati;
 
 pub use agent::{act_batch, act_batch_serial, Agent};
 pub use error::{AgentError, Result};
 pub use lqr::{Lqr, LqrMode};
 pub use model::ControlModel;
-pub use mpc::{Mpc, MpcOptions, MpcStats, MpcStatus, MpcStep, QpProblem, DEFAULT_HORIZON};
+pub use mpc::{
+    Mpc, MpcOptions, MpcStats, MpcStatus, MpcStep, QpProblem, QpSolverKind, DEFAULT_HORIZON,
+};
+pub use qp::{ActiveSetQp, QpBounds, QpData, QpOutcome, QpSettings, QpStatus};
 pub use obs::{ObsChecker, ObsReader};
 pub use passive::Passive;
 pub use riccati::{

@@ -41,9 +41,25 @@
 //!
 //! Each step first takes the unconstrained minimizer `U* = −H⁻¹q` (a
 //! precomputed linear map of x, W and E_d, from a Cholesky factorization of H)
-//! and keeps it when it satisfies every constraint. Otherwise the one clarabel
-//! solver of the instance gets the new q and b (`update_q`, `update_b`) and
-//! solves; if it fails, the step falls back to the LQR action and counts it.
+//! and keeps it when it satisfies every constraint. Otherwise the QP is solved
+//! by [`MpcOptions::solver`]:
+//!
+//! * [`QpSolverKind::ActiveSet`] (default): the dual active-set solver of
+//!   [`crate::qp`] on the precomputed factor of H, warm-started from the
+//!   previous step's working set; the box on u enters as bounds, the actuator
+//!   rows as general two-sided rows. After its iteration cap or a numerically
+//!   inconsistent step the instance's clarabel solver takes over (counted as
+//!   [`MpcStats::clarabel_fallbacks`]).
+//! * [`QpSolverKind::Clarabel`]: the instance's clarabel solver gets the new q
+//!   and b (`update_q`, `update_b`) and solves (the reference).
+//!
+//! An infeasible constraint set (an actuator state already past a limit it
+//! cannot return within from its current speed) has a defined answer: the
+//! step drops the actuator-state rows and solves the box-constrained QP, whose
+//! feasible set always holds U = 0 ([`MpcStatus::Relaxed`], counted); the
+//! plant's own saturation then applies. Only if that also fails does the step
+//! take the clamped LQR action ([`MpcStatus::Fallback`]). No path returns a
+//! non-finite action.
 
 use std::sync::Arc;
 
@@ -60,6 +76,7 @@ use crate::error::{AgentError, Result};
 use crate::lqr::{write_action, Lqr, LqrMode};
 use crate::model::ControlModel;
 use crate::obs::{check_action, check_parts, ObsReader};
+use crate::qp::{ActiveSetQp, QpBounds, QpData, QpSettings, QpStatus};
 
 /// The default horizon N.
 pub const DEFAULT_HORIZON: usize = 20;
@@ -69,7 +86,40 @@ pub const DEFAULT_HORIZON: usize = 20;
 /// past its limits.
 pub const STATE_CONSTRAINT_MARGIN: f64 = 1e-4;
 
-/// Optional constraints of the MPC (the box on u is always on).
+/// The QP solver of the constrained steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum QpSolverKind {
+    /// The dual active-set solver of [`crate::qp`], clarabel as its fallback.
+    #[default]
+    ActiveSet,
+    /// clarabel's interior-point method (the reference).
+    Clarabel,
+}
+
+impl QpSolverKind {
+    /// The solver's name (`"active-set"` or `"clarabel"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::ActiveSet => "active-set",
+            Self::Clarabel => "clarabel",
+        }
+    }
+
+    /// The solver of a name.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "active-set" | "active_set" | "activeset" => Ok(Self::ActiveSet),
+            "clarabel" => Ok(Self::Clarabel),
+            other => Err(AgentError::invalid(
+                "solver",
+                other,
+                "\"active-set\" or \"clarabel\"",
+            )),
+        }
+    }
+}
+
+/// Optional constraints of the MPC (the box on u is always on) and its QP solver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct MpcOptions {
     /// `|u̇'(k+i)| ≤ speed_limit` on the predicted actuator speeds, and
@@ -78,6 +128,8 @@ pub struct MpcOptions {
     pub speed_constraints: bool,
     /// `|u'(k+i)| ≤ travel_limit` on the predicted actuator extensions.
     pub travel_state_constraints: bool,
+    /// The solver of the constrained steps.
+    pub solver: QpSolverKind,
 }
 
 /// How one MPC step was computed.
@@ -85,9 +137,14 @@ pub struct MpcOptions {
 pub enum MpcStatus {
     /// The unconstrained minimizer met every constraint; no QP was solved.
     Unconstrained,
-    /// The QP was solved by clarabel.
+    /// The QP was solved by the selected solver.
     Solved,
-    /// The QP solver failed; the LQR (frozen) action was used.
+    /// The active-set solver gave up (iteration cap, numerics); clarabel solved the QP.
+    ClarabelFallback,
+    /// The constraint set was infeasible; the box-constrained QP (actuator-state rows
+    /// dropped) was solved instead.
+    Relaxed,
+    /// Every QP path failed; the clamped LQR (frozen) action was used.
     Fallback,
 }
 
@@ -97,6 +154,8 @@ impl MpcStatus {
         match self {
             Self::Unconstrained => "unconstrained",
             Self::Solved => "solved",
+            Self::ClarabelFallback => "clarabel-fallback",
+            Self::Relaxed => "relaxed",
             Self::Fallback => "fallback",
         }
     }
@@ -109,7 +168,8 @@ pub struct MpcStep {
     pub u: [f64; NU],
     /// How it was computed.
     pub status: MpcStatus,
-    /// Interior-point iterations (0 when unconstrained).
+    /// Solver iterations: active-set additions plus removals, or interior-point
+    /// iterations when clarabel solved the step (0 when unconstrained).
     pub iterations: u32,
 }
 
@@ -120,12 +180,18 @@ pub struct MpcStats {
     pub steps: u64,
     /// Steps that took the unconstrained minimizer.
     pub unconstrained: u64,
-    /// Steps solved by clarabel.
+    /// Steps solved by the selected solver.
     pub solved: u64,
+    /// Steps the active-set solver handed to clarabel (iteration cap or numerics).
+    pub clarabel_fallbacks: u64,
+    /// Steps whose constraint set was infeasible and that solved the box-only QP.
+    pub relaxed: u64,
     /// Steps that fell back to the LQR action.
     pub fallbacks: u64,
-    /// Interior-point iterations in total.
+    /// Active-set iterations (additions plus removals) in total.
     pub iterations: u64,
+    /// clarabel interior-point iterations in total.
+    pub clarabel_iterations: u64,
 }
 
 /// Read-only data shared by every instance of one MPC design.
@@ -153,16 +219,30 @@ struct Kernel {
     s_lim: Vec<f64>,
     p_csc: CscMatrix<f64>,
     a_csc: CscMatrix<f64>,
-    /// Number of constraint rows of the QP.
+    /// Number of constraint rows of the QP (one-sided, as clarabel sees them).
     m: usize,
+    /// The active-set solver's data: R⁻¹ of H and the rows S_u.
+    qp: QpData,
+    /// The box on U as bounds, ±travel_limit.
+    lb: Vec<f64>,
+    ub: Vec<f64>,
+    /// No bound on the actuator rows (the relaxed QP).
+    free_lo: Vec<f64>,
+    free_hi: Vec<f64>,
     lqr: Lqr,
 }
 
-/// The MPC controller: one persistent clarabel solver per instance.
+/// The MPC controller: one active-set solver state (and a clarabel solver,
+/// made on first use) per instance.
 pub struct Mpc {
     kernel: Arc<Kernel>,
     reader: ObsReader,
-    solver: DefaultSolver<f64>,
+    active_set: ActiveSetQp,
+    qp_settings: QpSettings,
+    clarabel: Option<DefaultSolver<f64>>,
+    /// Bounds of the actuator rows of this step.
+    bl: Vec<f64>,
+    bu: Vec<f64>,
     z: DVector<f64>,
     plan: DVector<f64>,
     qv: DVector<f64>,
@@ -180,6 +260,7 @@ impl std::fmt::Debug for Mpc {
             .field("horizon", &self.kernel.horizon)
             .field("options", &self.kernel.options)
             .field("constraints", &self.kernel.m)
+            .field("clarabel_ready", &self.clarabel.is_some())
             .field("obs_dim", &self.reader.dim())
             .field("stats", &self.stats)
             .field("last", &self.last)
@@ -418,6 +499,8 @@ impl Kernel {
         let p_csc = dense_upper_csc(&h);
         let a_csc = constraint_csc(nu_tot, &s_u);
         let m = 2 * nu_tot + 2 * ns;
+        let qp = QpData::new(&h, &s_u)?;
+        let travel = cm.travel_limit;
         p_csc
             .check_format()
             .and_then(|_| a_csc.check_format())
@@ -442,6 +525,11 @@ impl Kernel {
             p_csc,
             a_csc,
             m,
+            qp,
+            lb: vec![-travel; nu_tot],
+            ub: vec![travel; nu_tot],
+            free_lo: vec![f64::NEG_INFINITY; ns],
+            free_hi: vec![f64::INFINITY; ns],
             lqr,
         })
     }
@@ -560,10 +648,18 @@ impl Mpc {
     }
 
     fn with_kernel(kernel: Arc<Kernel>, reader: ObsReader) -> Result<Self> {
-        let solver = kernel.new_solver()?;
+        let clarabel = match kernel.options.solver {
+            QpSolverKind::Clarabel => Some(kernel.new_solver()?),
+            QpSolverKind::ActiveSet => None,
+        };
         let nu_tot = NU * kernel.horizon;
         let ns = kernel.s_lim.len();
         Ok(Self {
+            active_set: ActiveSetQp::new(&kernel.qp),
+            qp_settings: QpSettings::default(),
+            clarabel,
+            bl: vec![0.0; ns],
+            bu: vec![0.0; ns],
             z: DVector::zeros(kernel.nz),
             plan: DVector::zeros(nu_tot),
             qv: DVector::zeros(nu_tot),
@@ -571,7 +667,6 @@ impl Mpc {
             sp: DVector::zeros(ns),
             qbuf: vec![0.0; nu_tot],
             bbuf: vec![0.0; kernel.m],
-            solver,
             reader,
             kernel,
             stats: MpcStats::default(),
@@ -594,6 +689,17 @@ impl Mpc {
     pub fn set_scaled_obs(&mut self, scaled: bool) -> Result<()> {
         self.reader = ObsReader::new(self.reader.layout(), scaled, "MPC")?;
         Ok(())
+    }
+
+    /// Caps the active-set iterations of one step (default 1000); a step that
+    /// reaches the cap is solved by clarabel and counted.
+    pub fn set_active_set_max_iter(&mut self, max_iter: u32) {
+        self.qp_settings.max_iter = max_iter;
+    }
+
+    /// Turns the active-set warm start on or off (on by default).
+    pub fn set_warm_start(&mut self, on: bool) {
+        self.qp_settings.warm_start = on;
     }
 
     /// The horizon N.
@@ -752,10 +858,9 @@ impl Mpc {
         }
     }
 
-    /// Solves with `z` filled; `None` when the QP solver failed.
+    /// Solves with `z` filled; `None` when every QP path failed.
     fn core(&mut self) -> Result<Option<MpcStep>> {
         let k = Arc::clone(&self.kernel);
-        let nu_tot = NU * k.horizon;
         let travel = k.cm.travel_limit;
         self.stats.steps += 1;
         self.plan.gemv(1.0, &k.k_unc, &self.z, 0.0);
@@ -771,52 +876,138 @@ impl Mpc {
                 self.sp.gemv(1.0, &k.s_u, &self.plan, 1.0);
                 self.sp.iter().zip(&k.s_lim).all(|(s, lim)| s.abs() <= *lim)
             });
-        let (plan_ok, status, iterations) = if state_ok {
+        if state_ok {
             self.stats.unconstrained += 1;
-            (true, MpcStatus::Unconstrained, 0)
+            // The optimal working set is empty: the next constrained step starts cold.
+            self.active_set.reset_warm_start();
+            return Ok(Some(self.first_move(MpcStatus::Unconstrained, 0)));
+        }
+        for r in 0..ns {
+            self.bl[r] = -k.s_lim[r] - self.s0[r];
+            self.bu[r] = k.s_lim[r] - self.s0[r];
+        }
+        let mut infeasible = false;
+        if k.options.solver == QpSolverKind::ActiveSet {
+            let (status, iters) = self.solve_active_set(false);
+            match status {
+                QpStatus::Optimal => {
+                    self.stats.solved += 1;
+                    return Ok(Some(self.first_move(MpcStatus::Solved, iters)));
+                }
+                QpStatus::Infeasible => infeasible = true,
+                QpStatus::IterationLimit | QpStatus::Numerical => {}
+            }
+        }
+        if !infeasible {
+            if let Some(iters) = self.solve_clarabel()? {
+                let status = match k.options.solver {
+                    QpSolverKind::Clarabel => {
+                        self.stats.solved += 1;
+                        MpcStatus::Solved
+                    }
+                    QpSolverKind::ActiveSet => {
+                        self.stats.clarabel_fallbacks += 1;
+                        MpcStatus::ClarabelFallback
+                    }
+                };
+                return Ok(Some(self.first_move(status, iters)));
+            }
+        }
+        // No U meets the actuator rows (or no solver could tell): the box-only QP.
+        let (status, iters) = self.solve_active_set(true);
+        if status == QpStatus::Optimal {
+            self.stats.relaxed += 1;
+            return Ok(Some(self.first_move(MpcStatus::Relaxed, iters)));
+        }
+        Ok(None)
+    }
+
+    /// The active-set solve of this step's QP into `plan` (the box only when
+    /// `relaxed`), from the unconstrained minimizer in `plan`.
+    fn solve_active_set(&mut self, relaxed: bool) -> (QpStatus, u32) {
+        let k = &self.kernel;
+        self.qv.copy_from(&self.plan);
+        let (bl, bu) = if relaxed {
+            (&k.free_lo, &k.free_hi)
         } else {
-            self.qv.gemv(1.0, &k.f_lin, &self.z, 0.0);
-            self.qbuf.copy_from_slice(self.qv.as_slice());
-            for i in 0..2 * nu_tot {
-                self.bbuf[i] = travel;
-            }
-            for r in 0..ns {
-                self.bbuf[2 * nu_tot + r] = k.s_lim[r] - self.s0[r];
-                self.bbuf[2 * nu_tot + ns + r] = k.s_lim[r] + self.s0[r];
-            }
-            let upd = |e: clarabel::solver::DataUpdateError| AgentError::SolverSetup {
-                what: "update_q/update_b",
-                detail: e.to_string(),
-            };
-            self.solver.update_q(&self.qbuf).map_err(upd)?;
-            self.solver.update_b(&self.bbuf).map_err(upd)?;
-            self.solver.solve();
-            let sol = &self.solver.solution;
-            let ok = matches!(
-                sol.status,
-                SolverStatus::Solved | SolverStatus::AlmostSolved
-            ) && sol.x.len() == nu_tot
-                && sol.x.iter().all(|v| v.is_finite());
-            let iters = sol.iterations;
-            self.stats.iterations += u64::from(iters);
-            if ok {
-                self.plan.as_mut_slice().copy_from_slice(&sol.x);
-                self.stats.solved += 1;
-            }
-            (ok, MpcStatus::Solved, iters)
+            (&self.bl, &self.bu)
         };
-        if !plan_ok {
+        let bounds = QpBounds {
+            lb: &k.lb,
+            ub: &k.ub,
+            bl,
+            bu,
+        };
+        let settings = QpSettings {
+            warm_start: !relaxed && self.qp_settings.warm_start,
+            ..self.qp_settings
+        };
+        let out = self.active_set.solve(
+            &k.qp,
+            self.qv.as_slice(),
+            bounds,
+            &settings,
+            self.plan.as_mut_slice(),
+        );
+        self.stats.iterations += u64::from(out.iterations);
+        if out.status != QpStatus::Optimal {
+            // Keep the unconstrained minimizer as the plan for the other paths.
+            self.plan.copy_from(&self.qv);
+        }
+        (out.status, out.iterations)
+    }
+
+    /// clarabel on this step's QP into `plan`; `Some(iterations)` when solved.
+    fn solve_clarabel(&mut self) -> Result<Option<u32>> {
+        let k = Arc::clone(&self.kernel);
+        let nu_tot = NU * k.horizon;
+        let ns = k.s_lim.len();
+        let solver = match &mut self.clarabel {
+            Some(solver) => solver,
+            slot => slot.insert(k.new_solver()?),
+        };
+        self.qv.gemv(1.0, &k.f_lin, &self.z, 0.0);
+        self.qbuf.copy_from_slice(self.qv.as_slice());
+        for i in 0..2 * nu_tot {
+            self.bbuf[i] = k.cm.travel_limit;
+        }
+        for r in 0..ns {
+            self.bbuf[2 * nu_tot + r] = self.bu[r];
+            self.bbuf[2 * nu_tot + ns + r] = -self.bl[r];
+        }
+        let upd = |e: clarabel::solver::DataUpdateError| AgentError::SolverSetup {
+            what: "update_q/update_b",
+            detail: e.to_string(),
+        };
+        solver.update_q(&self.qbuf).map_err(upd)?;
+        solver.update_b(&self.bbuf).map_err(upd)?;
+        solver.solve();
+        let sol = &solver.solution;
+        let ok = matches!(
+            sol.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        ) && sol.x.len() == nu_tot
+            && sol.x.iter().all(|v| v.is_finite());
+        self.stats.clarabel_iterations += u64::from(sol.iterations);
+        if !ok {
             return Ok(None);
         }
+        self.plan.as_mut_slice().copy_from_slice(&sol.x);
+        Ok(Some(sol.iterations))
+    }
+
+    /// The step of the current plan's first move, clamped to the box.
+    fn first_move(&self, status: MpcStatus, iterations: u32) -> MpcStep {
+        let travel = self.kernel.cm.travel_limit;
         let mut u = [0.0; NU];
         for (i, v) in u.iter_mut().enumerate() {
             *v = self.plan[i].clamp(-travel, travel);
         }
-        Ok(Some(MpcStep {
+        MpcStep {
             u,
             status,
             iterations,
-        }))
+        }
     }
 }
 

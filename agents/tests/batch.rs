@@ -86,6 +86,7 @@ fn mpc_batch_matches_serial_instances() {
     let opts = MpcOptions {
         speed_constraints: true,
         travel_state_constraints: true,
+        ..MpcOptions::default()
     };
     let n = 6;
     let proto = Mpc::from_config(&cfg, 20, opts).unwrap();

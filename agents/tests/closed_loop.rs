@@ -161,6 +161,7 @@ fn speed_constrained_mpc_keeps_the_vehicle_actuators_within_their_speed_limit() 
     let opts = MpcOptions {
         speed_constraints: true,
         travel_state_constraints: true,
+        ..MpcOptions::default()
     };
     let mut mpc = [Mpc::from_config(&cfg, 20, opts).unwrap()];
     let (c_speed, sat_speed) = episode_cost(&cfg, &mut mpc, &seeds);

@@ -361,6 +361,7 @@ fn foh_state_constraints_are_the_foh_predictions() {
     let opts = MpcOptions {
         speed_constraints: true,
         travel_state_constraints: true,
+        ..MpcOptions::default()
     };
     let mpc = Mpc::from_model(cm, &layout, false, n, opts).unwrap();
     let mut st = 4u64;

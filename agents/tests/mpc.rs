@@ -2,7 +2,7 @@
 
 mod common;
 
-use taps_agents::{Agent, AgentError, Lqr, LqrMode, Mpc, MpcOptions, MpcStatus};
+use taps_agents::{Agent, AgentError, Lqr, LqrMode, Mpc, MpcOptions, MpcStatus, QpSolverKind};
 use taps_env_core::model::{NU, NW, NX, NY, UP, UPD};
 use taps_env_core::{CostWeights, ObsLayout, ObsMode, VehicleParams};
 
@@ -122,6 +122,7 @@ fn actuator_travel_and_speed_constraints_hold_on_the_prediction() {
     let opts = MpcOptions {
         speed_constraints: true,
         travel_state_constraints: true,
+        ..MpcOptions::default()
     };
     let mut mpc = mpc_with(&p, n, n, opts);
     let (x, reference, road) = big_step(n);
@@ -167,14 +168,9 @@ fn actuator_travel_and_speed_constraints_hold_on_the_prediction() {
 }
 
 #[test]
-fn infeasible_qp_falls_back_to_lqr_and_counts_it() {
+fn infeasible_constraints_solve_the_box_only_qp_and_count_it() {
     let n = 10;
     let p = VehicleParams::vehicle();
-    let opts = MpcOptions {
-        speed_constraints: true,
-        travel_state_constraints: false,
-    };
-    let mut mpc = mpc_with(&p, n, n, opts);
     // Actuators already moving at 20 m/s: the speed limit cannot hold one step later.
     let mut x = vec![0.0; NX];
     for a in 0..NU {
@@ -182,13 +178,24 @@ fn infeasible_qp_falls_back_to_lqr_and_counts_it() {
     }
     let reference = vec![0.0; (n + 1) * NY];
     let road = vec![0.0; (n + 1) * NW];
-    let step = mpc.solve(&x, &reference, &road).unwrap();
-    assert_eq!(step.status, MpcStatus::Fallback, "{step:?}");
-    assert_eq!(mpc.stats().fallbacks, 1);
-    let ul = mpc.lqr().control(&x, &reference, &road).unwrap();
-    let t = p.travel_limit;
-    for (a, b) in step.u.iter().zip(ul) {
-        assert_eq!(*a, b.clamp(-t, t));
+    // The documented answer: the QP with only the box on u, which the speed-free MPC solves.
+    let mut box_only = mpc_with(&p, n, n, MpcOptions::default());
+    let expected = box_only.solve(&x, &reference, &road).unwrap();
+    assert_eq!(expected.status, MpcStatus::Solved);
+    for solver in [QpSolverKind::ActiveSet, QpSolverKind::Clarabel] {
+        let opts = MpcOptions {
+            speed_constraints: true,
+            travel_state_constraints: false,
+            solver,
+        };
+        let mut mpc = mpc_with(&p, n, n, opts);
+        let step = mpc.solve(&x, &reference, &road).unwrap();
+        assert_eq!(step.status, MpcStatus::Relaxed, "{solver:?}: {step:?}");
+        let s = mpc.stats();
+        assert_eq!((s.relaxed, s.solved, s.fallbacks), (1, 0, 0), "{solver:?}");
+        for (a, b) in step.u.iter().zip(expected.u) {
+            assert!((a - b).abs() < 1e-9, "{solver:?}: {:?} vs {:?}", step.u, expected.u);
+        }
     }
 }
 

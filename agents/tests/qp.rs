@@ -1,0 +1,378 @@
+//! The dual active-set QP solver against clarabel (the reference), the KKT
+//! conditions, warm starts, dependent rows and infeasible sets.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod common;
+
+use nalgebra::{DMatrix, DVector};
+use proptest::prelude::*;
+use taps_agents::{
+    ActiveSetQp, Mpc, MpcOptions, MpcStatus, QpBounds, QpData, QpSettings, QpSolverKind, QpStatus,
+};
+use taps_env_core::model::{NU, NW, NX, NY, UP, UPD};
+use taps_env_core::{CostWeights, ObsLayout, ObsMode, VehicleParams};
+
+const DT: f64 = 0.01;
+
+/// A random positive definite H (n × n) and general rows A (m × n).
+fn random_qp(n: usize, m: usize, seed: u64) -> (DMatrix<f64>, DMatrix<f64>, DVector<f64>) {
+    let mut st = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+    let f = DMatrix::from_fn(n, n, |_, _| common::rand_pm1(&mut st));
+    let h = &f * f.transpose() + DMatrix::identity(n, n) * 0.5;
+    let a = DMatrix::from_fn(m, n, |_, _| common::rand_pm1(&mut st));
+    let q = DVector::from_fn(n, |_, _| 3.0 * common::rand_pm1(&mut st));
+    (h, a, q)
+}
+
+/// The KKT conditions of `min ½xᵀHx + qᵀx, lb ≤ x ≤ ub, bl ≤ Ax ≤ bu` at x,
+/// with the multipliers recovered by least squares on the active rows:
+/// returns (max primal violation, stationarity residual, worst wrong-sign multiplier).
+fn kkt(
+    h: &DMatrix<f64>,
+    q: &DVector<f64>,
+    a: &DMatrix<f64>,
+    b: (&[f64], &[f64], &[f64], &[f64]),
+    x: &DVector<f64>,
+) -> (f64, f64, f64) {
+    let (lb, ub, bl, bu) = b;
+    let n = x.len();
+    let ax = a * x;
+    let mut viol: f64 = 0.0;
+    let mut rows: Vec<(DVector<f64>, f64)> = Vec::new(); // (row, sign)
+    for i in 0..n {
+        viol = viol.max(x[i] - ub[i]).max(lb[i] - x[i]);
+        let mut e = DVector::zeros(n);
+        e[i] = 1.0;
+        if (x[i] - ub[i]).abs() < 1e-9 {
+            rows.push((e.clone(), 1.0));
+        } else if (x[i] - lb[i]).abs() < 1e-9 {
+            rows.push((e, -1.0));
+        }
+    }
+    for r in 0..a.nrows() {
+        viol = viol.max(ax[r] - bu[r]).max(bl[r] - ax[r]);
+        let row = a.row(r).transpose();
+        if (ax[r] - bu[r]).abs() < 1e-9 {
+            rows.push((row, 1.0));
+        } else if (ax[r] - bl[r]).abs() < 1e-9 {
+            rows.push((row, -1.0));
+        }
+    }
+    let grad = h * x + q;
+    if rows.is_empty() {
+        return (viol, grad.amax(), 0.0);
+    }
+    // grad + Σ λ_j a_j = 0 with σ_j λ_j ≥ 0.
+    let at = DMatrix::from_columns(&rows.iter().map(|(r, _)| r.clone()).collect::<Vec<_>>());
+    let lam = at.clone().svd(true, true).solve(&(-&grad), 1e-12).unwrap();
+    let resid = (&grad + &at * &lam).amax();
+    let wrong = rows
+        .iter()
+        .zip(lam.iter())
+        .map(|((_, s), l)| -(s * l))
+        .fold(0.0, f64::max);
+    (viol, resid, wrong)
+}
+
+fn solve_dense(
+    h: &DMatrix<f64>,
+    q: &DVector<f64>,
+    a: &DMatrix<f64>,
+    b: (&[f64], &[f64], &[f64], &[f64]),
+    qp: &mut ActiveSetQp,
+    data: &QpData,
+    settings: &QpSettings,
+) -> (taps_agents::QpOutcome, DVector<f64>) {
+    let xu = -h.clone().cholesky().unwrap().solve(q);
+    let mut x = DVector::zeros(q.len());
+    let bounds = QpBounds {
+        lb: b.0,
+        ub: b.1,
+        bl: b.2,
+        bu: b.3,
+    };
+    let _ = a;
+    let out = qp.solve(data, xu.as_slice(), bounds, settings, x.as_mut_slice());
+    (out, x)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    /// Random dense QPs: the solution meets the KKT conditions (an independent check).
+    #[test]
+    fn random_qps_meet_the_kkt_conditions(seed in any::<u64>(), n in 2usize..12, m in 0usize..20, box_w in 0.05f64..2.0) {
+        let (h, a, q) = random_qp(n, m, seed);
+        let lb = vec![-box_w; n];
+        let ub = vec![box_w; n];
+        let bl: Vec<f64> = (0..m).map(|r| -0.5 - 0.1 * (r as f64)).collect();
+        let bu: Vec<f64> = (0..m).map(|r| 0.3 + 0.05 * (r as f64)).collect();
+        let data = QpData::new(&h, &a).unwrap();
+        let mut qp = ActiveSetQp::new(&data);
+        let (out, x) = solve_dense(&h, &q, &a, (&lb, &ub, &bl, &bu), &mut qp, &data, &QpSettings::default());
+        // x = 0 is feasible, so the QP is.
+        prop_assert_eq!(out.status, QpStatus::Optimal);
+        let (viol, resid, wrong) = kkt(&h, &q, &a, (&lb, &ub, &bl, &bu), &x);
+        prop_assert!(viol < 1e-9, "violation {}", viol);
+        prop_assert!(resid < 1e-7 * (1.0 + q.amax()), "stationarity {}", resid);
+        prop_assert!(wrong < 1e-7, "wrong-sign multiplier {}", wrong);
+    }
+}
+
+#[test]
+fn warm_starts_change_the_iterations_not_the_answer() {
+    let (h, a, _) = random_qp(30, 40, 7);
+    let data = QpData::new(&h, &a).unwrap();
+    let lb = vec![-0.2; 30];
+    let ub = vec![0.2; 30];
+    let bl = vec![-0.4; 40];
+    let bu = vec![0.4; 40];
+    let mut warm = ActiveSetQp::new(&data);
+    let mut cold = ActiveSetQp::new(&data);
+    let cold_settings = QpSettings {
+        warm_start: false,
+        ..QpSettings::default()
+    };
+    let (mut it_warm, mut it_cold) = (0, 0);
+    let mut st = 3u64;
+    let mut q = DVector::from_fn(30, |_, _| 4.0 * common::rand_pm1(&mut st));
+    for _ in 0..50 {
+        // A slowly moving linear term, as along an MPC closed loop.
+        for v in q.iter_mut() {
+            *v += 0.05 * common::rand_pm1(&mut st);
+        }
+        let b = (&lb[..], &ub[..], &bl[..], &bu[..]);
+        let (ow, xw) = solve_dense(&h, &q, &a, b, &mut warm, &data, &QpSettings::default());
+        let (oc, xc) = solve_dense(&h, &q, &a, b, &mut cold, &data, &cold_settings);
+        assert_eq!(ow.status, QpStatus::Optimal);
+        assert_eq!(oc.status, QpStatus::Optimal);
+        assert!((&xw - &xc).amax() < 1e-10, "{}", (&xw - &xc).amax());
+        assert!(oc.active > 3, "the test needs active rows: {}", oc.active);
+        it_warm += ow.iterations;
+        it_cold += oc.iterations;
+    }
+    assert!(
+        it_warm * 2 < it_cold,
+        "warm {it_warm} vs cold {it_cold} iterations"
+    );
+}
+
+#[test]
+fn duplicate_rows_take_the_dependent_row_path() {
+    // Each general row repeated, and rows that repeat bounds: linearly dependent sets.
+    let (h, a0, q) = random_qp(6, 4, 11);
+    let mut a = DMatrix::zeros(10, 6);
+    for r in 0..4 {
+        a.set_row(2 * r, &a0.row(r));
+        a.set_row(2 * r + 1, &a0.row(r));
+    }
+    a[(8, 0)] = 1.0; // x0 again
+    a[(9, 1)] = 2.0; // 2 x1
+    let data = QpData::new(&h, &a).unwrap();
+    let mut qp = ActiveSetQp::new(&data);
+    let lb = vec![-0.1; 6];
+    let ub = vec![0.1; 6];
+    let bl = vec![-0.05, -0.05, -0.07, -0.07, -0.2, -0.2, -0.05, -0.05, -0.1, -0.2];
+    let bu = vec![0.05, 0.05, 0.07, 0.07, 0.2, 0.2, 0.05, 0.05, 0.1, 0.2];
+    let q = q * 10.0;
+    let (out, x) = solve_dense(
+        &h,
+        &q,
+        &a,
+        (&lb, &ub, &bl, &bu),
+        &mut qp,
+        &data,
+        &QpSettings::default(),
+    );
+    assert_eq!(out.status, QpStatus::Optimal);
+    let (viol, resid, wrong) = kkt(&h, &q, &a, (&lb, &ub, &bl, &bu), &x);
+    assert!(viol < 1e-9 && resid < 1e-7 && wrong < 1e-7, "{viol} {resid} {wrong}");
+}
+
+#[test]
+fn infeasible_sets_are_reported_and_never_give_nan() {
+    let (h, _, q) = random_qp(4, 0, 5);
+    // x0 + x1 ≥ 1 against the box |x| ≤ 0.3: infeasible through a dependent row chain.
+    let a = DMatrix::from_row_slice(1, 4, &[1.0, 1.0, 0.0, 0.0]);
+    let data = QpData::new(&h, &a).unwrap();
+    let mut qp = ActiveSetQp::new(&data);
+    let lb = vec![-0.3; 4];
+    let ub = vec![0.3; 4];
+    let mut x = vec![0.0; 4];
+    let xu = -h.clone().cholesky().unwrap().solve(&q);
+    let out = qp.solve(
+        &data,
+        xu.as_slice(),
+        QpBounds {
+            lb: &lb,
+            ub: &ub,
+            bl: &[1.0],
+            bu: &[f64::INFINITY],
+        },
+        &QpSettings::default(),
+        &mut x,
+    );
+    assert_eq!(out.status, QpStatus::Infeasible);
+    assert!(x.iter().all(|v| v.is_finite()));
+    // Crossed bounds and non-finite inputs are named statuses too.
+    let out = qp.solve(
+        &data,
+        xu.as_slice(),
+        QpBounds {
+            lb: &lb,
+            ub: &ub,
+            bl: &[0.5],
+            bu: &[0.4],
+        },
+        &QpSettings::default(),
+        &mut x,
+    );
+    assert_eq!(out.status, QpStatus::Infeasible);
+    let out = qp.solve(
+        &data,
+        &[f64::NAN, 0.0, 0.0, 0.0],
+        QpBounds {
+            lb: &lb,
+            ub: &ub,
+            bl: &[0.0],
+            bu: &[0.4],
+        },
+        &QpSettings::default(),
+        &mut x,
+    );
+    assert_eq!(out.status, QpStatus::Numerical);
+    assert!(x.iter().all(|v| !v.is_nan()) || out.status == QpStatus::Numerical);
+    // An iteration cap of 1 on a problem that needs more ends as IterationLimit.
+    let (h, a, q) = random_qp(20, 30, 9);
+    let data = QpData::new(&h, &a).unwrap();
+    let mut qp = ActiveSetQp::new(&data);
+    let capped = QpSettings {
+        max_iter: 1,
+        ..QpSettings::default()
+    };
+    let b = vec![0.05; 20];
+    let nb: Vec<f64> = b.iter().map(|v| -v).collect();
+    let g = vec![0.1; 30];
+    let ng: Vec<f64> = g.iter().map(|v| -v).collect();
+    let (out, _) = solve_dense(&h, &(q * 10.0), &a, (&nb, &b, &ng, &g), &mut qp, &data, &capped);
+    assert_eq!(out.status, QpStatus::IterationLimit);
+}
+
+#[test]
+fn bad_qp_data_are_named_errors() {
+    let h = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, -1.0]);
+    assert!(QpData::new(&h, &DMatrix::zeros(0, 2)).is_err());
+    let h = DMatrix::identity(2, 2);
+    assert!(QpData::new(&h, &DMatrix::zeros(1, 3)).is_err());
+    let mut a = DMatrix::zeros(1, 2);
+    a[(0, 0)] = f64::NAN;
+    assert!(QpData::new(&h, &a).is_err());
+}
+
+/// Inputs of one MPC step that drive the actuators into their limits.
+fn mpc_case(n: usize, seed: u64, scale: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let mut st = seed.wrapping_mul(2862933555777941757).wrapping_add(3);
+    let mut x: Vec<f64> = (0..NX)
+        .map(|_| 0.02 * scale * common::rand_pm1(&mut st))
+        .collect();
+    for a in 0..NU {
+        x[UP + a] = 0.2 * common::rand_pm1(&mut st);
+        x[UPD + a] = 0.25 * common::rand_pm1(&mut st);
+    }
+    let y_d = [0.05, 0.0, 0.1, 0.0, 0.2, 0.0];
+    let reference: Vec<f64> = (0..(n + 1) * NY)
+        .map(|k| scale * y_d[k % NY] * common::rand_pm1(&mut st))
+        .collect();
+    let road: Vec<f64> = (0..(n + 1) * NW)
+        .map(|_| 0.05 * scale * common::rand_pm1(&mut st))
+        .collect();
+    (x, reference, road)
+}
+
+fn mpc_pair(p: &VehicleParams, n: usize, travel_state: bool) -> (Mpc, Mpc) {
+    let layout = ObsLayout::new(ObsMode::Full, n).unwrap();
+    let make = |solver| {
+        let opts = MpcOptions {
+            speed_constraints: p.speed_limit.is_some(),
+            travel_state_constraints: travel_state,
+            solver,
+        };
+        Mpc::new(p, DT, &CostWeights::default(), &layout, n, opts).unwrap()
+    };
+    (make(QpSolverKind::ActiveSet), make(QpSolverKind::Clarabel))
+}
+
+/// The active-set MPC equals clarabel (1e-12 tolerances) to 1e-7 on u₀, on the
+/// default and vehicle presets, at N = 10, 20 and 50, with few to many active rows.
+#[test]
+fn active_set_mpc_equals_clarabel() {
+    for (p, name) in [
+        (VehicleParams::default(), "default"),
+        (VehicleParams::vehicle(), "vehicle"),
+    ] {
+        for (n, cases) in [(10usize, 120u64), (20, 60), (50, 8)] {
+            let (mut fast, mut reference_solver) = mpc_pair(&p, n, true);
+            let mut worst: f64 = 0.0;
+            let mut active_counts = Vec::new();
+            for case in 0..cases {
+                let scale = [0.2, 1.0, 3.0][(case % 3) as usize];
+                let (x, reference, road) = mpc_case(n, case + 1000 * n as u64, scale);
+                let a = fast.solve(&x, &reference, &road).unwrap();
+                let b = reference_solver.solve(&x, &reference, &road).unwrap();
+                assert_eq!(
+                    a.status == MpcStatus::Unconstrained,
+                    b.status == MpcStatus::Unconstrained
+                );
+                if a.status == MpcStatus::Relaxed || b.status == MpcStatus::Relaxed {
+                    assert_eq!(a.status, b.status, "{name} N={n} case {case}");
+                }
+                assert!(
+                    a.status != MpcStatus::ClarabelFallback && a.status != MpcStatus::Fallback,
+                    "{name} N={n} case {case}: {a:?}"
+                );
+                let d = common::max_abs_diff(&a.u, &b.u);
+                worst = worst.max(d);
+                assert!(d < 1e-7, "{name} N={n} case {case}: {:?} vs {:?}", a.u, b.u);
+                if a.status == MpcStatus::Solved {
+                    active_counts.push(a.iterations);
+                }
+            }
+            println!(
+                "{name} N={n}: worst |Δu₀| {worst:.2e}, solved {} of {cases}, iterations {:?}",
+                active_counts.len(),
+                fast.stats()
+            );
+            assert!(
+                active_counts.len() as u64 * 2 > cases,
+                "{name} N={n}: the test needs constrained cases"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_iteration_cap_hands_the_step_to_clarabel_and_counts_it() {
+    let p = VehicleParams::vehicle();
+    let n = 20;
+    let (mut mpc, mut reference_solver) = mpc_pair(&p, n, true);
+    mpc.set_active_set_max_iter(1);
+    let mut handed = 0;
+    for case in 0..20 {
+        let (x, reference, road) = mpc_case(n, case, 1.0);
+        let a = mpc.solve(&x, &reference, &road).unwrap();
+        let b = reference_solver.solve(&x, &reference, &road).unwrap();
+        if a.status == MpcStatus::ClarabelFallback {
+            handed += 1;
+            assert!(common::max_abs_diff(&a.u, &b.u) < 1e-12);
+        }
+    }
+    let s = mpc.stats();
+    assert!(handed > 5, "{s:?}");
+    assert_eq!(s.clarabel_fallbacks, handed);
+    assert_eq!(
+        s.steps,
+        s.unconstrained + s.solved + s.clarabel_fallbacks + s.relaxed + s.fallbacks
+    );
+    assert!(s.clarabel_iterations > 0);
+    let _ = NY;
+}
