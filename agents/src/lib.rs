@@ -35,9 +35,9 @@ pub use model::ControlModel;
 pub use mpc::{
     Mpc, MpcOptions, MpcStats, MpcStatus, MpcStep, QpProblem, QpSolverKind, DEFAULT_HORIZON,
 };
-pub use qp::{ActiveSetQp, QpBounds, QpData, QpOutcome, QpSettings, QpStatus};
 pub use obs::{ObsChecker, ObsReader};
 pub use passive::Passive;
+pub use qp::{ActiveSetQp, QpBounds, QpData, QpOutcome, QpSettings, QpStatus};
 pub use riccati::{
     dare_residual, solve_dare, solve_dare_with, spectral_radius, DareOptions, DareSolution,
 };

@@ -13,9 +13,12 @@
 //! (eq. 20 transposed: its terms `wᵀDᵀPA − wᵀDᵀPB(R+BᵀPB)⁻¹BᵀPA` are `wᵀDᵀP·A_cl`,
 //! and `b(k+1)[A − B(R+BᵀPB)⁻¹BᵀPA]` is `b(k+1)·A_cl`.)
 //!
-//! * [`LqrMode::Frozen`]: y_d and w are held at their current values (row 0 of the
-//!   previews) for ever. The fixed point of eq. 20 is
-//!   `b = (I − A_clᵀ)⁻¹ (−CᵀQ y_d + A_clᵀ P D w)`, exact for constant signals.
+//! * [`LqrMode::Frozen`]: eq. 22 takes b(k+1), so the signals are held at their
+//!   next values y_d(k+1) and w(k+1) (row 1 of the previews) for ever. The fixed
+//!   point of eq. 20 is `b = (I − A_clᵀ)⁻¹ (−CᵀQ y_d + A_clᵀ P D w)`, exact for
+//!   constant signals; the current road w(k) still enters through `BᵀPD w(k)`.
+//!   Frozen mode is therefore preview mode with S = 1 and needs
+//!   `preview_steps >= 1` (a named error otherwise).
 //! * [`LqrMode::Preview`]: eq. 20 runs backwards over the previewed road w(k+1..k+S)
 //!   and reference y_d(k+1..k+S), from the frozen b of the last previewed values.
 //!
@@ -152,9 +155,10 @@ impl Lqr {
     }
 
     /// The LQR for a simulator configuration: its parameters, dt, reward weights,
-    /// observation layout and scaling (internal road model: ZOH, eq. 9).
+    /// observation layout and scaling, with the plant's own road model
+    /// (`cfg.road_hold`: FOH by default, so the controller matches the plant).
     pub fn from_config(cfg: &SimConfig, mode: LqrMode) -> Result<Self> {
-        Self::from_config_with_road(cfg, mode, RoadHold::Zoh)
+        Self::from_config_with_road(cfg, mode, cfg.road_hold)
     }
 
     /// [`Lqr::from_config`] with the internal road model `road_hold`.
@@ -193,22 +197,19 @@ impl Lqr {
         mode: LqrMode,
     ) -> Result<Self> {
         let reader = ObsReader::new(layout, scaled, "LQR")?;
-        let steps = mode.steps();
+        // Eq. 22's b(k+1) reads the previews' row 1 even when frozen.
+        let steps = mode.steps().max(1);
         if steps > reader.preview_steps() {
             return Err(AgentError::PreviewTooShort {
-                agent: "LQR (preview mode)",
+                agent: match mode {
+                    LqrMode::Frozen => "LQR (frozen mode reads y_d(k+1) and w(k+1), eq. 22)",
+                    LqrMode::Preview { .. } => "LQR (preview mode)",
+                },
                 got: reader.preview_steps(),
                 needed: steps,
             });
         }
         let foh = cm.road_hold == RoadHold::Foh;
-        if foh && steps == 0 && reader.preview_steps() < 1 {
-            return Err(AgentError::PreviewTooShort {
-                agent: "LQR with road_model foh (it reads w(k+1))",
-                got: reader.preview_steps(),
-                needed: 1,
-            });
-        }
         let m = &cm.model;
         let (a, b, d) = (&m.ad, &m.bd, &m.dd);
         let dare = solve_dare(a, b, &cm.q_state(), &cm.r_input())?;
@@ -245,15 +246,7 @@ impl Lqr {
         };
         let kw = &g * &pdk;
         let (mut lw, mut ly) = (Vec::new(), Vec::new());
-        if steps == 0 {
-            lw.push(&kw + &g * &fw);
-            ly.push(to_rows::<NY>(&(&g * &fy)));
-            if foh {
-                // w(k+1) of d_k.
-                lw.push(&g * &pdk1);
-                ly.push([[0.0; NY]; NU]);
-            }
-        } else {
+        {
             lw.push(kw);
             ly.push([[0.0; NY]; NU]);
             // T_{j−1} = G (A_clᵀ)^{j−1} maps the term of row j into u.

@@ -603,9 +603,9 @@ impl Mpc {
     }
 
     /// The MPC for a simulator configuration (parameters, dt, reward weights,
-    /// layout and scaling; internal road model: ZOH, eq. 9).
+    /// layout and scaling), with the plant's own road model (`cfg.road_hold`).
     pub fn from_config(cfg: &SimConfig, horizon: usize, options: MpcOptions) -> Result<Self> {
-        Self::from_config_with_road(cfg, horizon, options, RoadHold::Zoh)
+        Self::from_config_with_road(cfg, horizon, options, cfg.road_hold)
     }
 
     /// [`Mpc::from_config`] with the internal road model `road_hold` (also the
@@ -674,10 +674,13 @@ impl Mpc {
         })
     }
 
-    /// A fresh instance of the same design: shares the precomputed matrices,
-    /// has its own solver and zeroed counters (one per env row in a batch).
+    /// A fresh instance of the same design: shares the precomputed matrices and
+    /// the solver settings, has its own solver state, warm start and zeroed
+    /// counters (one per env row in a batch).
     pub fn replicate(&self) -> Result<Self> {
-        Self::with_kernel(Arc::clone(&self.kernel), self.reader.clone())
+        let mut twin = Self::with_kernel(Arc::clone(&self.kernel), self.reader.clone())?;
+        twin.qp_settings = self.qp_settings;
+        Ok(twin)
     }
 
     /// `n` fresh instances of this design (see [`Mpc::replicate`]).

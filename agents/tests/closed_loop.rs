@@ -175,6 +175,12 @@ fn speed_constrained_mpc_keeps_the_vehicle_actuators_within_their_speed_limit() 
         "the test needs the limit to bind"
     );
     assert_eq!(sat_speed, 0.0);
-    assert_eq!(mpc[0].stats().fallbacks, 0);
+    let s = mpc[0].stats();
+    assert_eq!(
+        (s.fallbacks, s.relaxed, s.clarabel_fallbacks),
+        (0, 0, 0),
+        "{s:?}"
+    );
+    assert!(s.solved > 0, "the active-set solver should have run: {s:?}");
     assert!(c_speed < c_box, "{c_speed} vs {c_box}");
 }

@@ -49,7 +49,7 @@ fn row(v: &[f64], r: usize, cols: usize) -> &[f64] {
 }
 
 #[test]
-fn road_hold_defaults_to_zoh_and_foh_weights_are_the_plants() {
+fn agents_follow_the_plants_road_hold_and_foh_weights_are_the_plants() {
     let cm = common::default_model();
     assert_eq!(cm.road_hold, RoadHold::Zoh);
     let (dk, dk1) = cm.road_weights();
@@ -57,13 +57,27 @@ fn road_hold_defaults_to_zoh_and_foh_weights_are_the_plants() {
     assert!(dk1.iter().all(|v| *v == 0.0));
     let foh = cm.clone().with_road_hold(RoadHold::Foh).unwrap();
     assert_eq!(foh.road_weights(), cm.model.road_weights(RoadHold::Foh));
+    // from_config follows the plant (FOH by default, ZOH when the plant holds the road).
     let cfg = SimConfig::default();
+    assert_eq!(cfg.road_hold, RoadHold::Foh);
     assert_eq!(
         Lqr::from_config(&cfg, LqrMode::Frozen).unwrap().road_hold(),
-        RoadHold::Zoh
+        RoadHold::Foh
     );
     let mpc = Mpc::from_config(&cfg, 20, MpcOptions::default()).unwrap();
+    assert_eq!((mpc.road_hold(), mpc.road_rows()), (RoadHold::Foh, 21));
+    let zoh_plant = SimConfig {
+        road_hold: RoadHold::Zoh,
+        ..SimConfig::default()
+    };
+    let mpc = Mpc::from_config(&zoh_plant, 20, MpcOptions::default()).unwrap();
     assert_eq!((mpc.road_hold(), mpc.road_rows()), (RoadHold::Zoh, 20));
+    assert_eq!(
+        Lqr::from_config(&zoh_plant, LqrMode::Frozen)
+            .unwrap()
+            .road_hold(),
+        RoadHold::Zoh
+    );
     let mpc = Mpc::from_config_with_road(&cfg, 20, MpcOptions::default(), RoadHold::Foh).unwrap();
     assert_eq!((mpc.road_hold(), mpc.road_rows()), (RoadHold::Foh, 21));
     assert_eq!(mpc.lqr().road_hold(), RoadHold::Foh);
@@ -122,7 +136,8 @@ fn foh_mpc_prediction_is_the_foh_plants_next_state() {
     };
     let mut mpc =
         Mpc::from_config_with_road(&cfg, horizon, MpcOptions::default(), RoadHold::Foh).unwrap();
-    let zoh_mpc = Mpc::from_config(&cfg, horizon, MpcOptions::default()).unwrap();
+    let zoh_mpc =
+        Mpc::from_config_with_road(&cfg, horizon, MpcOptions::default(), RoadHold::Zoh).unwrap();
     let travel = cfg.params.travel_limit;
     let mut sim = BatchSim::new(cfg, 1).unwrap();
     let dim = sim.layout().dim;
@@ -255,11 +270,11 @@ fn foh_lqr_is_eqs_20_and_22_with_the_foh_road_term() {
     assert!(scale > 1e-5);
     assert!(common::max_abs_diff(&u, &u_ref) < 1e-10 * scale.max(1.0));
 
-    // Frozen: b frozen at row 0, d_k from rows 0 and 1.
+    // Frozen (eq. 22's b(k+1)): b frozen at row 1, d_k from rows 0 and 1.
     let f = Lqr::from_model(&cm, &layout, false, LqrMode::Frozen).unwrap();
     assert_eq!(f.preview_rows(), 1);
     let b0 = f
-        .frozen_b(row(&road, 0, NW), row(&reference, 0, NY))
+        .frozen_b(row(&road, 1, NW), row(&reference, 1, NY))
         .unwrap();
     let u_ref = f
         .u_from_b_road(&x, row(&road, 0, NW), row(&road, 1, NW), &b0)

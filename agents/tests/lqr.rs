@@ -24,9 +24,14 @@ fn lqr(h: usize, mode: LqrMode) -> Lqr {
 const Y_D: [f64; NY] = [0.01, 0.0, -0.02, 0.0, 0.015, 0.0];
 const W: [f64; NW] = [0.02, -0.01, 0.005, 0.03];
 
+/// Rows k and k+1 of a preview holding `row` constant (what frozen mode reads).
+fn two(row: &[f64]) -> Vec<f64> {
+    common::repeat_row(row, 2)
+}
+
 #[test]
 fn closed_loop_is_stable_and_regulates_to_zero() {
-    let c = lqr(0, LqrMode::Frozen);
+    let c = lqr(1, LqrMode::Frozen);
     assert!(c.dare().spectral_radius < 1.0);
     let cm = common::default_model();
     let mut st = 7u64;
@@ -35,7 +40,7 @@ fn closed_loop_is_stable_and_regulates_to_zero() {
     let zero_w = [0.0; NW];
     let n0: f64 = x.iter().map(|v| v * v).sum::<f64>().sqrt();
     for _ in 0..2000 {
-        let u = c.control(&x, &zero_ref, &zero_w).unwrap();
+        let u = c.control(&x, &two(&zero_ref), &two(&zero_w)).unwrap();
         x = common::model_step(&cm, &x, &u, &zero_w);
     }
     let n1: f64 = x.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -44,7 +49,7 @@ fn closed_loop_is_stable_and_regulates_to_zero() {
 
 #[test]
 fn frozen_b_is_the_fixed_point_of_eq_20() {
-    let c = lqr(0, LqrMode::Frozen);
+    let c = lqr(1, LqrMode::Frozen);
     let frozen = c.frozen_b(&W, &Y_D).unwrap();
     let mut b = DVector::zeros(NX);
     for _ in 0..3000 {
@@ -56,16 +61,40 @@ fn frozen_b_is_the_fixed_point_of_eq_20() {
 
 #[test]
 fn frozen_control_is_eq_22_with_the_frozen_b() {
-    let c = lqr(0, LqrMode::Frozen);
+    // Eq. 22: u(k) = −G[PA x(k) + PD w(k) + b(k+1)], b(k+1) frozen at y_d(k+1), w(k+1).
+    let c = lqr(1, LqrMode::Frozen);
     let mut st = 3u64;
     let x: Vec<f64> = (0..NX).map(|_| 0.02 * common::rand_pm1(&mut st)).collect();
-    let u = c.control(&x, &Y_D, &W).unwrap();
+    let y_now = [0.0, 0.0, 0.01, 0.0, -0.03, 0.0];
+    let w_now = [0.0, 0.01, -0.02, 0.0];
+    let reference = [&y_now[..], &Y_D[..]].concat();
+    let road = [&w_now[..], &W[..]].concat();
+    let u = c.control(&x, &reference, &road).unwrap();
     let b = c.frozen_b(&W, &Y_D).unwrap();
-    let u22 = c.u_from_b(&x, &W, &b).unwrap();
+    let u22 = c.u_from_b(&x, &w_now, &b).unwrap();
     assert!(
         common::max_abs_diff(&u, &u22)
             < 1e-12 * (1.0 + u22.iter().map(|v| v.abs()).fold(0.0, f64::max))
     );
+    // The current reference row does not enter at all.
+    let other = [&[0.5; NY][..], &Y_D[..]].concat();
+    assert_eq!(c.control(&x, &other, &road).unwrap(), u);
+    // Without a preview row there is no y_d(k+1): a named error.
+    let short = ObsLayout::new(ObsMode::Full, 0).unwrap();
+    assert!(matches!(
+        Lqr::new(
+            &VehicleParams::default(),
+            DT,
+            &CostWeights::default(),
+            &short,
+            LqrMode::Frozen
+        ),
+        Err(AgentError::PreviewTooShort {
+            needed: 1,
+            got: 0,
+            ..
+        })
+    ));
 }
 
 #[test]
@@ -145,12 +174,12 @@ fn optimal_steady_state(y_d: &[f64], w: &[f64]) -> (DVector<f64>, DVector<f64>) 
 
 #[test]
 fn closed_loop_converges_to_the_optimal_steady_state() {
-    let c = lqr(0, LqrMode::Frozen);
+    let c = lqr(1, LqrMode::Frozen);
     let cm = common::default_model();
     let mut x = vec![0.0; NX];
     let mut u = [0.0; NU];
     for _ in 0..4000 {
-        u = c.control(&x, &Y_D, &W).unwrap();
+        u = c.control(&x, &two(&Y_D), &two(&W)).unwrap();
         x = common::model_step(&cm, &x, &u, &W);
     }
     let (xs, us) = optimal_steady_state(&Y_D, &W);
@@ -173,15 +202,15 @@ fn closed_loop_converges_to_the_optimal_steady_state() {
 
 #[test]
 fn act_clips_the_action_to_the_unit_box() {
-    let h = 0;
+    let h = 1;
     let layout = ObsLayout::new(ObsMode::Full, h).unwrap();
     let mut c = lqr(h, LqrMode::Frozen);
     // A huge heave reference demands far more than the travel.
     let obs = common::make_obs(
         &layout,
         &[0.0; NX],
-        &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        &[0.0; NW],
+        &two(&[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        &two(&[0.0; NW]),
     );
     let mut a = [0.0f32; NU];
     c.act(&obs, &mut a).unwrap();

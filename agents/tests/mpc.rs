@@ -194,7 +194,12 @@ fn infeasible_constraints_solve_the_box_only_qp_and_count_it() {
         let s = mpc.stats();
         assert_eq!((s.relaxed, s.solved, s.fallbacks), (1, 0, 0), "{solver:?}");
         for (a, b) in step.u.iter().zip(expected.u) {
-            assert!((a - b).abs() < 1e-9, "{solver:?}: {:?} vs {:?}", step.u, expected.u);
+            assert!(
+                (a - b).abs() < 1e-9,
+                "{solver:?}: {:?} vs {:?}",
+                step.u,
+                expected.u
+            );
         }
     }
 }

@@ -119,7 +119,7 @@ fn si_inputs_are_checked_too() {
     let lqr = Lqr::from_config(&c, LqrMode::Frozen).unwrap();
     let x = vec![0.0; NX];
     assert!(matches!(
-        lqr.control(&x[1..], &[0.0; NY], &[0.0; NW]),
+        lqr.control(&x[1..], &[0.0; 2 * NY], &[0.0; 2 * NW]),
         Err(AgentError::Shape { field: "x", .. })
     ));
     assert!(matches!(
@@ -130,11 +130,11 @@ fn si_inputs_are_checked_too() {
         })
     ));
     assert!(matches!(
-        lqr.control(&x, &[0.0; NY], &[f64::NAN; NW]),
+        lqr.control(&x, &[0.0; 2 * NY], &[f64::NAN; 2 * NW]),
         Err(AgentError::NonFinite { field: "road", .. })
     ));
     let mut mpc = Mpc::from_config(&c, 20, MpcOptions::default()).unwrap();
-    // The MPC needs N + 1 reference rows and N road rows.
+    // The MPC needs N + 1 reference rows and N + 1 road rows (the plant's FOH road).
     assert!(matches!(
         mpc.solve(&x, &vec![0.0; 20 * NY], &vec![0.0; 20 * NW]),
         Err(AgentError::Shape {
@@ -143,8 +143,12 @@ fn si_inputs_are_checked_too() {
         })
     ));
     assert!(mpc
-        .solve(&x, &vec![0.0; 21 * NY], &vec![0.0; 20 * NW])
+        .solve(&x, &vec![0.0; 21 * NY], &vec![0.0; 21 * NW])
         .is_ok());
+    assert!(matches!(
+        mpc.solve(&x, &vec![0.0; 21 * NY], &vec![0.0; 20 * NW]),
+        Err(AgentError::Shape { field: "road", .. })
+    ));
 }
 
 #[test]

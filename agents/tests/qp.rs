@@ -172,7 +172,9 @@ fn duplicate_rows_take_the_dependent_row_path() {
     let mut qp = ActiveSetQp::new(&data);
     let lb = vec![-0.1; 6];
     let ub = vec![0.1; 6];
-    let bl = vec![-0.05, -0.05, -0.07, -0.07, -0.2, -0.2, -0.05, -0.05, -0.1, -0.2];
+    let bl = vec![
+        -0.05, -0.05, -0.07, -0.07, -0.2, -0.2, -0.05, -0.05, -0.1, -0.2,
+    ];
     let bu = vec![0.05, 0.05, 0.07, 0.07, 0.2, 0.2, 0.05, 0.05, 0.1, 0.2];
     let q = q * 10.0;
     let (out, x) = solve_dense(
@@ -186,7 +188,10 @@ fn duplicate_rows_take_the_dependent_row_path() {
     );
     assert_eq!(out.status, QpStatus::Optimal);
     let (viol, resid, wrong) = kkt(&h, &q, &a, (&lb, &ub, &bl, &bu), &x);
-    assert!(viol < 1e-9 && resid < 1e-7 && wrong < 1e-7, "{viol} {resid} {wrong}");
+    assert!(
+        viol < 1e-9 && resid < 1e-7 && wrong < 1e-7,
+        "{viol} {resid} {wrong}"
+    );
 }
 
 #[test]
@@ -254,7 +259,15 @@ fn infeasible_sets_are_reported_and_never_give_nan() {
     let nb: Vec<f64> = b.iter().map(|v| -v).collect();
     let g = vec![0.1; 30];
     let ng: Vec<f64> = g.iter().map(|v| -v).collect();
-    let (out, _) = solve_dense(&h, &(q * 10.0), &a, (&nb, &b, &ng, &g), &mut qp, &data, &capped);
+    let (out, _) = solve_dense(
+        &h,
+        &(q * 10.0),
+        &a,
+        (&nb, &b, &ng, &g),
+        &mut qp,
+        &data,
+        &capped,
+    );
     assert_eq!(out.status, QpStatus::IterationLimit);
 }
 

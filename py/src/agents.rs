@@ -7,8 +7,10 @@ use numpy::{
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use taps_agents::{act_batch, act_batch_serial, Lqr, LqrMode, Mpc, MpcOptions};
-use taps_env_core::{EnvError, RoadHold};
+use taps_agents::{
+    act_batch, act_batch_serial, Lqr, LqrMode, Mpc, MpcOptions, MpcStats, QpSolverKind,
+};
+use taps_env_core::{EnvError, RoadHold, SimConfig};
 
 use crate::errors::{agent_err, env_err, raise};
 use crate::sim::Sim;
@@ -62,6 +64,11 @@ fn parse_road_model(name: &str) -> PyResult<RoadHold> {
 }
 
 /// The name of a road model.
+/// The named road model, or the plant's own (`road_hold`) when none is given.
+fn road_model_or_plant(name: Option<&str>, cfg: &SimConfig) -> PyResult<RoadHold> {
+    name.map_or(Ok(cfg.road_hold), parse_road_model)
+}
+
 fn road_model_name(hold: RoadHold) -> &'static str {
     match hold {
         RoadHold::Foh => "foh",
@@ -90,17 +97,17 @@ pub struct LqrAgent {
 #[pymethods]
 impl LqrAgent {
     #[new]
-    #[pyo3(signature = (sim, mode="frozen", preview_steps=None, road_model="zoh"))]
+    #[pyo3(signature = (sim, mode="frozen", preview_steps=None, road_model=None))]
     fn new(
         sim: &Sim,
         mode: &str,
         preview_steps: Option<usize>,
-        road_model: &str,
+        road_model: Option<&str>,
     ) -> PyResult<Self> {
         let cfg = sim.config();
         let steps = preview_steps.unwrap_or(cfg.preview_steps);
         let mode = LqrMode::parse(mode, steps).map_err(agent_err)?;
-        let hold = parse_road_model(road_model)?;
+        let hold = road_model_or_plant(road_model, cfg)?;
         Ok(Self {
             inner: Lqr::from_config_with_road(cfg, mode, hold).map_err(agent_err)?,
         })
@@ -154,7 +161,8 @@ impl LqrAgent {
     }
 }
 
-/// Condensed MPC (paper eqs. 23–30) on clarabel; one persistent solver per env row.
+/// Condensed MPC (paper eqs. 23–30) on the active-set QP solver (clarabel as reference and
+/// fallback); one solver state per env row.
 #[pyclass(module = "taps_gym._core")]
 #[derive(Debug)]
 pub struct MpcAgent {
@@ -166,22 +174,30 @@ pub struct MpcAgent {
 #[pymethods]
 impl MpcAgent {
     #[new]
-    #[pyo3(signature = (sim, horizon=20, speed_constraints=false, travel_state_constraints=false, threads=None, road_model="zoh"))]
+    #[pyo3(signature = (sim, horizon=20, speed_constraints=None, travel_state_constraints=None, threads=None, road_model=None, solver="active-set", warm_start=true))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         sim: &Sim,
         horizon: usize,
-        speed_constraints: bool,
-        travel_state_constraints: bool,
+        speed_constraints: Option<bool>,
+        travel_state_constraints: Option<bool>,
         threads: Option<usize>,
-        road_model: &str,
+        road_model: Option<&str>,
+        solver: &str,
+        warm_start: bool,
     ) -> PyResult<Self> {
+        let cfg = sim.config();
+        // The env's declared actuator limits are enforced unless asked otherwise.
+        let limited = cfg.params.speed_limit.is_some();
         let options = MpcOptions {
-            speed_constraints,
-            travel_state_constraints,
+            speed_constraints: speed_constraints.unwrap_or(limited),
+            travel_state_constraints: travel_state_constraints.unwrap_or(limited),
+            solver: QpSolverKind::parse(solver).map_err(agent_err)?,
         };
-        let hold = parse_road_model(road_model)?;
-        let first =
-            Mpc::from_config_with_road(sim.config(), horizon, options, hold).map_err(agent_err)?;
+        let hold = road_model_or_plant(road_model, cfg)?;
+        let mut first =
+            Mpc::from_config_with_road(cfg, horizon, options, hold).map_err(agent_err)?;
+        first.set_warm_start(warm_start);
         Ok(Self {
             agents: vec![first],
             pool: pool(threads)?,
@@ -218,27 +234,34 @@ impl MpcAgent {
         .map_err(agent_err)
     }
 
-    /// Solver counters summed over rows: steps, unconstrained, solved, fallbacks, iterations.
+    /// Solver counters summed over rows (the fields of `MpcStats`).
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let d = PyDict::new(py);
-        let (mut steps, mut unc, mut solved, mut fb, mut it) = (0u64, 0u64, 0u64, 0u64, 0u64);
+        let mut t = MpcStats::default();
         for a in &self.agents {
             let s = a.stats();
-            steps += s.steps;
-            unc += s.unconstrained;
-            solved += s.solved;
-            fb += s.fallbacks;
-            it += s.iterations;
+            t.steps += s.steps;
+            t.unconstrained += s.unconstrained;
+            t.solved += s.solved;
+            t.clarabel_fallbacks += s.clarabel_fallbacks;
+            t.relaxed += s.relaxed;
+            t.fallbacks += s.fallbacks;
+            t.iterations += s.iterations;
+            t.clarabel_iterations += s.clarabel_iterations;
         }
-        d.set_item("steps", steps)?;
-        d.set_item("unconstrained", unc)?;
-        d.set_item("solved", solved)?;
-        d.set_item("fallbacks", fb)?;
-        d.set_item("iterations", it)?;
+        let d = PyDict::new(py);
+        d.set_item("steps", t.steps)?;
+        d.set_item("unconstrained", t.unconstrained)?;
+        d.set_item("solved", t.solved)?;
+        d.set_item("clarabel_fallbacks", t.clarabel_fallbacks)?;
+        d.set_item("relaxed", t.relaxed)?;
+        d.set_item("fallbacks", t.fallbacks)?;
+        d.set_item("iterations", t.iterations)?;
+        d.set_item("clarabel_iterations", t.clarabel_iterations)?;
         Ok(d)
     }
 
-    /// Status of the last step of each row: "unconstrained", "solved" or "fallback".
+    /// Status of the last step of each row: "unconstrained", "solved", "clarabel-fallback",
+    /// "relaxed" or "fallback".
     fn last_status(&self) -> Vec<&'static str> {
         self.agents
             .iter()
@@ -281,6 +304,19 @@ impl MpcAgent {
     #[getter]
     fn horizon(&self) -> usize {
         self.agents[0].horizon()
+    }
+
+    /// The QP solver: `"active-set"` or `"clarabel"`.
+    #[getter]
+    fn solver(&self) -> &'static str {
+        self.agents[0].options().solver.name()
+    }
+
+    /// Whether the speed and travel rows of the predicted actuator states are on.
+    #[getter]
+    fn constraints(&self) -> (bool, bool) {
+        let o = self.agents[0].options();
+        (o.speed_constraints, o.travel_state_constraints)
     }
 
     /// The internal road model: `"zoh"` (eq. 9) or `"foh"`.

@@ -8,8 +8,9 @@ evaluation or deploy loop never branches on the kind of agent::
     action, _ = mpc.predict(obs, deterministic=True)   # (obs_dim,) -> (4,), or (N, obs_dim) -> (N, 4)
 
 The controllers are built for the env's own model, cost (Q, R) and layout. Their
-internal model is the paper's eq. 9 (road held over a sample) unless
-``road_model="foh"`` asks for the plant's piecewise-linear road.
+internal model holds the road between samples the way the env's plant does
+(``road_hold``: first-order hold by default); ``road_model="zoh"`` asks for the
+paper's eq. 9, ``road_model="foh"`` for the piecewise-linear road whatever the plant.
 """
 
 from __future__ import annotations
@@ -126,12 +127,16 @@ class LQR(_Agent):
         mode: ``"frozen"`` (default) holds y_d and w constant over the future, exact for constant
             signals; ``"preview"`` runs the b recursion of eq. 20 over the previewed road and reference.
         preview_steps: steps of preview used by ``"preview"`` (default: all the env gives).
-        road_model: the internal model's road between samples. ``"zoh"`` (default) holds it constant,
-            the paper's eq. 9 (``x⁺ = A x + B u + D_d w_k``); ``"foh"`` takes it as piecewise linear,
-            as the env's plant does with its default ``road_hold="foh"``
-            (``x⁺ = A x + B u + D_k w_k + D_{k+1} w_{k+1}``): the road term of eqs. 20 and 22 then
-            also reads the next road sample w(k+1) of the preview (in ``"frozen"`` mode too, so the
-            env needs ``preview_steps >= 1``). Raises ``UnknownNameError`` for other names.
+        road_model: the internal model's road between samples. ``None`` (default) follows the env's
+            plant (``road_hold``, ``"foh"`` unless set). ``"zoh"`` holds it constant, the paper's
+            eq. 9 (``x⁺ = A x + B u + D_d w_k``); ``"foh"`` takes it as piecewise linear, as the
+            plant does by default (``x⁺ = A x + B u + D_k w_k + D_{k+1} w_{k+1}``): the road term
+            of eqs. 20 and 22 then also reads the next road sample w(k+1) of the preview. Raises
+            ``UnknownNameError`` for other names.
+
+    Frozen mode follows eq. 22: u(k) takes b(k+1), the tracking term built from y_d(k+1) and
+    w(k+1) (the second rows of the previews), held constant beyond. The env therefore needs
+    ``preview_steps >= 1``; 0 raises ``ConfigError`` naming ``preview_steps``.
     """
 
     name = "lqr"
@@ -142,10 +147,15 @@ class LQR(_Agent):
         layout: ObsLayout,
         mode: str = "frozen",
         preview_steps: int | None = None,
-        road_model: str = "zoh",
+        road_model: str | None = None,
     ):
         super().__init__(layout)
-        self._inner = _core.LqrAgent(sim, mode=mode, preview_steps=preview_steps, road_model=str(road_model))
+        self._inner = _core.LqrAgent(
+            sim,
+            mode=mode,
+            preview_steps=preview_steps,
+            road_model=None if road_model is None else str(road_model),
+        )
         self.mode = self._inner.mode
         self.road_model = self._inner.road_model
 
@@ -158,26 +168,34 @@ class LQR(_Agent):
 
 
 class MPC(_Agent):
-    """Condensed MPC (eqs. 23–30) over a horizon of N steps, solved with clarabel.
+    """Condensed MPC (eqs. 23–30) over a horizon of N steps, on a dual active-set QP solver.
 
     The road and reference previews come from the observation, so the env's
     ``preview_steps`` must be at least ``horizon``. The actuator travel is a box
     constraint on the demands; ``speed_constraints`` and ``travel_state_constraints``
     add the actuator speed and travel as linear constraints on the predicted LPF
-    states. When no constraint binds the unconstrained solution is used directly;
-    a solver failure falls back to the LQR action and is counted in :meth:`stats`.
+    states. When no constraint binds the unconstrained solution is used directly.
+    Otherwise the active-set solver (warm-started from the previous step's active
+    set) solves the QP; after its iteration cap clarabel solves it instead. An
+    infeasible constraint set (an actuator already past a limit it cannot meet)
+    solves the box-only QP ("relaxed"). Every path is counted in :meth:`stats`.
 
     Args:
         horizon: N, default 20.
-        speed_constraints: constrain |u̇'| ≤ v_max (needs an env with a speed limit, e.g. ``preset="vehicle"``).
-        travel_state_constraints: constrain the predicted extensions |u'| ≤ travel.
+        speed_constraints: constrain |u̇'| ≤ v_max. ``None`` (default): on when the env declares a
+            speed limit (``preset="vehicle"``, the robustness track).
+        travel_state_constraints: constrain the predicted extensions |u'| ≤ travel. ``None``
+            (default): on when the env declares a speed limit.
         threads: worker threads for batches (None: all cores; 1: serial).
-        road_model: the prediction model's road between samples. ``"zoh"`` (default) holds it
-            constant, the paper's eq. 9; ``"foh"`` takes it as piecewise linear, as the env's plant
-            does with its default ``road_hold="foh"`` (``x⁺ = A x + B u + D_k w_k + D_{k+1} w_{k+1}``),
-            so the prediction reads road rows 0..N of the preview instead of 0..N−1 (the same
-            ``preview_steps >= horizon`` suffices). The fallback LQR uses the same road model.
-            Raises ``UnknownNameError`` for other names.
+        road_model: the prediction model's road between samples. ``None`` (default) follows the
+            env's plant (``road_hold``, ``"foh"`` unless set); ``"zoh"`` holds it constant, the
+            paper's eq. 9; ``"foh"`` takes it as piecewise linear
+            (``x⁺ = A x + B u + D_k w_k + D_{k+1} w_{k+1}``), so the prediction reads road rows
+            0..N of the preview instead of 0..N−1 (the same ``preview_steps >= horizon``
+            suffices). The fallback LQR uses the same road model. Raises ``UnknownNameError``
+            for other names.
+        solver: ``"active-set"`` (default) or ``"clarabel"`` (the interior-point reference).
+        warm_start: start each active-set solve from the previous step's active set (default on).
     """
 
     name = "mpc"
@@ -187,32 +205,41 @@ class MPC(_Agent):
         sim: _core.Sim,
         layout: ObsLayout,
         horizon: int = 20,
-        speed_constraints: bool = False,
-        travel_state_constraints: bool = False,
+        speed_constraints: bool | None = None,
+        travel_state_constraints: bool | None = None,
         threads: int | None = None,
-        road_model: str = "zoh",
+        road_model: str | None = None,
+        solver: str = "active-set",
+        warm_start: bool = True,
     ):
         super().__init__(layout)
+        opt = lambda v: None if v is None else bool(v)  # noqa: E731
         self._inner = _core.MpcAgent(
             sim,
             horizon=int(horizon),
-            speed_constraints=bool(speed_constraints),
-            travel_state_constraints=bool(travel_state_constraints),
+            speed_constraints=opt(speed_constraints),
+            travel_state_constraints=opt(travel_state_constraints),
             threads=threads,
-            road_model=str(road_model),
+            road_model=None if road_model is None else str(road_model),
+            solver=str(solver),
+            warm_start=bool(warm_start),
         )
         self.horizon = int(horizon)
         self.road_model = self._inner.road_model
+        self.solver = self._inner.solver
+        self.speed_constraints, self.travel_state_constraints = self._inner.constraints
 
     def _act(self, obs: np.ndarray, actions: np.ndarray) -> None:
         self._inner.act(obs, actions)
 
     def stats(self) -> dict[str, int]:
-        """Counters over all rows: steps, unconstrained, solved, fallbacks, iterations."""
+        """Counters over all rows: steps, unconstrained, solved, clarabel_fallbacks, relaxed,
+        fallbacks (the clamped LQR action), iterations (active set) and clarabel_iterations."""
         return self._inner.stats()
 
     def last_status(self) -> list[str]:
-        """Status of each row's last step: ``"unconstrained"``, ``"solved"`` or ``"fallback"``."""
+        """Status of each row's last step: ``"unconstrained"``, ``"solved"``, ``"clarabel-fallback"``,
+        ``"relaxed"`` or ``"fallback"``."""
         return self._inner.last_status()
 
     def last_plan(self, row: int = 0) -> np.ndarray:
