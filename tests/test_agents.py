@@ -260,7 +260,8 @@ def test_lqr_preview_mode_equals_frozen_mode_for_constant_signals(long_horizon):
 def lqr_action_reference(env: FullCarEnv, obs: np.ndarray, steps: int) -> np.ndarray:
     """The LQR action written out from eqs. 20–22 in NumPy, with SciPy's P.
 
-    ``steps = 0``: frozen, ``b = (I − A_clᵀ)⁻¹(−CᵀQ y_d + A_clᵀ P D w)`` at row 0; otherwise b
+    ``steps = 0``: frozen, eq. 22's b(k+1) as ``b = (I − A_clᵀ)⁻¹(−CᵀQ y_d + A_clᵀ P D w)`` at
+    row 1 (y_d(k+1), w(k+1)); otherwise b
     starts from that fixed point at row S and runs ``b_j = A_clᵀ(P D w_j + b_{j+1}) − CᵀQ y_d(j)``
     down to row 1, and ``u = −K x − G (P D w_0 + b_1)``, ``G = (R + BᵀPB)⁻¹Bᵀ``.
     """
@@ -279,7 +280,7 @@ def lqr_action_reference(env: FullCarEnv, obs: np.ndarray, steps: int) -> np.nda
         return np.linalg.solve(np.eye(NX) - a_cl.T, -ctq @ y_d[row] + a_cl.T @ p @ dd @ w[row])
 
     if steps == 0:
-        b_next = fixed_point(0)
+        b_next = fixed_point(1)
     else:
         b_next = fixed_point(steps)
         for j in range(steps - 1, 0, -1):
@@ -297,7 +298,12 @@ def test_lqr_action_matches_the_equations(steps):
     obs, _ = env.reset(seed=0)
     for _ in range(53):
         obs, *_ = env.step(np.full(4, 0.05, np.float32))
-    lqr = LQR.from_env(env) if steps == 0 else LQR.from_env(env, mode="preview", preview_steps=steps)
+    zoh = {"road_model": "zoh"}  # the reference above is eq. 9's model
+    lqr = (
+        LQR.from_env(env, **zoh)
+        if steps == 0
+        else LQR.from_env(env, mode="preview", preview_steps=steps, **zoh)
+    )
     want = lqr_action_reference(env, obs, steps)
     assert np.abs(want).max() > 1e-2
     assert np.abs(lqr.predict(obs)[0] - want).max() <= 1e-6
@@ -659,3 +665,24 @@ def test_agents_work_through_gym_make_wrappers():
     actions, _ = MPC.from_env(sb3).predict(obs)
     assert actions.shape == (2, 4)
     sb3.step(actions)
+
+
+def test_frozen_lqr_follows_eq_22_on_flat_step():
+    """u(k) takes b(k+1), built from y_d(k+1): the LQR reacts one sample before the step."""
+    env = FullCarEnv("flat/step")
+    obs, _ = env.reset(seed=0)
+    lqr = LQR.from_env(env)
+    step_k = round(1.0 / 0.01)  # the reference steps at t = 1 s
+    worst, scale = 0.0, 0.0
+    for k in range(step_k + 60):
+        u = np.asarray(lqr._inner.control(obs))
+        want = lqr_action_reference(env, obs, 0) * TRAVEL
+        worst = max(worst, float(np.abs(u - want).max()))
+        scale = max(scale, float(np.abs(want).max()))
+        if k < step_k - 1:
+            assert np.all(u == 0.0), (k, u)  # nothing to track yet: y_d(k+1) = 0
+        elif k == step_k - 1:
+            assert np.abs(u).max() > 1e-3, u  # y_d(k+1) is the step: eq. 22 acts now
+        obs, *_ = env.step(lqr.predict(obs)[0])
+    assert scale > 1e-2
+    assert worst <= 1e-9 * scale, (worst, scale)

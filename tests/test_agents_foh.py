@@ -1,9 +1,9 @@
-"""The agents' first-order-hold road model (``road_model="foh"``).
+"""The agents' road model follows the plant's (``road_model=None``).
 
 The env's plant integrates the road piecewise-linearly (``road_hold="foh"``, the
-default) while the controllers' default internal model holds it over a sample
-(eq. 9, ``road_model="zoh"``). With ``road_model="foh"`` the model matches the
-plant, and the closed-loop cost drops on the periodic roads.
+default). The controllers' internal model follows the plant unless asked for the
+paper's eq. 9 (``road_model="zoh"``). Matching the plant, the closed-loop cost
+drops on the periodic roads.
 """
 
 from __future__ import annotations
@@ -33,15 +33,18 @@ def test_foh_road_model_lowers_the_cost_on_the_foh_plant(name, cls, options):
         assert agent.road_model == road_model
         cost[road_model] = float(rollout(spec, agent, seeds=[0]).cost.mean())
     default = float(rollout(spec, cls.from_env(env, **options), seeds=[0]).cost.mean())
-    assert default == cost["zoh"], "the default road model is ZOH"
+    assert default == cost["foh"], "the default road model is the plant's (FOH)"
     assert cost["foh"] < 0.5 * cost["zoh"], cost
 
 
-def test_default_road_model_is_zoh():
+def test_default_road_model_follows_the_plant():
     env = load_suite("paper")["sine/zero"].make_vec(1)
-    assert LQR.from_env(env).road_model == "zoh"
-    assert MPC.from_env(env).road_model == "zoh"
-    assert LQR.from_env(env, road_model="foh").road_model == "foh"
+    assert LQR.from_env(env).road_model == "foh"
+    assert MPC.from_env(env).road_model == "foh"
+    assert LQR.from_env(env, road_model="zoh").road_model == "zoh"
+    held = load_suite("paper")["sine/zero"].make_vec(1, road_hold="zoh")
+    assert LQR.from_env(held).road_model == "zoh"
+    assert MPC.from_env(held).road_model == "zoh"
 
 
 @pytest.mark.parametrize("cls", [LQR, MPC])
