@@ -1,14 +1,16 @@
 """Speed of the reference agents (DESIGN §7), as one Markdown table from one run.
 
 Rows:
-- MPC solve time (p50, p99 of one ``predict`` call, µs) at N = 10, 20, 50, against OSQP from
-  Python on the same QP (``MPC.qp(obs)``: set up once per N with the constant H and A, then per
-  step ``update(q, l, u)`` + ``solve``, eps 1e-6), on the same observations of one closed-loop
-  single-side/zero episode:
+- MPC solve time (p50, p99 of one ``predict`` call, µs) at N = 10, 20, 50, on the same
+  observations of one closed-loop single-side/zero episode, for the active-set solver (warm
+  started, the default, and cold), clarabel (the reference) and OSQP from Python on the same QP
+  (``MPC.qp(obs)``: set up once per N with the constant H and A, then per step
+  ``update(q, l, u)`` + ``solve``, eps 1e-6):
   - "unconstrained": the default car, box constraints only (the unconstrained shortcut);
-  - "constrained": the vehicle preset (actuator speed limit 0.3 m/s) with ``speed_constraints``,
-    where the speed limit binds on the bumps; the table gives the fraction of steps that went
-    to the QP solver.
+  - "constrained": the vehicle preset (actuator speed limit 0.3 m/s), whose default MPC
+    enforces the speed and travel of the predicted actuator states; the table gives the
+    fraction of steps that went to the QP solver, the active-set iterations per solved step
+    and the fallback counts.
 - DARE on the TAPS model: ``solve_dare`` (Rust, structured doubling) against SciPy's
   ``solve_discrete_are``, median of repeats.
 - LQR in the loop (``FullCarVectorEnv`` at N = 1024, ``LQR.predict`` + ``step``) against the
@@ -56,8 +58,13 @@ class Case:
 
 CASES = (
     Case("unconstrained", "default", {}),
-    Case("constrained", "vehicle", {"speed_constraints": True}),
+    Case("constrained", "vehicle", {}),
 )
+SOLVERS = {
+    "active-set": {"solver": "active-set"},
+    "cold": {"solver": "active-set", "warm_start": False},
+    "clarabel": {"solver": "clarabel"},
+}
 
 
 @dataclass
@@ -86,21 +93,24 @@ def episode_observations(case: Case, every: int, steps: int) -> tuple[FullCarEnv
     return env, out
 
 
-def time_mpc(env: FullCarEnv, case: Case, horizon: int, observations: list[np.ndarray]):
-    """Per-call predict times (µs), first moves (action units), QP-hit fraction."""
-    agent = MPC.from_env(env, horizon=horizon, **case.options)
+def time_mpc(env: FullCarEnv, case: Case, horizon: int, observations: list[np.ndarray], solver: dict):
+    """Per-call predict times (µs), first moves (action units), counters of the timed calls."""
+    agent = MPC.from_env(env, horizon=horizon, **case.options, **solver)
     agent.predict(observations[0])  # warm the code paths
     before = agent.stats()
     times = np.empty(len(observations))
     moves = np.empty((len(observations), 4))
+    iters = np.empty(len(observations))
     for i, obs in enumerate(observations):
+        it0 = agent.stats()["iterations"]
         t0 = time.perf_counter_ns()
         agent.predict(obs)
         times[i] = (time.perf_counter_ns() - t0) / 1e3
+        iters[i] = agent.stats()["iterations"] - it0
         moves[i] = agent.last_plan()[0] / TRAVEL
     s = {k: v - before[k] for k, v in agent.stats().items()}
-    hit = (s["solved"] + s["fallbacks"]) / s["steps"]
-    return times, moves, hit, s["fallbacks"], agent
+    s["iterations_p99"] = float(np.percentile(iters, 99))
+    return times, moves, s, agent
 
 
 def time_osqp(agent: MPC, observations: list[np.ndarray]):
@@ -140,24 +150,50 @@ def mpc_rows(every: int, steps: int) -> list[Row]:
     for case in CASES:
         env, observations = episode_observations(case, every, steps)
         for n in HORIZONS:
-            t_mpc, u_mpc, hit, fallbacks, agent = time_mpc(env, case, n, observations)
+            runs = {
+                name: time_mpc(env, case, n, observations, opts)
+                for name, opts in SOLVERS.items()
+                if case.label == "constrained" or name == "active-set"
+            }
+            t_mpc, u_mpc, st, agent = runs["active-set"]
             t_osqp, u_osqp, unsolved = time_osqp(agent, observations)
             p50, p99 = percentiles(t_mpc)
             o50, o99 = percentiles(t_osqp)
             ratio = o50 / p50
             diff = np.abs(u_mpc - u_osqp).max()
+            hit = (st["steps"] - st["unconstrained"]) / st["steps"]
+            solved = max(1, st["solved"])
             result = (
-                f"p50 {p50:,.0f} µs, p99 {p99:,.0f} µs; OSQP p50 {o50:,.0f} µs, p99 {o99:,.0f} µs "
-                f"→ **{ratio:,.1f}x**; QP hit {hit:.0%} of {len(observations)} steps"
-                + (f", {fallbacks} fallbacks" if fallbacks else "")
+                f"active set p50 {p50:,.1f} µs, p99 {p99:,.1f} µs; OSQP p50 {o50:,.0f} µs, "
+                f"p99 {o99:,.0f} µs → **{ratio:,.1f}x**"
+            )
+            met = None
+            goal = ""
+            if "clarabel" in runs:
+                c50, c99 = percentiles(runs["clarabel"][0])
+                k50, k99 = percentiles(runs["cold"][0])
+                cdiff = np.abs(u_mpc - runs["clarabel"][1]).max()
+                result += (
+                    f"; clarabel p50 {c50:,.0f} µs, p99 {c99:,.0f} µs → **{c50 / p50:,.1f}x**; "
+                    f"cold start p50 {k50:,.1f} µs, p99 {k99:,.1f} µs; "
+                    f"iterations/solve {st['iterations'] / solved:.1f} warm (p99 per step "
+                    f"{st['iterations_p99']:.0f}), "
+                    f"{runs['cold'][2]['iterations'] / max(1, runs['cold'][2]['solved']):.1f} cold; "
+                    f"clarabel fallbacks {st['clarabel_fallbacks']}, relaxed {st['relaxed']}, "
+                    f"LQR fallbacks {st['fallbacks']}; max abs(Δu₀) vs clarabel {cdiff:.1e}"
+                )
+                if n == 20:
+                    goal = "p50 ≤ 150 µs, p99 ≤ 500 µs, ≥ 10x OSQP, ≥ 20x clarabel"
+                    met = p50 <= 150 and p99 <= 500 and ratio >= 10 and c50 / p50 >= 20
+                elif n == 50:
+                    goal, met = "p50 ≤ 1 ms", p50 <= 1000
+            elif n == 20:
+                goal, met = "p50 ≤ 5 µs (unconstrained shortcut)", p50 <= 5
+            result += (
+                f"; QP hit {hit:.0%} of {len(observations)} steps"
                 + (f", OSQP unsolved {unsolved}" if unsolved else "")
                 + f"; max abs(Δu₀) vs OSQP {diff:.1e}"
             )
-            if n == 20:
-                goal = "p50 < 1 ms, p99 < 3 ms, ≥ 3x OSQP"
-                met = p50 < 1000 and p99 < 3000 and ratio >= 3
-            else:
-                goal, met = "", None
             rows.append(Row(f"MPC N={n}, {case.label} ({case.preset} car)", result, goal, met))
     return rows
 
@@ -233,12 +269,15 @@ def mpc_loop_rows(seconds: float) -> list[Row]:
             mpc = MPC.from_env(env, threads=threads, **case.options)
             rates[threads] = loop_rate(env, lambda obs, m=mpc: m.predict(obs)[0], seconds)
         s = mpc.stats()
-        hit = (s["solved"] + s["fallbacks"]) / max(1, s["steps"])
+        hit = (s["steps"] - s["unconstrained"]) / max(1, s["steps"])
+        constrained = case.label == "constrained"
         rows.append(
             Row(
                 f"MPC N=20 in the loop, {n} cars, {case.label} ({case.preset} car)",
-                f"1 thread {rates[1]:,.0f} steps/s; 2 threads {rates[2]:,.0f} steps/s "
+                f"1 thread {rates[1]:,.0f} car-steps/s; 2 threads {rates[2]:,.0f} car-steps/s "
                 f"→ **{rates[2] / rates[1]:.2f}x**; QP hit {hit:.0%}",
+                "≥ 5 000 car-steps/s on 1 thread" if constrained else "",
+                rates[1] >= 5000 if constrained else None,
             )
         )
     return rows
@@ -249,9 +288,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer observations and shorter windows (~20 s)")
     args = ap.parse_args()
     if args.quick:
-        every, steps, reps, seconds = 5, 500, 30, 0.3
+        every, steps, reps, seconds = 1, 300, 30, 0.3
     else:
-        every, steps, reps, seconds = 3, 1500, 200, 1.5
+        every, steps, reps, seconds = 1, 1500, 200, 1.5
 
     rows: list[Row] = []
     rows += mpc_rows(every, steps)

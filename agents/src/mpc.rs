@@ -891,6 +891,15 @@ impl Mpc {
         }
         let mut infeasible = false;
         if k.options.solver == QpSolverKind::ActiveSet {
+            // Row i of the last plan is row i − 1 of this one: shift the working set.
+            let (nu_tot, per_step) = (NU * k.horizon, ns / k.horizon);
+            self.active_set.map_warm_start(|row| {
+                if row < nu_tot {
+                    row.checked_sub(NU)
+                } else {
+                    (row - nu_tot).checked_sub(per_step).map(|r| nu_tot + r)
+                }
+            });
             let (status, iters) = self.solve_active_set(false);
             match status {
                 QpStatus::Optimal => {

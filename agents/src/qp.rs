@@ -315,6 +315,18 @@ impl ActiveSetQp {
         self.warm.clear();
     }
 
+    /// Maps the warm-start set through `map` (row → row of the next problem, or
+    /// `None` to drop it), e.g. to shift an MPC's working set by one step.
+    pub fn map_warm_start(&mut self, map: impl Fn(usize) -> Option<usize>) {
+        self.warm.retain_mut(|a| match map(a.row) {
+            Some(row) => {
+                a.row = row;
+                true
+            }
+            None => false,
+        });
+    }
+
     /// The rows of the last solve's working set (bounds are 0..n, general rows n..).
     pub fn working_set(&self) -> impl Iterator<Item = (usize, bool)> + '_ {
         self.warm.iter().map(|a| (a.row, a.sign > 0.0))
