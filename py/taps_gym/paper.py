@@ -67,6 +67,12 @@ SIGNALS: dict[str, tuple[str, int, str]] = {
     "pitch": ("A_P", 2, "rad"),
 }
 AGENTS = ("passive", "lqr", "mpc")
+#: The paper's controllers: eq. 9's road held over each sample, the box on u only. The
+#: registry's ``lqr``/``mpc`` follow the plant's road hold instead (stronger baselines).
+PAPER_AGENT_OPTIONS: dict[str, dict[str, object]] = {
+    "lqr": {"road_model": "zoh"},
+    "mpc": {"road_model": "zoh", "speed_constraints": False, "travel_state_constraints": False},
+}
 AGENT_LABELS = {"passive": "Passive", "lqr": "LQR", "mpc": "MPC"}
 MPC_HORIZON = 20
 # The sine and single-side roads: λ = 0.75 m at 1 m/s, a 0.75 s period (ω = 8.377 rad/s).
@@ -336,9 +342,9 @@ def make_policy(agent: str, spec: ScenarioSpec, horizon: int = MPC_HORIZON):
     if agent == "passive":
         return None
     if agent == "lqr":
-        return LQR.from_spec(spec.name, **kw)
+        return LQR.from_spec(spec.name, PAPER_AGENT_OPTIONS["lqr"], **kw)
     if agent == "mpc":
-        return MPC.from_spec(spec.name, {"horizon": horizon}, **kw)
+        return MPC.from_spec(spec.name, {"horizon": horizon, **PAPER_AGENT_OPTIONS["mpc"]}, **kw)
     raise ValueError(f"unknown agent {agent!r} (allowed: {', '.join(AGENTS)})")
 
 
@@ -1114,7 +1120,10 @@ def _differences(
         "§12): C_q and C_e carry the same factor 2 (taken literally, eq. 30 doubles the control), M holds the "
         "powers of A_d and N a zero first block row (eq. 28), and the reference term is E(k+i) (eq. 26). "
         f"Horizon N = {MPC_HORIZON} ({MPC_HORIZON / 100:.2f} s at 10 ms) with the road and reference previews "
-        "from the observation; box constraints on the actuator travel."
+        "from the observation; box constraints on the actuator travel. The LQR's frozen mode takes eq. 22's "
+        "b(k+1) from y_d(k+1) and w(k+1). **These tables use the paper-literal controllers** "
+        '(`lqr:road_model=zoh`, `mpc:road_model=zoh`); the leaderboard\'s default `lqr` and `mpc` model the '
+        "road as the plant integrates it (FOH) and are stronger on the periodic roads."
     )
     out.append(
         "**Not reproduced here.** §4.1.5 (Simscape, Table 11) runs on the nonlinear plant in its own section "
@@ -1172,7 +1181,9 @@ def table11(seeds: int = 1, duration: float = 15.0, fit_start: float = 5.0) -> l
                 from taps_gym import agents as agent_classes
 
                 cls = agent_classes.LQR if agent == "lqr" else agent_classes.MPC
-                policy = cls.from_env(spec.make_vec(num_envs=seeds, plant="nonlinear"))
+                policy = cls.from_env(
+                    spec.make_vec(num_envs=seeds, plant="nonlinear"), **PAPER_AGENT_OPTIONS[agent]
+                )
             traj = rollout(spec, policy, list(range(seeds)), plant="nonlinear")
             mask = traj.t >= fit_start
             roll = traj.y[mask, :, 4]
