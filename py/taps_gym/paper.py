@@ -1014,8 +1014,10 @@ def _differences(
             "**Phase of the sine references (Tables 3, 5, 8, 10).** Each row of these tables prints one π, "
             "which belongs to the ω column (the references are sin(πt)); so we read φ in plain radians. "
             "(docs/model.md reads φ as a multiple of π instead, i.e. lags of 33–76 ms; that reading multiplies "
-            "every paper φ here by π.) Our frozen LQR treats the reference as constant over the future and lags "
-            f"it by {lag['lqr']:.1f} ms in heave (φ = {c.get('lqr', 'heave', 'phase'):.4f} rad). Our MPC sees "
+            "every paper φ here by π.) Our frozen LQR treats the reference as constant over the future from "
+            "y_d(k+1) on, as eq. 22's b(k+1) does, and lags it by "
+            f"{lag['lqr']:.1f} ms in heave (φ = {c.get('lqr', 'heave', 'phase'):.4f} rad); holding y_d(k) "
+            "instead, as an earlier version did, costs one more sample (10 ms: 55.8 ms of heave lag). Our MPC sees "
             f"the reference {MPC_HORIZON} steps ahead and tracks it with a lag of {lag['mpc']:.2f} ms (none), so it "
             "does not show the paper's 'MPC lags more than LQR'. The paper's MPC lags by a nearly constant "
             "−0.0757 rad in heave and −0.0726 rad in pitch in every case, which suggests that its MPC did not "
@@ -1122,7 +1124,7 @@ def _differences(
         f"Horizon N = {MPC_HORIZON} ({MPC_HORIZON / 100:.2f} s at 10 ms) with the road and reference previews "
         "from the observation; box constraints on the actuator travel. The LQR's frozen mode takes eq. 22's "
         "b(k+1) from y_d(k+1) and w(k+1). **These tables use the paper-literal controllers** "
-        '(`lqr:road_model=zoh`, `mpc:road_model=zoh`); the leaderboard\'s default `lqr` and `mpc` model the '
+        "(`lqr:road_model=zoh`, `mpc:road_model=zoh`); the leaderboard's default `lqr` and `mpc` model the "
         "road as the plant integrates it (FOH) and are stronger on the periodic roads."
     )
     out.append(
