@@ -79,7 +79,7 @@ def test_active_set_equals_clarabel(horizon):
         obs = observations(env, np.random.default_rng(seed), 10.0**log_scale, BATCH)
         fast.predict(obs)
         ref.predict(obs)
-        status = fast.last_status()
+        status = fast.last_status()[:BATCH]
         assert "fallback" not in status and "clarabel-fallback" not in status, status
         for s in status:
             seen[s] = seen.get(s, 0) + 1
@@ -107,7 +107,7 @@ def test_active_set_matches_osqp_polished(horizon):
         fast, _, env = agents(preset, horizon)
         obs = observations(env, rng, 3.0, 12)
         fast.predict(obs)
-        for i in np.flatnonzero(np.array(fast.last_status()) == "solved"):
+        for i in np.flatnonzero(np.array(fast.last_status()[: len(obs)]) == "solved"):
             exact = osqp_solve(fast._inner.qp(obs[i]))
             worst = max(worst, float(np.abs(fast.last_plan(i)[0] - exact[:4]).max()))
             checked += 1
