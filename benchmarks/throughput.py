@@ -6,19 +6,25 @@ Compares, on the same scenario (single-side/zero, full observation, H = 20):
 - a hand-batched NumPy implementation of the same equations at N = 1024;
 - the single env's step time.
 
-Ratios are against baselines measured in the same run (the machines are shared
-and noisy). Usage: ``python benchmarks/throughput.py [--seconds 1.0]``.
+Every configuration is measured in interleaved rounds (round-robin, rotating order), so
+the machine's drift hits all of them alike; the table gives the median, minimum and
+maximum rate and the median of the per-round ratios to the baseline (native N = 1024,
+one thread, copy=False), and the kernel's rate as a fraction of the store bandwidth
+(numpy ``fill`` of the same N × 232 float32 buffer) measured in the same rounds.
+Usage: ``python benchmarks/throughput.py [--seconds 6] [--rounds 9]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
 import taps_gym
-from _timing import rate
+from _timing import interleaved, rate
 from taps_gym.model import linear_system
 from taps_gym.vector import FullCarVectorEnv
 
@@ -106,48 +112,95 @@ def single_step_us(seconds: float) -> float:
     return 1e6 / rate(step, 1, seconds)
 
 
+def native_runner(
+    n: int, threads: int | None, randomize: dict | None = None, copy: bool = True
+) -> tuple[Callable[[], object], int]:
+    env = FullCarVectorEnv(num_envs=n, scenario=SCENARIO, threads=threads, randomize=randomize, copy=copy)
+    env.reset(seed=0)
+    actions = np.zeros((n, 4), dtype=np.float32)
+    return (lambda: env.step(actions)), n
+
+
+def store_runner(n: int, dim: int) -> tuple[Callable[[], object], int]:
+    """numpy ``fill`` of an N × dim float32 buffer: the store bandwidth, in observations per second."""
+    buf = np.empty((n, dim), dtype=np.float32)
+    return (lambda: buf.fill(1.0)), n
+
+
+BASELINE = "native N=1024, 1 thread, copy=False"
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=1.5, help="measurement time per row")
+    p.add_argument("--seconds", type=float, default=6.0, help="measurement time per configuration")
+    p.add_argument("--rounds", type=int, default=9, help="interleaved rounds")
     args = p.parse_args()
     cores = os.cpu_count() or 1
-    rows = []
+    runners: dict[str, tuple[Callable[[], object], int]] = {}
     for n in (1, 64, 1024, 4096):
-        rows.append((f"native vector env, N={n}, 1 thread", native(n, 1, args.seconds)))
-        rows.append((f"native vector env, N={n}, {cores} threads", native(n, None, args.seconds)))
-    rows.append(("native vector env, N=256, 1 thread, copy=False", native(256, 1, args.seconds, copy=False)))
-    rows.append(
-        ("native vector env, N=1024, 1 thread, copy=False", native(1024, 1, args.seconds, copy=False))
-    )
-    rows.append(
-        (
-            "native vector env, N=1024, 1 thread, per-car randomized m_b, k_s, c_s",
-            native(1024, 1, args.seconds, RANDOMIZE),
-        )
-    )
-    sync = sync_vector(64, args.seconds)
-    rows.append(("gymnasium SyncVectorEnv over FullCarEnv, N=64", sync))
-    npy = numpy_rate(1024, args.seconds)
-    rows.append(("hand-batched NumPy, N=1024", npy))
-    single = single_step_us(args.seconds)
-    best_1024 = max(
-        dict(rows)[k]
-        for k in ("native vector env, N=1024, 1 thread", "native vector env, N=1024, 1 thread, copy=False")
-    )
-    best_any = max(r for _, r in rows)
-    print(f"scenario {SCENARIO}, full observation (232 floats), {cores} cores\n")
-    print("| configuration | env-steps/s |")
-    print("|---|---:|")
-    for name, r in rows:
-        print(f"| {name} | {r:,.0f} |")
-    print(f"| single env step | {single:.2f} µs |")
-    print()
+        runners[f"native N={n}, 1 thread"] = native_runner(n, 1)
+        runners[f"native N={n}, {cores} threads"] = native_runner(n, None)
+    runners["native N=256, 1 thread, copy=False"] = native_runner(256, 1, copy=False)
+    runners[BASELINE] = native_runner(1024, 1, copy=False)
+    runners["native N=1024, 1 thread, per-car randomized m_b, k_s, c_s"] = native_runner(1024, 1, RANDOMIZE)
+    dim = FullCarVectorEnv(num_envs=1, scenario=SCENARIO).single_observation_space.shape[0]
+    runners["numpy fill of N=1024 observations (store bandwidth)"] = store_runner(1024, dim)
+    sync_env = gym.vector.SyncVectorEnv([lambda: taps_gym.FullCarEnv(scenario=SCENARIO) for _ in range(64)])
+    sync_env.reset(seed=0)
+    zeros64 = np.zeros((64, 4), dtype=np.float32)
+    runners["gymnasium SyncVectorEnv over FullCarEnv, N=64"] = (lambda: sync_env.step(zeros64), 64)
+    cars, u = NumpyCars(1024), np.zeros((1024, 4))
+    runners["hand-batched NumPy, N=1024"] = (lambda: cars.step(u), 1024)
+    single = taps_gym.FullCarEnv(scenario=SCENARIO)
+    single.reset(seed=0)
+    a = np.zeros(4, dtype=np.float32)
+
+    def single_step():
+        if single.step(a)[3]:
+            single.reset()
+
+    runners["single env (FullCarEnv.step)"] = (single_step, 1)
+
+    res = interleaved(runners, args.rounds, args.seconds)
+    base = res[BASELINE]
     print(
-        f"native N=1024 1 thread vs SyncVectorEnv N=64: {best_1024 / sync:,.0f}x (best native: {best_any / sync:,.0f}x)"
+        f"scenario {SCENARIO}, full observation ({dim} floats), {cores} cores; {args.rounds} interleaved "
+        f"rounds of {args.seconds / args.rounds:.2f} s per configuration\n"
     )
-    print(f"native N=1024 1 thread vs NumPy N=1024:       {best_1024 / npy:,.1f}x")
-    randomized = dict(rows)["native vector env, N=1024, 1 thread, per-car randomized m_b, k_s, c_s"]
-    print(f"cost of per-car randomization at N=1024:      {best_1024 / randomized:,.2f}x slower")
+    print("| configuration | env-steps/s, median | min | max | median ratio to baseline |")
+    print("|---|---:|---:|---:|---:|")
+    for name, sp in res.items():
+        ratios = [r / b for r, b in zip(sp.rates, base.rates, strict=True)]
+        mark = " (baseline)" if name == BASELINE else ""
+        print(
+            f"| {name}{mark} | {sp.median:,.0f} | {sp.low:,.0f} | {sp.high:,.0f} | "
+            f"{statistics.median(ratios):.3f} |"
+        )
+    print()
+
+    def ratio(a: str, b: str) -> float:
+        return statistics.median(x / y for x, y in zip(res[a].rates, res[b].rates, strict=True))
+
+    store = res["numpy fill of N=1024 observations (store bandwidth)"]
+    print(
+        f"baseline: {base.median:,.0f} env-steps/s (goal ≥ 10,000,000), "
+        f"{ratio(BASELINE, 'numpy fill of N=1024 observations (store bandwidth)'):.1%} of the store bandwidth "
+        f"({store.median * dim * 4 / 1e9:.1f} GB/s)"
+    )
+    print(
+        f"copy=True vs copy=False at N=1024, 1 thread: {1 / ratio('native N=1024, 1 thread', BASELINE):.2f}x slower (goal ≤ 1.3x)"
+    )
+    print(
+        f"native baseline vs SyncVectorEnv N=64: {ratio(BASELINE, 'gymnasium SyncVectorEnv over FullCarEnv, N=64'):,.0f}x"
+    )
+    print(
+        f"native baseline vs hand-batched NumPy N=1024: {ratio(BASELINE, 'hand-batched NumPy, N=1024'):,.1f}x"
+    )
+    print(
+        "cost of per-car randomization at N=1024: "
+        f"{1 / ratio('native N=1024, 1 thread, per-car randomized m_b, k_s, c_s', 'native N=1024, 1 thread'):.2f}x slower"
+    )
+    print(f"single env step: {1e6 / res['single env (FullCarEnv.step)'].median:.2f} µs")
 
 
 if __name__ == "__main__":
