@@ -7,15 +7,25 @@ PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 TAPS   := $(VENV)/bin/taps
 
-.PHONY: setup demo test test-rust test-py test-all lint bench clean
+.PHONY: setup wheel wheel-smoke demo test test-rust test-py test-all lint bench clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --upgrade pip
 
-# Builds the Rust extension in release mode and installs the package editable.
+# The local editable build targets x86-64-v3 (AVX2/FMA) when this CPU has AVX2; the wheel
+# (`make wheel`, what we ship) is built for baseline x86-64. Results are bit-identical.
+LOCAL_RUSTFLAGS ?= $(shell grep -qw avx2 /proc/cpuinfo 2>/dev/null && echo -C target-cpu=x86-64-v3)
+
+# Builds the Rust extension in release mode and installs the package editable, with every extra
+# the tests need (the core alone is `pip install taps-gym`).
 setup: $(PY)
-	$(PIP) install -e '.[test]'
+	RUSTFLAGS="$(LOCAL_RUSTFLAGS)" $(PIP) install -e '.[test,rl,deploy]'
+
+# The portable wheel (abi3, baseline x86-64) in dist/, with its own cargo target folder so the
+# editable build's cache stays valid.
+wheel: $(PY)
+	CARGO_TARGET_DIR=target/wheel $(PIP) wheel . --no-deps -w dist
 
 # The main job.
 demo: setup
@@ -40,8 +50,13 @@ lint: setup
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
+# Builds the wheel, installs it in a fresh venv (core, then the rl extra) and runs it from a
+# temp folder outside the checkout (part of .ci/run).
+wheel-smoke: setup
+	tests/wheel_smoke.sh
+
 bench: setup
 	$(PY) benchmarks/throughput.py
 
 clean:
-	rm -rf $(VENV) target results
+	rm -rf $(VENV) target results dist

@@ -1,4 +1,4 @@
-"""Speed of the reference agents (DESIGN §7), as one Markdown table from one run.
+"""Speed of the reference agents (docs/design.md §7), as one Markdown table from one run.
 
 Rows:
 - MPC solve time (p50, p99 of one ``predict`` call, µs) at N = 10, 20, 50, against OSQP from

@@ -1,6 +1,6 @@
 """Share of SB3 PPO and SAC training wall time spent in the env (the goal is under 5 %).
 
-Builds each algorithm exactly as ``taps train`` does (``benchmarks/rl/{algo}.yml``, the
+Builds each algorithm exactly as ``taps train`` does (``rl/{algo}.yml`` of the package data, the
 paper suite's :class:`taps_gym.train.SuiteVecEnv`, ``VecMonitor`` and the YAML's
 ``VecNormalize``), puts a timer around the env's ``reset`` and ``step_async``/``step_wait``
 (the Rust batch, the SB3 adapters and the suite concatenation), and trains for a few

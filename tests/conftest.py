@@ -2,7 +2,7 @@
 
 Everything here is independent of the package's own numerics: the reference
 model, the analytic roads and the discretization are rebuilt in plain NumPy /
-SciPy from DESIGN §2–3 so the tests cross-check the Rust core rather than
+SciPy from docs/design.md §2–3 so the tests cross-check the Rust core rather than
 re-use it.
 """
 
@@ -22,12 +22,12 @@ from taps_gym import FullCarEnv
 
 ENV_ID = "taps_gym/FullCar-v0"
 
-# Default cost weights of DESIGN §6.
+# Default cost weights of docs/design.md §6.
 Q_DEFAULT = np.diag([4e4, 0.04, 4e4, 0.04, 4e4, 0.04])
 R_DEFAULT = 100.0 * np.eye(4)
 
 NX, NU, NW, NY = 22, 4, 4, 6
-# State indices (DESIGN §2, eq. 7).
+# State indices (docs/design.md §2, eq. 7).
 Z, ZD, TH, THD, PH, PHD = range(6)
 ZW, ZWD, UP, UPD = 6, 10, 14, 18
 
@@ -36,7 +36,7 @@ ZW, ZWD, UP, UPD = 6, 10, 14, 18
 
 
 def numpy_model(p: dict[str, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Continuous A, B, D, C built from DESIGN §2 eqs. 1–6, independent of the Rust code.
+    """Continuous A, B, D, C built from docs/design.md §2 eqs. 1–6, independent of the Rust code.
 
     Written in matrix form (geometry matrix, force matrix, mass matrix) rather
     than corner by corner, so it shares no structure with the implementation.

@@ -1,4 +1,4 @@
-"""The reference agents (DESIGN §7): Passive, LQR and MPC.
+"""The reference agents (docs/design.md §7): Passive, LQR and MPC.
 
 Every numerical claim is checked against an independent computation: SciPy's
 DARE solver, a NumPy KKT solve of the optimal steady state, OSQP on the QP the

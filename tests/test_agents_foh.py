@@ -11,7 +11,7 @@ from __future__ import annotations
 import pytest
 from taps_gym.agents import LQR, MPC
 from taps_gym.errors import UnknownNameError
-from taps_gym.leaderboard import resolve_agent
+from taps_gym.registry import resolve_agent
 from taps_gym.rollout import rollout
 from taps_gym.scenarios import load_suite
 

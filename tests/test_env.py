@@ -1,4 +1,4 @@
-"""The single-car env: API checkers, registration, episode, info and observation layout (DESIGN §6)."""
+"""The single-car env: API checkers, registration, episode, info and observation layout (docs/design.md §6)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ SCENARIOS = list(taps_gym.PAPER_SCENARIOS)
 
 
 def test_paper_suite_is_the_eleven_cases():
-    # DESIGN §5: flat/{step,sine} and {sine, single-side, iso-c} × {zero, step, sine}.
+    # docs/design.md §5: flat/{step,sine} and {sine, single-side, iso-c} × {zero, step, sine}.
     expected = {"flat/step", "flat/sine"} | {
         f"{road}/{ref}" for road in ("sine", "single-side", "iso-c") for ref in ("zero", "step", "sine")
     }

@@ -1,4 +1,4 @@
-"""Bad inputs raise their named error; finite actions never break the plant (DESIGN §2, §6)."""
+"""Bad inputs raise their named error; finite actions never break the plant (docs/design.md §2, §6)."""
 
 from __future__ import annotations
 

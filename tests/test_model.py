@@ -1,4 +1,4 @@
-"""Model numerics: the Rust matrices against SciPy's expm and an independent NumPy model (DESIGN §2)."""
+"""Model numerics: the Rust matrices against SciPy's expm and an independent NumPy model (docs/design.md §2)."""
 
 from __future__ import annotations
 
@@ -138,7 +138,7 @@ def test_discrete_plant_is_stable(system: LinearSystem):
 
 
 def test_unity_dc_gain_of_the_actuator():
-    # A constant demand u settles the actuator at u' = u (DESIGN §2: eq. 6 read with unity DC gain).
+    # A constant demand u settles the actuator at u' = u (docs/design.md §2: eq. 6 read with unity DC gain).
     m = linear_system(dt=0.01)
     u = np.array([0.1, -0.05, 0.02, 0.0])
     x_ss = np.linalg.solve(-m.A, m.B @ u)
@@ -147,7 +147,7 @@ def test_unity_dc_gain_of_the_actuator():
 
 
 def test_passive_natural_frequencies_match_the_design():
-    # DESIGN §2: heave ≈ 3.9 Hz, pitch ≈ 6.7 Hz, roll ≈ 7.0 Hz, wheel hop ≈ 19 Hz,
+    # docs/design.md §2: heave ≈ 3.9 Hz, pitch ≈ 6.7 Hz, roll ≈ 7.0 Hz, wheel hop ≈ 19 Hz,
     # undamped and with the actuator locked (u' = 0: drop the actuator states).
     m = linear_system({"c_s": 0}, dt=0.01)
     mech = m.A[:14, :14]

@@ -1,4 +1,4 @@
-"""A plain-NumPy simulation of the plant cross-checks the env step by step (DESIGN §2, §3, §6)."""
+"""A plain-NumPy simulation of the plant cross-checks the env step by step (docs/design.md §2, §3, §6)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Custom references and measured road profiles (DESIGN §3, §4)."""
+"""Custom references and measured road profiles (docs/design.md §3, §4)."""
 
 from __future__ import annotations
 
@@ -239,7 +239,7 @@ def test_iso_road_psd_is_inside_its_class(cls):
 def test_iso_c_rms_and_tracks():
     road = front_history("iso-c/zero", 6000, num_envs=16)
     sigma = road[500:, :, 0].std()
-    assert 0.014 < sigma < 0.025, sigma  # DESIGN §3: σ ≈ 0.019 m for class C
+    assert 0.014 < sigma < 0.025, sigma  # docs/design.md §3: σ ≈ 0.019 m for class C
     np.testing.assert_array_equal(road[:, :, 0], road[:, :, 1])  # identical tracks by default
     np.testing.assert_array_equal(road[130:, :, 2], road[:-130, :, 0])  # the rear follows the front
     assert not np.array_equal(road[:, 0, 0], road[:, 1, 0])  # every car has its own road

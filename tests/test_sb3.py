@@ -1,4 +1,4 @@
-"""The SB3 VecEnv adapter: same-step reset, terminal observations, seeding and a short PPO run (DESIGN §6)."""
+"""The SB3 VecEnv adapter: same-step reset, terminal observations, seeding and a short PPO run (docs/design.md §6)."""
 
 from __future__ import annotations
 

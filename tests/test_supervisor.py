@@ -1,4 +1,4 @@
-"""The deploy path's safety supervisor (DESIGN §9), on a fake clock.
+"""The deploy path's safety supervisor (docs/design.md §9), on a fake clock.
 
 ``test_supervisor_line_coverage_is_100_percent`` re-runs this file under ``coverage``
 in a subprocess and asserts 100 % line coverage of ``taps_gym/deploy/supervisor.py``.

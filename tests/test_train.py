@@ -1,4 +1,4 @@
-"""RL training (DESIGN §7, RL): SB3 on the registered id, `taps train` with resume, the policy
+"""RL training (docs/design.md §7, RL): SB3 on the registered id, `taps train` with resume, the policy
 loader and its space checks, the suite VecEnv, and every shipped policy on the smoke suite."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The native vector env: equality with single envs, NEXT_STEP autoreset, determinism (DESIGN §6)."""
+"""The native vector env: equality with single envs, NEXT_STEP autoreset, determinism (docs/design.md §6)."""
 
 from __future__ import annotations
 

@@ -8,8 +8,9 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from taps_gym import metrics
-from taps_gym.errors import TapsError
+from taps_gym import extras, metrics
+from taps_gym.errors import MissingExtraError, TapsError
+from taps_gym.registry import BUILTIN_AGENTS
 from taps_gym.rollout import rollout
 from taps_gym.scenarios import load_suite
 
@@ -26,6 +27,13 @@ ROAD_OMEGA = {"sine": 2 * np.pi / 0.75, "single-side": 2 * np.pi / 0.75}
 @app.callback()
 def _root() -> None:
     """taps-gym: TAPS full-car attitude control."""
+
+
+def _need(extra: str, what: str) -> None:
+    """Exit 2 with the one-line error naming the extra when ``extra`` is not installed."""
+    if not extras.available(extra):
+        console.print(f"[red]error:[/red] {MissingExtraError(what, extra)}", highlight=False)
+        raise typer.Exit(2)
 
 
 def progress_bar() -> Progress:
@@ -96,7 +104,7 @@ def leaderboard(
 
     try:
         s = load_suite(suite)
-        from taps_gym.leaderboard import available_agents
+        from taps_gym.registry import available_agents
 
         names = [a.strip() for a in agents.split(",") if a.strip()]
         if names == ["all"]:
@@ -176,8 +184,6 @@ def paper(
 # --------------------------------------------------------------------------- RL: train and eval
 # (self-contained: imports live inside the commands so `taps demo` does not load torch)
 
-BUILTIN_AGENTS = ("passive", "lqr", "mpc")
-
 
 def _parse_hyperparams(items: list[str]) -> dict:
     """``key=value`` pairs; each value is read as YAML (numbers, booleans, strings)."""
@@ -205,7 +211,7 @@ def train(
     out: str = typer.Option("", help="run directory (default runs/{algo}-{seed})"),
     resume: bool = typer.Option(False, "--resume", help="continue from the newest checkpoint in OUT"),
     n_envs: int = typer.Option(0, "--n-envs", help="cars in all (0: the YAML's n_envs)"),
-    config: str = typer.Option("", help="hyperparameter YAML (default benchmarks/rl/{algo}.yml)"),
+    config: str = typer.Option("", help="hyperparameter YAML (default: the package's rl/{algo}.yml)"),
     hyperparams: list[str] = typer.Option(  # noqa: B008
         [], "--hyperparams", "-p", help="override a YAML key: -p learning_rate=1e-3 (repeatable)"
     ),
@@ -225,6 +231,7 @@ def train(
     ),
 ) -> None:
     """Train PPO, SAC or TD3 on a suite (TensorBoard in OUT/tb, checkpoints, eval against MPC)."""
+    _need("rl", "`taps train`")
     from taps_gym import train as rl
 
     if randomize:
@@ -324,38 +331,26 @@ def _train_sweep(
 
 
 def _eval_agent(name: str, threads: int):
-    """``(label, make(spec) -> (policy, env_overrides))`` for a built-in agent name or a saved policy."""
-    from taps_gym import agents
-    from taps_gym import train as rl
+    """``(label, make(spec, duration) -> (policy, env_overrides))`` for any registry name or saved policy."""
+    from taps_gym.registry import resolve_agent
 
-    key = name.lower()
-    if key in BUILTIN_AGENTS:
-        cls = {"passive": agents.Passive, "lqr": agents.LQR, "mpc": agents.MPC}[key]
-        kwargs = {"threads": threads} if key == "mpc" else {}
+    factory = resolve_agent(name, threads=threads)
 
-        def make(spec, duration):
-            ov = {"threads": threads, **({"duration": duration} if duration else {})}
-            env = spec.make_vec(1, **ov)
-            agent = None if key == "passive" else cls.from_env(env, **kwargs)
-            env.close()
-            return agent, ov
-
-        return key, make
-    policy = rl.load_policy(name)
-
-    def make_rl(spec, duration):
-        ov = {**policy.env_options, "threads": threads, **({"duration": duration} if duration else {})}
+    def make(spec, duration):
+        ov = {**factory.env_options, "threads": threads, **({"duration": duration} if duration else {})}
         env = spec.make_vec(1, **ov)
-        policy.check_env(env)
+        agent = factory.build(env)
         env.close()
-        return policy, ov
+        return agent, ov
 
-    return f"{policy.name} ({policy.algo.upper()})", make_rl
+    return factory.label, make
 
 
 @app.command("eval")
 def eval_(
-    agents: list[str] = typer.Argument(..., help="saved policies (run dir or .zip) and/or passive, lqr, mpc"),  # noqa: B008
+    agents: list[str] = typer.Argument(  # noqa: B008
+        ..., help="agents as for the leaderboard: passive, lqr, mpc:horizon=50, ppo, sac, a run dir or .zip"
+    ),
     suite: str = typer.Option("paper", help="suite name or TOML path"),
     seeds: int = typer.Option(0, help="seeds 0..N-1 per scenario (0: the suite's own)"),
     duration: float = typer.Option(0.0, help="episode length override in s (0: the suite's)"),
@@ -469,7 +464,7 @@ def _record(agent: str, suite: str, out: str, seeds: int, duration: float = 0.0)
     )
 
 
-# --------------------------------------------------------------------------- deploy path (DESIGN §9)
+# --------------------------------------------------------------------------- deploy path (docs/design.md §9)
 # (self-contained: imports live inside the commands)
 
 
@@ -533,6 +528,7 @@ def sim_car(
     ),
 ) -> None:
     """Play the car's ECUs on a CAN bus with the env-core plant (hardware-in-the-loop)."""
+    _need("deploy", "`taps sim-car`")
     from taps_gym.deploy.simcar import SimCar, SimCarConfig, parse_fault
     from taps_gym.errors import ConfigError
 
@@ -601,6 +597,7 @@ def deploy(
     ),
 ) -> None:
     """Run an agent on the car over CAN: estimate, predict, supervise, send, at a fixed rate."""
+    _need("deploy", "`taps deploy`")
     from taps_gym.deploy.loop import DeployConfig, DeployLoop
 
     try:
@@ -665,6 +662,7 @@ def replay(
     json_out: str = typer.Option("", "--json", help="write the report as JSON"),
 ) -> None:
     """Re-run an agent and the supervisor on a logged sensor stream; report differences and violations."""
+    _need("deploy", "`taps replay`")
     import json as _json
 
     from taps_gym.deploy.replay import replay as run_replay
@@ -739,8 +737,13 @@ def can_hub(
     )
 
 
-def main() -> None:  # pragma: no cover
-    app()
+def main() -> None:
+    """The ``taps`` script: the app, with a missing extra reported in one line (exit 2), never a traceback."""
+    try:
+        app()
+    except MissingExtraError as e:
+        console.print(f"[red]error:[/red] {e}", highlight=False)
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -11,14 +11,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from taps_gym.errors import ConfigError
+from taps_gym.errors import ConfigError, MissingExtraError
 
 
 def _ray():
     try:
         import ray
     except ImportError:
-        raise ConfigError("`--ray` needs Ray: pip install 'taps-gym[ray]'") from None
+        raise MissingExtraError("`--ray`", "ray") from None
     return ray
 
 
@@ -33,12 +33,23 @@ def connect(address: str) -> Any:
     return ray
 
 
-def _evaluate_scenario(suite_path: str, key: str, agent: str, seeds: list[int]):
-    from taps_gym.leaderboard import evaluate, resolve_agent
+def _evaluate_scenario(suite_ref: str, key: str, agent: str, seeds: list[int]):
+    from taps_gym.leaderboard import evaluate
+    from taps_gym.registry import resolve_agent
     from taps_gym.scenarios import load_suite
 
-    spec = load_suite(suite_path)[key]
+    spec = load_suite(suite_ref)[key]
     return evaluate(spec, resolve_agent(agent), seeds)
+
+
+def _suite_ref(suite: Any) -> str:
+    """How a worker finds the suite: a built-in one by its registry name, anything else by its path."""
+    from taps_gym import registry
+
+    builtin = registry.suite_file(suite.path.stem) if suite.path is not None else None
+    if builtin is not None and builtin.resolve() == suite.path.resolve():
+        return suite.path.stem
+    return str(suite.path)
 
 
 def evaluate_on_ray(address: str, suite: Any, agents: Sequence[str], seeds: Sequence[int]) -> dict:
@@ -48,7 +59,7 @@ def evaluate_on_ray(address: str, suite: Any, agents: Sequence[str], seeds: Sequ
         raise ConfigError("a suite run on Ray must come from a TOML file")
     task = ray.remote(num_cpus=1)(_evaluate_scenario)
     futures = {
-        (spec.key, name): task.remote(str(suite.path), spec.key, name, list(seeds))
+        (spec.key, name): task.remote(_suite_ref(suite), spec.key, name, list(seeds))
         for spec in suite
         for name in agents
     }

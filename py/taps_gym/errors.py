@@ -11,6 +11,7 @@ __all__ = [
     "ActionError",
     "AgentError",
     "ConfigError",
+    "MissingExtraError",
     "NumericalError",
     "ObservationError",
     "ProfileError",
@@ -59,3 +60,12 @@ class ResetNeeded(TapsError, RuntimeError):
 
 class NumericalError(TapsError, ArithmeticError):
     """A numerical failure (a non-finite discretization, a Riccati equation without a solution)."""
+
+
+class MissingExtraError(TapsError, ImportError):
+    """A feature needs an optional extra that is not installed (the message names the extra and the pip line)."""
+
+    def __init__(self, what: str, extra: str):
+        super().__init__(f"{what} needs the {extra} extra: pip install 'taps-gym[{extra}]'")
+        self.what = what
+        self.extra = extra

@@ -19,7 +19,6 @@ import json
 import math
 import platform
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -29,101 +28,20 @@ from typing import Any
 import numpy as np
 
 from taps_gym import metrics
-from taps_gym.errors import ConfigError, UnknownNameError
+from taps_gym.errors import ConfigError
+from taps_gym.registry import (  # the registry owns the agent names
+    AgentFactory,
+    available_agents,
+    command_line,
+    parse_agent,
+    portable_path,
+    resolve_agent,
+)
 from taps_gym.rollout import Trajectory, rollout
 from taps_gym.scenarios import ScenarioSpec, Suite
 
-BUILTIN_AGENTS = ("passive", "lqr", "mpc")
-SHIPPED_POLICIES = ("ppo", "sac", "sac-robust", "td3")
 AXES = (("heave", 0, "m"), ("pitch", 2, "rad"), ("roll", 4, "rad"))
 ROAD_WAVELENGTH = {"sine": 0.75, "single-side": 0.75}
-
-
-def policies_dir() -> Path:
-    """Where the shipped RL policies live (``benchmarks/policies``)."""
-    return Path(__file__).resolve().parents[2] / "benchmarks" / "policies"
-
-
-def shipped_policy_path(name: str) -> Path | None:
-    """The zip of a shipped policy name, if it exists."""
-    d = policies_dir()
-    for p in (d / f"{name}.zip", d / name / "model.zip"):
-        if p.is_file():
-            return p
-    return None
-
-
-def parse_agent(name: str) -> tuple[str, dict[str, Any]]:
-    """``"mpc:horizon=50,speed_constraints=true"`` → ``("mpc", {"horizon": 50, ...})``."""
-    kind, _, rest = name.partition(":")
-    kwargs: dict[str, Any] = {}
-    for part in filter(None, rest.split(",")):
-        key, eq, raw = part.partition("=")
-        if not eq:
-            raise ConfigError(f"agent option `{part}` in {name!r} must be key=value")
-        low = raw.strip().lower()
-        value: Any
-        if low in ("true", "false"):
-            value = low == "true"
-        else:
-            try:
-                value = int(raw)
-            except ValueError:
-                try:
-                    value = float(raw)
-                except ValueError:
-                    value = raw
-        kwargs[key.strip()] = value
-    return kind.strip(), kwargs
-
-
-def available_agents() -> list[str]:
-    """Registry names usable now (built-ins and the shipped policies that exist)."""
-    return [*BUILTIN_AGENTS, *(n for n in SHIPPED_POLICIES if shipped_policy_path(n) is not None)]
-
-
-@dataclass
-class AgentFactory:
-    """Builds an agent for a scenario's env, and the env options it needs."""
-
-    name: str
-    build: Callable[[Any], Any]
-    env_options: dict[str, Any] = field(default_factory=dict)
-
-
-def resolve_agent(name: str) -> AgentFactory:
-    """The factory of a registry name or an SB3 zip path; unknown names list what exists."""
-    from taps_gym import agents
-
-    kind, kwargs = parse_agent(name)
-    classes = {"passive": agents.Passive, "lqr": agents.LQR, "mpc": agents.MPC}
-    if kind in classes:
-        cls = classes[kind]
-        return AgentFactory(name, lambda env: cls.from_env(env, **kwargs))
-    path: Path | None = None
-    if kind in SHIPPED_POLICIES:
-        path = shipped_policy_path(kind)
-    elif kind.endswith(".zip") or Path(kind).is_file():
-        path = Path(kind)
-        if not path.is_file():
-            raise ConfigError(f"agent {name!r}: no such file {str(path)!r}")
-    if path is None:
-        raise UnknownNameError(
-            f"unknown agent {name!r}; valid: {', '.join(available_agents())}, "
-            "options like mpc:horizon=50, or a path to an SB3 .zip"
-        )
-    from taps_gym.train import load_policy
-
-    policy = load_policy(path)
-    options = dict(getattr(policy, "env_options", {}) or {})
-
-    def build(env: Any) -> Any:
-        check = getattr(policy, "check_env", None)
-        if check is not None:
-            check(env)
-        return policy
-
-    return AgentFactory(name, build, options)
 
 
 @dataclass
@@ -264,13 +182,13 @@ def provenance(suite: Suite, agents: Sequence[str], seeds: Sequence[int]) -> dic
         commit, dirty = "unknown", False
     return {
         "suite": suite.name,
-        "suite_path": str(suite.path) if suite.path else None,
+        "suite_path": portable_path(suite.path),
         "agents": list(agents),
         "seeds": list(seeds),
         "git_commit": commit,
         "git_dirty": dirty,
         "versions": versions,
-        "command": " ".join(sys.argv),
+        "command": command_line(),
         "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
 

@@ -15,12 +15,15 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from taps_gym import _core
 from taps_gym.config import STAT, ObsLayout, build_sim, layout_of
 from taps_gym.errors import ActionError
+from taps_gym.extras import requires
 from taps_gym.vector import seeds_for
+
+with requires("rl", "taps_gym.sb3 (the Stable-Baselines3 VecEnv)"):
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 
 class TapsVecEnv(VecEnv):

@@ -1,4 +1,4 @@
-"""Scenario suites: named sets of scenarios in TOML under ``benchmarks/suites/``.
+"""Scenario suites: named sets of scenarios in TOML (the built-in ones in the package's ``data/suites/``).
 
 A suite file has one ``[suite]`` table and a list of ``[[scenario]]`` tables::
 
@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from taps_gym import registry
 from taps_gym.errors import ConfigError, UnknownNameError
 
 if sys.version_info >= (3, 11):
@@ -41,11 +42,8 @@ SCENARIO_KEYS = {
 
 
 def suites_dir() -> Path:
-    """Where the built-in suites live: ``$TAPS_SUITES_DIR`` or the repository's ``benchmarks/suites``."""
-    env = os.environ.get("TAPS_SUITES_DIR")
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[2] / "benchmarks" / "suites"
+    """Where the built-in suites live: ``$TAPS_SUITES_DIR`` or the package's ``data/suites``."""
+    return registry.suites_dir()
 
 
 @dataclass(frozen=True)
@@ -162,8 +160,7 @@ def with_randomization(suite: Suite, source: Suite) -> Suite:
 
 def available_suites() -> list[str]:
     """Names of the built-in suites."""
-    d = suites_dir()
-    return sorted(p.stem for p in d.glob("*.toml")) if d.is_dir() else []
+    return registry.available_suites()
 
 
 def _line_of(text: str, key: str, after: int = 0) -> int:
@@ -184,14 +181,21 @@ def _check_keys(
 
 
 def load_suite(name_or_path: str | os.PathLike[str]) -> Suite:
-    """Load a built-in suite by name (``"paper"``) or a suite TOML file by path."""
+    """Load a built-in suite by name (``"paper"``) or a suite TOML file by path.
+
+    A path that does not exist but names a file of the package data the way results
+    record it (``suites/paper.toml``, see :func:`taps_gym.registry.portable_path`) is that file.
+    """
     p = Path(name_or_path)
     if not p.suffix:
-        p = suites_dir() / f"{name_or_path}.toml"
-        if not p.is_file():
+        found = registry.suite_file(str(name_or_path))
+        if found is None:
             raise UnknownNameError(
                 f"unknown suite {str(name_or_path)!r}; valid: {', '.join(available_suites())}"
             )
+        p = found
+    elif not p.is_file():
+        p = registry.from_portable(p)
     if not p.is_file():
         raise ConfigError(f"suite file {str(p)!r} does not exist")
     text = p.read_text()

@@ -1,6 +1,6 @@
 """RL training with Stable-Baselines3 on the native batch (``taps train``), and loading what it saves.
 
-This module is what ``taps train`` and ``taps eval`` run (DESIGN §7, RL):
+This module is what ``taps train`` and ``taps eval`` run (docs/design.md §7, RL):
 
 - :class:`SuiteVecEnv`: one SB3 ``VecEnv`` over every scenario of a suite. It
   splits ``n_envs`` cars over the scenarios, one Rust batch
@@ -8,7 +8,7 @@ This module is what ``taps train`` and ``taps eval`` run (DESIGN §7, RL):
   array of observations, rewards and dones, with one list of infos. Every
   batch shares one observation layout, so a single policy sees all of them.
 - :func:`train`: reads the rl-baselines3-zoo style hyperparameters in
-  ``benchmarks/rl/{algo}.yml``, builds PPO, SAC or TD3, and trains with
+  ``rl/{algo}.yml`` of the package data, builds PPO, SAC or TD3, and trains with
   TensorBoard logs, checkpoints (and ``resume``), an optional ``VecNormalize``
   and a periodic evaluation against MPC on held-out seeds. The evaluation
   uses the training episode length; ``taps eval`` and the leaderboard use
@@ -19,7 +19,7 @@ This module is what ``taps train`` and ``taps eval`` run (DESIGN §7, RL):
 
 Reward scaling (the only place RL sees a transformed cost)
 ----------------------------------------------------------
-The env's reward is ``−(eᵀQe + uᵀRu)`` per step (DESIGN §6). With the default
+The env's reward is ``−(eᵀQe + uᵀRu)`` per step (docs/design.md §6). With the default
 Q = 4e4 on the attitude errors, a car that does not track the paper's step or
 sine references (0.05 m, 0.1 rad, 0.2 rad) pays about 1e3 per step, random
 actions 1e3–4e3, MPC 0.05–15. :class:`SuiteVecEnv` multiplies the reward that
@@ -61,7 +61,6 @@ import json
 import platform
 import re
 import shutil
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -69,13 +68,17 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from taps_gym import _core
+from taps_gym import _core, registry
 from taps_gym.config import STAT
 from taps_gym.errors import ActionError, ConfigError, ObservationError, UnknownNameError
-from taps_gym.sb3 import TapsVecEnv
+from taps_gym.extras import requires
 from taps_gym.scenarios import ScenarioSpec, Suite, load_suite
+
+with requires("rl", "training (taps_gym.train)"):
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+    from taps_gym.sb3 import TapsVecEnv
 
 __all__ = [
     "ALGOS",
@@ -107,24 +110,19 @@ OBS_OPTIONS = ("scaled", "preview_steps", "obs_mode")
 _SEED_BITS = (1 << 62) - 1
 
 
-def _repo_root() -> Path:
-    return Path(__file__).resolve().parents[2]
-
-
 def rl_dir() -> Path:
-    """Where the hyperparameter files live: ``benchmarks/rl`` of the repository."""
-    return _repo_root() / "benchmarks" / "rl"
+    """Where the hyperparameter files live: the package's ``data/rl`` (:func:`taps_gym.registry.rl_dir`)."""
+    return registry.rl_dir()
 
 
 def policies_dir() -> Path:
-    """Where the shipped policies live: ``benchmarks/policies`` of the repository."""
-    return _repo_root() / "benchmarks" / "policies"
+    """Where the shipped policies live: the package's ``data/policies``."""
+    return registry.policies_dir()
 
 
 def shipped_policies() -> dict[str, Path]:
-    """The policies shipped in ``benchmarks/policies``: ``{name: directory}`` for every ``*/model.zip``."""
-    d = policies_dir()
-    return {p.parent.name: p.parent for p in sorted(d.glob("*/model.zip"))} if d.is_dir() else {}
+    """The shipped policies with an SB3 zip: ``{name: directory}`` for every ``*/model.zip``."""
+    return {n: d for n, d in registry.shipped_policies().items() if (d / "model.zip").is_file()}
 
 
 def _derive_seed(*entropy: int) -> int:
@@ -393,10 +391,10 @@ def _schedule(value: Any) -> Any:
 def load_hyperparams(
     algo: str, config: str | Path | None = None, overrides: dict[str, Any] | None = None
 ) -> tuple[dict[str, Any], Path]:
-    """The ``taps_gym/FullCar-v0`` section of ``benchmarks/rl/{algo}.yml`` (or ``config``), with overrides."""
+    """The ``taps_gym/FullCar-v0`` section of ``rl/{algo}.yml`` of the package data (or ``config``), with overrides."""
     import yaml
 
-    path = Path(config) if config is not None else rl_dir() / f"{algo}.yml"
+    path = Path(config) if config is not None else registry.hyperparameter_file(algo)
     if not path.is_file():
         raise ConfigError(f"hyperparameter file {str(path)!r} does not exist")
     try:
@@ -873,7 +871,7 @@ def train(
             training continues until the model has this many steps.
         seed: seeds SB3 (torch, numpy) and the roads of the training cars.
         out: the run directory (default ``runs/{algo}-{seed}``).
-        config: the hyperparameter YAML (default ``benchmarks/rl/{algo}.yml``).
+        config: the hyperparameter YAML (default ``rl/{algo}.yml`` of the package data).
         resume: continue from the newest checkpoint in ``out/checkpoints`` (model, VecNormalize
             and replay buffer), with the run's recorded hyperparameters.
         n_envs: cars in all (None: the YAML's ``n_envs``).
@@ -905,7 +903,7 @@ def train(
             raise ConfigError(f"{config_path}: the run in {out} is {previous.get('algo')!r}, not {algo!r}")
         hp, hp_path = (
             dict(previous["hyperparameters"]),
-            Path(previous.get("hyperparameter_file", "config.json")),
+            registry.from_portable(previous.get("hyperparameter_file", "config.json")),
         )
         hp.update(hyperparams or {})
         suite = previous["suite_path"] if isinstance(suite, str) and suite == previous.get("suite") else suite
@@ -968,13 +966,13 @@ def train(
             return {
                 "algo": algo,
                 "suite": suite_obj.name,
-                "suite_path": str(suite_obj.path) if suite_obj.path else suite_obj.name,
+                "suite_path": registry.portable_path(suite_obj.path) or suite_obj.name,
                 "scenarios": [s.name for s in base.specs],
                 "seed": int(seed),
                 "timesteps": total,
                 "num_timesteps": int(model.num_timesteps),
                 "status": status,
-                "hyperparameter_file": str(hp_path),
+                "hyperparameter_file": registry.portable_path(hp_path),
                 "hyperparameters": _jsonable(hp),
                 "n_envs": n,
                 "normalize": parts["normalize"],
@@ -996,7 +994,7 @@ def train(
                 "resumed_from": resumed_from,
                 "wall_time_s": round(wall, 1),
                 "versions": _versions(),
-                "command": " ".join(sys.argv),
+                "command": registry.command_line(),
             }
 
         if eval_seeds is None:

@@ -1,1 +1,1 @@
-"""The deploy path (DESIGN §9): CAN message set, estimator, safety supervisor, deploy loop, HIL car."""
+"""The deploy path (docs/design.md §9): CAN message set, estimator, safety supervisor, deploy loop, HIL car."""

@@ -6,7 +6,7 @@
   positions and speeds) and the applied demand. The road is unknown: it enters
   as process noise through Dd. The gain comes from the dual DARE, solved by
   :func:`taps_gym.agents.solve_dare`.
-- :class:`ActuatorLpf`: the actuator low-pass filter (DESIGN §2, eq. 6) per corner.
+- :class:`ActuatorLpf`: the actuator low-pass filter (docs/design.md §2, eq. 6) per corner.
   The agent's action is the extension demand u; the car's servo takes a speed. The
   host sends the speed the LPF reaches at the end of the period under u, and maps
   a (supervised) speed back to the demand that produces it.
@@ -308,7 +308,7 @@ def evaluate_estimator(
     over seeds; the RMS is of the tracking error y_d − y over the whole episode.
     """
     from taps_gym.envs import FullCarEnv
-    from taps_gym.leaderboard import resolve_agent
+    from taps_gym.registry import resolve_agent
 
     opts = dict(env_options or {})
     if duration is not None:

@@ -104,7 +104,7 @@ class HostPipeline:
         on_event: Callable[[Event], None] | None = None,
     ):
         from taps_gym.envs import FullCarEnv
-        from taps_gym.leaderboard import resolve_agent
+        from taps_gym.registry import resolve_agent
 
         self.cfg = cfg
         self.clock = clock

@@ -1,4 +1,4 @@
-"""``taps deploy``: the fixed-rate host loop on any python-can bus (DESIGN §9).
+"""``taps deploy``: the fixed-rate host loop on any python-can bus (docs/design.md §9).
 
 Each tick: receive the car's frames, estimate, predict, supervise, encode, send.
 Frames are sent from the loop itself (never ``send_periodic``), so commands stop

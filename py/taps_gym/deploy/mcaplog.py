@@ -1,4 +1,4 @@
-"""MCAP logs of sim episodes and deploy sessions, one JSON-schema set for both (DESIGN §9).
+"""MCAP logs of sim episodes and deploy sessions, one JSON-schema set for both (docs/design.md §9).
 
 Writing goes through the Rust ``mcap`` crate (``taps_gym._core.McapWriter``), which
 finishes a chunk at least every ``flush_interval`` (0.5 s by default), so a crash

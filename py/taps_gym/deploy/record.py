@@ -47,7 +47,7 @@ def record_suite(
     suite's).
     """
     from taps_gym.envs import FullCarEnv
-    from taps_gym.leaderboard import resolve_agent
+    from taps_gym.registry import resolve_agent
     from taps_gym.scenarios import load_suite
 
     s = load_suite(suite)

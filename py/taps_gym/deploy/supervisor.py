@@ -1,4 +1,4 @@
-"""The safety supervisor of the deploy path (DESIGN §9): a pure state machine on an injected clock.
+"""The safety supervisor of the deploy path (docs/design.md §9): a pure state machine on an injected clock.
 
 No I/O happens here. The deploy loop hands the supervisor every decoded frame
 (:meth:`Supervisor.on_frame`) and, once per tick, the controller's actuator speed

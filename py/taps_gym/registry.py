@@ -1,0 +1,309 @@
+"""The one registry of built-in names: agents, shipped policies, suites and RL hyperparameter files.
+
+Everything built in ships inside the package, under ``taps_gym/data/`` and read through
+:mod:`importlib.resources`, so a wheel installed anywhere finds it:
+
+- ``data/suites/{name}.toml``: the suites ``paper``, ``extended``, ``robustness``, ``smoke``;
+- ``data/policies/{name}/``: the shipped RL policies (``model.zip``, ``config.json``, maybe
+  ``vecnormalize.pkl`` and ``policy.onnx``), each laid out like a ``taps train`` run;
+- ``data/rl/{algo}.yml``: the hyperparameters ``taps train`` starts from.
+
+Agent names are the same for every command (``taps leaderboard --agents``, ``taps eval``,
+``taps deploy --agent``, ``taps record``, Ray workers): a built-in controller with options
+(``passive``, ``lqr:mode=preview``, ``mpc:horizon=50``), a shipped policy (``ppo``, ``sac``,
+``sac-robust``), or a path to an SB3 ``.zip`` or a run directory. A user's own suite or
+policy is always a path.
+
+What we write (leaderboard provenance, a run's ``config.json``) names built-in files relative
+to the package data (``suites/paper.toml``, ``rl/ppo.yml``, see :func:`portable_path`), never
+by a machine path; :func:`from_portable` reads such a name back.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import json
+import os
+import shlex
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from taps_gym import extras
+from taps_gym.errors import ConfigError, MissingExtraError, UnknownNameError
+
+__all__ = [
+    "BUILTIN_AGENTS",
+    "SHIPPED_POLICIES",
+    "AgentFactory",
+    "available_agents",
+    "available_suites",
+    "command_line",
+    "data_dir",
+    "from_portable",
+    "hyperparameter_file",
+    "parse_agent",
+    "policies_dir",
+    "portable_path",
+    "resolve_agent",
+    "rl_dir",
+    "shipped_policies",
+    "shipped_policy_path",
+    "suite_file",
+    "suites_dir",
+]
+
+BUILTIN_AGENTS = ("passive", "lqr", "mpc")
+"""The controllers built into the extension, with their registry names."""
+SHIPPED_POLICIES = ("ppo", "sac", "sac-robust", "td3")
+"""The names a shipped RL policy may have (those whose directory exists are available)."""
+
+
+# --------------------------------------------------------------------------- package data
+
+
+def data_dir(*parts: str) -> Path:
+    """A path inside the package data (``taps_gym/data/...``).
+
+    Wheels install unpacked, so the resource is a real file; this is the one place that
+    turns the :mod:`importlib.resources` traversable into a :class:`~pathlib.Path`.
+    """
+    return Path(str(importlib.resources.files("taps_gym").joinpath("data", *parts)))
+
+
+def suites_dir() -> Path:
+    """Where the built-in suites live: ``$TAPS_SUITES_DIR`` or the package's ``data/suites``."""
+    env = os.environ.get("TAPS_SUITES_DIR")
+    return Path(env) if env else data_dir("suites")
+
+
+def rl_dir() -> Path:
+    """Where the hyperparameter files live: the package's ``data/rl``."""
+    return data_dir("rl")
+
+
+def policies_dir() -> Path:
+    """Where the shipped RL policies live: the package's ``data/policies``."""
+    return data_dir("policies")
+
+
+def available_suites() -> list[str]:
+    """Names of the built-in suites."""
+    d = suites_dir()
+    return sorted(p.stem for p in d.glob("*.toml")) if d.is_dir() else []
+
+
+def suite_file(name: str) -> Path | None:
+    """The TOML file of a built-in suite name, if it exists."""
+    p = suites_dir() / f"{name}.toml"
+    return p if p.is_file() else None
+
+
+def hyperparameter_file(algo: str) -> Path:
+    """The shipped hyperparameter YAML of an algorithm (``rl/{algo}.yml``; it may not exist)."""
+    return rl_dir() / f"{algo}.yml"
+
+
+def shipped_policies() -> dict[str, Path]:
+    """The shipped policies that are present: ``{name: directory}`` (a ``model.zip`` or ``policy.onnx``)."""
+    d = policies_dir()
+    if not d.is_dir():
+        return {}
+    return {
+        p.name: p
+        for p in sorted(d.iterdir())
+        if p.is_dir() and ((p / "model.zip").is_file() or (p / "policy.onnx").is_file())
+    }
+
+
+def shipped_policy_path(name: str) -> Path | None:
+    """The SB3 zip of a shipped policy name, if it exists."""
+    d = policies_dir()
+    for p in (d / f"{name}.zip", d / name / "model.zip"):
+        if p.is_file():
+            return p
+    return None
+
+
+def _onnx_file(directory: Path) -> Path | None:
+    p = directory / "policy.onnx"
+    return p if p.is_file() else None
+
+
+def _onnx_ready() -> bool:
+    from taps_gym import agents
+
+    return hasattr(agents, "OnnxPolicy")
+
+
+def _usable(name: str, directory: Path) -> bool:
+    """A shipped policy runs here: through SB3 (the rl extra) or through its ONNX export."""
+    if (directory / "model.zip").is_file() and extras.available("rl"):
+        return True
+    return _onnx_file(directory) is not None and _onnx_ready()
+
+
+# --------------------------------------------------------------------------- portable paths
+
+
+def portable_path(path: str | os.PathLike[str] | None) -> str | None:
+    """How a file is named in what we write: relative to the package data, else to the working folder.
+
+    ``.../taps_gym/data/suites/paper.toml`` → ``"suites/paper.toml"``; a user's file under the
+    working folder → its relative path; anything else stays as given (the user chose it).
+    """
+    if path is None:
+        return None
+    p = Path(path)
+    try:
+        resolved = p.resolve()
+    except OSError:
+        return str(p)
+    for base in (data_dir().resolve(), Path.cwd().resolve()):
+        try:
+            return resolved.relative_to(base).as_posix()
+        except ValueError:
+            continue
+    return str(p)
+
+
+def from_portable(name: str | os.PathLike[str]) -> Path:
+    """Read back a name :func:`portable_path` wrote: a file that exists as given, else one in the package data."""
+    p = Path(name)
+    if p.exists() or p.is_absolute():
+        return p
+    q = data_dir(*p.parts)
+    return q if q.exists() else p
+
+
+def command_line(argv: list[str] | None = None) -> str:
+    """The command that is running, as a user would type it (``taps leaderboard ...``, no machine path)."""
+    argv = list(sys.argv if argv is None else argv)
+    if not argv:
+        return ""
+    return shlex.join([Path(argv[0]).name, *argv[1:]])
+
+
+# --------------------------------------------------------------------------- agents
+
+
+def parse_agent(name: str) -> tuple[str, dict[str, Any]]:
+    """``"mpc:horizon=50,speed_constraints=true"`` → ``("mpc", {"horizon": 50, ...})``."""
+    kind, _, rest = name.partition(":")
+    kwargs: dict[str, Any] = {}
+    for part in filter(None, rest.split(",")):
+        key, eq, raw = part.partition("=")
+        if not eq:
+            raise ConfigError(f"agent option `{part}` in {name!r} must be key=value")
+        low = raw.strip().lower()
+        value: Any
+        if low in ("true", "false"):
+            value = low == "true"
+        else:
+            try:
+                value = int(raw)
+            except ValueError:
+                try:
+                    value = float(raw)
+                except ValueError:
+                    value = raw
+        kwargs[key.strip()] = value
+    return kind.strip(), kwargs
+
+
+def available_agents() -> list[str]:
+    """Registry names usable now: the built-ins and the shipped policies that can run in this install."""
+    return [*BUILTIN_AGENTS, *(n for n, d in shipped_policies().items() if _usable(n, d))]
+
+
+@dataclass
+class AgentFactory:
+    """Builds an agent for a scenario's env, and the env options it needs.
+
+    ``label`` is how tables name it (the registry name for built-ins, ``"ppo (PPO)"`` for a policy).
+    """
+
+    name: str
+    build: Callable[[Any], Any]
+    env_options: dict[str, Any] = field(default_factory=dict)
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        self.label = self.label or self.name
+
+
+def _policy_factory(name: str, policy: Any, label: str) -> AgentFactory:
+    options = dict(getattr(policy, "env_options", {}) or {})
+
+    def build(env: Any) -> Any:
+        check = getattr(policy, "check_env", None)
+        if check is not None:
+            check(env)
+        return policy
+
+    return AgentFactory(name, build, options, label)
+
+
+def _onnx_factory(name: str, onnx: Path) -> AgentFactory:
+    from taps_gym import agents
+
+    policy = agents.OnnxPolicy(str(onnx))  # type: ignore[attr-defined]
+    if not getattr(policy, "env_options", None):
+        cfg = onnx.with_name("config.json")
+        options = json.loads(cfg.read_text()).get("env_options", {}) if cfg.is_file() else {}
+        return AgentFactory(name, lambda env: policy, dict(options), f"{onnx.parent.name} (ONNX)")
+    return _policy_factory(name, policy, f"{onnx.parent.name} (ONNX)")
+
+
+def _sb3_factory(name: str, path: Path) -> AgentFactory:
+    with extras.requires("rl", f"the SB3 policy {name!r}"):
+        from taps_gym.train import load_policy
+
+        policy = load_policy(path)
+    return _policy_factory(name, policy, f"{policy.name} ({policy.algo.upper()})")
+
+
+def resolve_agent(name: str, **defaults: Any) -> AgentFactory:
+    """The factory of a registry name, an SB3 zip or a run directory; unknown names list what exists.
+
+    ``defaults`` are keyword arguments for a built-in controller's ``from_env`` that the
+    name's own options override (``taps eval --threads`` gives MPC its ``threads``); a
+    keyword the controller does not take is left out.
+
+    A shipped policy runs through SB3 when the ``rl`` extra is installed, else through its
+    ``policy.onnx`` (when :class:`taps_gym.agents.OnnxPolicy` exists); with neither it is a
+    :class:`~taps_gym.errors.MissingExtraError` naming the ``rl`` extra.
+    """
+    import inspect
+
+    from taps_gym import agents
+
+    kind, kwargs = parse_agent(name)
+    classes = {"passive": agents.Passive, "lqr": agents.LQR, "mpc": agents.MPC}
+    if kind.lower() in classes:
+        cls = classes[kind.lower()]
+        params = inspect.signature(cls.__init__).parameters
+        takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+        merged = {**{k: v for k, v in defaults.items() if takes_any or k in params}, **kwargs}
+        return AgentFactory(name, lambda env: cls.from_env(env, **merged))
+    shipped = shipped_policies().get(kind)
+    if kind in SHIPPED_POLICIES and shipped is not None:
+        if (shipped / "model.zip").is_file() and extras.available("rl"):
+            return _sb3_factory(name, shipped)
+        onnx = _onnx_file(shipped)
+        if onnx is not None and _onnx_ready():
+            return _onnx_factory(name, onnx)
+        raise MissingExtraError(f"the shipped policy {kind!r}", "rl")
+    path = Path(kind)
+    if kind.endswith(".zip") or path.is_file() or (path.is_dir() and (path / "model.zip").is_file()):
+        if not path.exists():
+            raise ConfigError(f"agent {name!r}: no such file {str(path)!r}")
+        if path.suffix == ".onnx" and _onnx_ready():
+            return _onnx_factory(name, path)
+        return _sb3_factory(name, path)
+    raise UnknownNameError(
+        f"unknown agent {name!r}; valid: {', '.join(available_agents())}, "
+        "options like mpc:horizon=50, or a path to an SB3 .zip or a run directory"
+    )
