@@ -1,6 +1,6 @@
 //! A nonlinear plant of the TAPS full car, stepped like the linear one.
 //!
-//! It has the same 22 states as the linear model (DESIGN §2), in the same order
+//! It has the same 22 states as the linear model (docs/design.md §2), in the same order
 //! and the same deviation coordinates. One [`NonlinearCar::step`] takes the
 //! demand u held over `dt` and the road w_k → w_{k+1}, linear over the sample
 //! (FOH). What it adds to the linear model, and the choices made:

@@ -1,6 +1,6 @@
 //! Vehicle parameters of the TAPS full car, validated once at construction.
 //!
-//! Defaults follow DESIGN §2: Table 1 of the paper where it gives a value, the
+//! Defaults follow docs/design.md §2: Table 1 of the paper where it gives a value, the
 //! Table 6 calibration of the passive response for the suspension, and stated
 //! choices for the rest (see `docs/model.md`).
 
@@ -43,7 +43,7 @@ pub struct VehicleParams {
     pub speed: f64,
 }
 
-/// The actuator speed limit of the vehicle preset (DESIGN §2), m/s.
+/// The actuator speed limit of the vehicle preset (docs/design.md §2), m/s.
 pub const VEHICLE_SPEED_LIMIT: f64 = 0.3;
 
 impl Default for VehicleParams {

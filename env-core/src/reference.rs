@@ -1,4 +1,4 @@
-//! Attitude references y_d(t) = [z, z̈, θ, θ̈, φ, φ̈] (DESIGN §4).
+//! Attitude references y_d(t) = [z, z̈, θ, θ̈, φ, φ̈] (docs/design.md §4).
 //!
 //! Each reference carries the exact second derivatives of its position
 //! references, so the acceleration terms of the cost track the motion the

@@ -1,4 +1,4 @@
-//! Road profiles and the per-car road stream (DESIGN §3).
+//! Road profiles and the per-car road stream (docs/design.md §3).
 //!
 //! Every road is a profile of the two tracks (left, right) along the path x.
 //! The front axle starts at x = 0 and the rear wheels see the front profile

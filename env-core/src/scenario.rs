@@ -4,7 +4,7 @@ use crate::error::{EnvError, Result};
 use crate::reference::{Reference, REFERENCE_NAMES};
 use crate::road::{Road, ROAD_NAMES};
 
-/// Default episode length of a scenario, s (DESIGN §5: a road case lasts 15 s).
+/// Default episode length of a scenario, s (docs/design.md §5: a road case lasts 15 s).
 pub const DEFAULT_DURATION: f64 = 15.0;
 
 /// The 11 simulated cases of the paper (§4.1.1–4.1.4).
