@@ -20,6 +20,7 @@ LOCAL_RUSTFLAGS ?= $(shell grep -qw avx2 /proc/cpuinfo 2>/dev/null && echo -C ta
 # Builds the Rust extension in release mode and installs the package editable, with every extra
 # the tests need (the core alone is `pip install taps-gym`).
 setup: $(PY)
+	rm -f py/taps_gym/_core.cpython-*.so  # an old per-version build would shadow the abi3 one
 	RUSTFLAGS="$(LOCAL_RUSTFLAGS)" $(PIP) install -e '.[test,rl,deploy]'
 
 # The portable wheel (abi3, baseline x86-64) in dist/, with its own cargo target folder so the

@@ -114,12 +114,14 @@ def test_eval_takes_registry_names_like_the_leaderboard():
         assert got[row.scenario][labels[row.agent]] == pytest.approx(row.J_mean, rel=1e-12), row.agent
 
 
-def test_missing_extra_error():
+def test_missing_extra_error(monkeypatch):
     e = MissingExtraError("`taps train`", "rl")
     assert str(e) == "`taps train` needs the rl extra: pip install 'taps-gym[rl]'"
     assert isinstance(e, ImportError) and isinstance(e, taps_gym.TapsError)
-    with pytest.raises(MissingExtraError, match="deploy extra"), extras.requires("deploy", "x"):
-        import cantools_not_a_module  # noqa: F401
+    monkeypatch.setitem(sys.modules, "cantools", None)  # as if the deploy extra were not installed
+    assert not extras.available("deploy")
+    with pytest.raises(MissingExtraError, match=r"^x needs the deploy extra"), extras.requires("deploy", "x"):
+        import cantools  # noqa: F401
 
     with pytest.raises(ImportError) as info, extras.requires("rl", "x"):
         import some_unrelated_module  # noqa: F401
@@ -166,13 +168,14 @@ def test_core_works_without_the_extras(tmp_path):
         tmp_path,
     )
     assert res.returncode == 0, res.stderr
-    rows, agents, err = res.stdout.strip().splitlines()
-    assert rows.split()[0] == "9"
+    first, err = res.stdout.strip().splitlines()
+    rows, agents = first.split()
+    assert rows == "9"
     onnx = hasattr(taps_gym.agents, "OnnxPolicy")
     expected = ["passive", "lqr", "mpc"] + [
         n for n, d in registry.shipped_policies().items() if onnx and (d / "policy.onnx").is_file()
     ]
-    assert rows.split()[1].split(",") == expected, agents
+    assert agents.split(",") == expected
     assert err.startswith("MissingExtraError") and "needs the rl extra: pip install 'taps-gym[rl]'" in err
 
 

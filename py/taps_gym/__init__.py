@@ -10,7 +10,7 @@ Importing the package registers ``taps_gym/FullCar-v0``::
 
 from __future__ import annotations
 
-from gymnasium.envs.registration import register, registry
+from gymnasium.envs import registration as _registration
 
 from taps_gym import _core
 from taps_gym.envs import FullCarEnv
@@ -35,8 +35,8 @@ ROAD_NAMES: tuple[str, ...] = tuple(_core.ROAD_NAMES)
 REFERENCE_NAMES: tuple[str, ...] = tuple(_core.REFERENCE_NAMES)
 
 ENV_ID = "taps_gym/FullCar-v0"
-if ENV_ID not in registry:
-    register(
+if ENV_ID not in _registration.registry:
+    _registration.register(
         id=ENV_ID,
         entry_point="taps_gym.envs:FullCarEnv",
         vector_entry_point="taps_gym.vector:FullCarVectorEnv",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -29,10 +30,15 @@ def _root() -> None:
     """taps-gym: TAPS full-car attitude control."""
 
 
+def _print_error(e: Exception | str) -> None:
+    """``error: MESSAGE`` in one line (the message is not read as rich markup: `taps-gym[rl]` stays)."""
+    console.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
+
+
 def _need(extra: str, what: str) -> None:
     """Exit 2 with the one-line error naming the extra when ``extra`` is not installed."""
     if not extras.available(extra):
-        console.print(f"[red]error:[/red] {MissingExtraError(what, extra)}", highlight=False)
+        _print_error(MissingExtraError(what, extra))
         raise typer.Exit(2)
 
 
@@ -52,7 +58,7 @@ def demo(
     try:
         s = load_suite(suite)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     table = Table(title=f"Passive TAPS car on suite '{s.name}' (window = fit window of each scenario)")
     table.add_column("scenario")
@@ -122,7 +128,7 @@ def leaderboard(
         console.print(f"[yellow]interrupted:[/yellow] finished scenarios are in {out}/")
         raise typer.Exit(130) from None
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     console.print(board.markdown())
     console.print(f"wrote {out}/leaderboard.csv, leaderboard.json, leaderboard.md, index.html and plots/")
@@ -151,7 +157,7 @@ def paper(
 
             rep = repro.reproduce(out, quick=quick, suite=suite, on_step=step)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     for comp in rep.comparisons:
         console.print(repro.rich_table(comp))
@@ -240,7 +246,7 @@ def train(
         try:
             suite = with_randomization(load_suite(suite), load_suite(randomize))
         except TapsError as e:
-            console.print(f"[red]error:[/red] {e}")
+            _print_error(e)
             raise typer.Exit(2) from None
     if ray is not None:
         _train_sweep(
@@ -275,7 +281,7 @@ def train(
             log=None if quiet else lambda line: console.print(line, markup=False, highlight=False),
         )
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     console.print(f"model: {path / 'model.zip'}", markup=False, highlight=False)
 
@@ -318,7 +324,7 @@ def _train_sweep(
     try:
         results = sweep_on_ray(ray, runs)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     table = Table(title=f"sweep of {len(runs)} {algo} runs on Ray")
     for col in ("run", "best J/J_mpc", "error"):
@@ -382,7 +388,7 @@ def eval_(
                 for arg, (label, make) in zip(agents, made, strict=True)
             ]
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     results: dict[str, dict[str, dict[str, float]]] = {}
     with progress_bar() as bar:
@@ -398,7 +404,7 @@ def eval_(
                 try:
                     policy, overrides = make(spec, duration)
                 except TapsError as e:
-                    console.print(f"[red]error:[/red] {e}")
+                    _print_error(e)
                     raise typer.Exit(2) from None
                 j = rollout(spec, policy, seed_list, **overrides).cost
                 row[label] = float(j.mean())
@@ -455,7 +461,7 @@ def _record(agent: str, suite: str, out: str, seeds: int, duration: float = 0.0)
     try:
         s = record_suite(agent, suite, out, seeds=seeds, duration=duration or None)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     costs = ", ".join(f"{k}: J={v:.4g}" for k, v in s.cost.items())
     console.print(
@@ -551,7 +557,7 @@ def sim_car(
         )  # fmt: skip
         car = SimCar(cfg)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     console.print(f"sim-car on {interface}:{channel}, road {road}; Ctrl-C to stop", highlight=False)
     rep = car.run()
@@ -611,7 +617,7 @@ def deploy(
         )  # fmt: skip
         loop = DeployLoop(cfg)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     console.print(
         f"deploy {agent} on {interface}:{channel} at {rate:g} Hz; Ctrl-C sends SAFE and stops",
@@ -670,7 +676,7 @@ def replay(
     try:
         rep = run_replay(log, agent, sim_input=sim_input)
     except (TapsError, OSError) as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     table = Table(
         title=f"replay of {log} ({rep.kind}, logged agent {rep.logged_agent}) with {agent}",
@@ -742,7 +748,7 @@ def main() -> None:
     try:
         app()
     except MissingExtraError as e:
-        console.print(f"[red]error:[/red] {e}", highlight=False)
+        _print_error(e)
         raise SystemExit(2) from None
 
 

@@ -58,7 +58,8 @@ __all__ = [
 BUILTIN_AGENTS = ("passive", "lqr", "mpc")
 """The controllers built into the extension, with their registry names."""
 SHIPPED_POLICIES = ("ppo", "sac", "sac-robust", "td3")
-"""The names a shipped RL policy may have (those whose directory exists are available)."""
+"""Names of shipped RL policies; a name is available when ``data/policies/<name>/`` exists
+(:func:`shipped_policies` lists the directories)."""
 
 
 # --------------------------------------------------------------------------- package data
@@ -289,7 +290,7 @@ def resolve_agent(name: str, **defaults: Any) -> AgentFactory:
         merged = {**{k: v for k, v in defaults.items() if takes_any or k in params}, **kwargs}
         return AgentFactory(name, lambda env: cls.from_env(env, **merged))
     shipped = shipped_policies().get(kind)
-    if kind in SHIPPED_POLICIES and shipped is not None:
+    if shipped is not None:
         if (shipped / "model.zip").is_file() and extras.available("rl"):
             return _sb3_factory(name, shipped)
         onnx = _onnx_file(shipped)
