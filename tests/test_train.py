@@ -263,7 +263,7 @@ def test_cli_train_and_eval(tmp_path):
     assert set(data) == {"flat/step", "single-side/zero", "iso-c/zero"}
     assert all(row["lqr"] < row["passive_J"] for row in data.values())
     res = runner.invoke(app, ["eval", "nosuch-agent", "--suite", "smoke"])
-    assert res.exit_code == 2 and "does not exist" in res.output
+    assert res.exit_code == 2 and "unknown agent 'nosuch-agent'; valid: passive, lqr, mpc" in res.output
 
 
 # --------------------------------------------------------------------------- bad models
