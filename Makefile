@@ -23,10 +23,10 @@ setup: $(PY)
 	rm -f py/taps_gym/_core.cpython-*.so  # an old per-version build would shadow the abi3 one
 	RUSTFLAGS="$(LOCAL_RUSTFLAGS)" $(PIP) install -e '.[test,rl,deploy]'
 
-# The portable wheel (abi3, baseline x86-64) in dist/, with its own cargo target folder so the
-# editable build's cache stays valid.
-wheel: $(PY)
-	CARGO_TARGET_DIR=target/wheel $(PIP) wheel . --no-deps -w dist
+# The shipped wheel in dist/: abi3, baseline x86-64, with an x86-64-v3 build inside that the
+# package takes at import on a CPU with AVX2/FMA (scripts/wheel.py; own cargo target folders).
+wheel: setup
+	$(PY) scripts/wheel.py --out dist
 
 # The main job.
 demo: setup

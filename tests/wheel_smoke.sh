@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# The wheel as a new user meets it (issue 12). Builds the portable wheel (abi3, baseline x86-64),
-# installs it into a fresh venv WITHOUT the rl extra and runs it from a temp folder outside the
-# checkout: the leaderboard, `taps paper`, gym.make, the one-line error of `taps train`, a scan
-# for machine paths, and the trajectory hash against the checkout's editable (x86-64-v3) build.
+# The wheel as a new user meets it (issue 12). Builds the shipped wheel (scripts/wheel.py: abi3,
+# baseline x86-64 plus an x86-64-v3 build taken at import on CPUs that run it), installs it into
+# a fresh venv WITHOUT the rl extra and runs it from a temp folder outside the checkout: the
+# leaderboard, `taps paper`, gym.make, the one-line error of `taps train`, a scan for machine
+# paths, and one trajectory hash from the wheel's two builds and the editable build.
 # Then it adds the rl extra and trains for 2048 steps. Prints the venv sizes and the time from
 # `pip install` of the wheel to the first leaderboard row.
 #
@@ -20,8 +21,7 @@ fail() { echo "wheel_smoke: FAIL: $*" >&2; exit 1; }
 
 step "build the wheel"
 if [[ -z "${WHEEL:-}" ]]; then
-    (cd "$ROOT" && CARGO_TARGET_DIR="$ROOT/target/wheel" RUSTFLAGS="" "$PY" -m pip wheel . --no-deps -q -w "$TMP/dist")
-    WHEEL="$(ls "$TMP"/dist/taps_gym-*.whl)"
+    WHEEL="$("$PY" "$ROOT/scripts/wheel.py" --out "$TMP/dist" | tail -n 1)"
 fi
 echo "$WHEEL ($(du -h "$WHEEL" | cut -f1))"
 case "$(basename "$WHEEL")" in *abi3*) ;; *) fail "the wheel is not abi3: $WHEEL" ;; esac
@@ -29,7 +29,8 @@ case "$(basename "$WHEEL")" in *abi3*) ;; *) fail "the wheel is not abi3: $WHEEL
 import sys, zipfile
 names = set(zipfile.ZipFile(sys.argv[1]).namelist())
 need = ["taps_gym/data/suites/paper.toml", "taps_gym/data/suites/smoke.toml", "taps_gym/data/rl/ppo.yml",
-        "taps_gym/data/policies/ppo/model.zip", "taps_gym/data/policies/ppo/config.json", "taps_gym/deploy/taps.dbc"]
+        "taps_gym/data/policies/ppo/model.zip", "taps_gym/data/policies/ppo/config.json", "taps_gym/deploy/taps.dbc",
+        "taps_gym/_core.abi3.so", "taps_gym/_v3/_core.abi3.so"]
 missing = [n for n in need if n not in names]
 print("wheel holds the package data" if not missing else f"missing: {missing}")
 sys.exit(1 if missing else 0)
@@ -78,12 +79,16 @@ step "no machine paths in the installed package data and the results"
 DATA="$("$V/python" -c "import taps_gym.registry as r; print(r.data_dir())")"
 "$V/python" "$ROOT/tests/path_scan.py" "$DATA" lb --needle "$ROOT" --needle "$TMP" --needle "$HOME"
 
-step "bit-identical results: baseline wheel vs the checkout's editable build"
-h_wheel="$("$V/python" "$ROOT/tests/trajectory_hash.py")"
+step "bit-identical results: the wheel's baseline and x86-64-v3 builds and the checkout's editable build"
+"$V/python" -c "import taps_gym, taps_gym._native as n; print('wheel runs', taps_gym.CORE_BUILD); assert taps_gym.CORE_BUILD == ('x86-64-v3' if n.cpu_has_v3() else 'baseline')"
+TAPS_CORE=baseline "$V/python" -c "import taps_gym; assert taps_gym.CORE_BUILD == 'baseline', taps_gym.CORE_BUILD"
+h_fast="$("$V/python" "$ROOT/tests/trajectory_hash.py")"
+h_base="$(TAPS_CORE=baseline "$V/python" "$ROOT/tests/trajectory_hash.py")"
 h_local="$("$PY" "$ROOT/tests/trajectory_hash.py")"
-echo "wheel $h_wheel"
-echo "local $h_local"
-[[ "$h_wheel" == "$h_local" ]] || fail "the two builds give different trajectories"
+echo "wheel, default  $h_fast"
+echo "wheel, baseline $h_base"
+echo "editable        $h_local"
+[[ "$h_fast" == "$h_base" && "$h_base" == "$h_local" ]] || fail "the builds give different trajectories"
 
 step "add the rl extra, taps train --algo ppo --suite smoke --timesteps 2048"
 "$V/pip" install -q "$WHEEL[rl]"

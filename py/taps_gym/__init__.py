@@ -12,7 +12,11 @@ from __future__ import annotations
 
 from gymnasium.envs import registration as _registration
 
+# isort: off
+from taps_gym import _native  # first: imports the extension build this CPU runs (see _native)
 from taps_gym import _core
+
+# isort: on
 from taps_gym.envs import FullCarEnv
 from taps_gym.errors import (
     ActionError,
@@ -30,6 +34,8 @@ from taps_gym.model import LinearSystem, linear_system
 from taps_gym.vector import FullCarVectorEnv
 
 __version__: str = _core.__version__
+CORE_BUILD: str = _native.BUILD
+"""Which build of the extension runs: ``"baseline"``, ``"x86-64-v3"`` (a wheel's two builds) or ``"local"``."""
 PAPER_SCENARIOS: tuple[str, ...] = tuple(_core.PAPER_SCENARIOS)
 ROAD_NAMES: tuple[str, ...] = tuple(_core.ROAD_NAMES)
 REFERENCE_NAMES: tuple[str, ...] = tuple(_core.REFERENCE_NAMES)
@@ -43,6 +49,7 @@ if ENV_ID not in _registration.registry:
     )
 
 __all__ = [
+    "CORE_BUILD",
     "ENV_ID",
     "PAPER_SCENARIOS",
     "REFERENCE_NAMES",

@@ -153,6 +153,7 @@ def provenance(suite: Suite, agents: Sequence[str], seeds: Sequence[int]) -> dic
 
     versions = {
         "taps_gym": taps_gym.__version__,
+        "taps_gym_core_build": taps_gym.CORE_BUILD,
         "python": platform.python_version(),
         "numpy": np.__version__,
     }
