@@ -222,3 +222,61 @@ def test_shipped_policy_without_torch_or_onnx_names_the_extra(tmp_path):
     out = (res.stdout + res.stderr).strip()
     assert res.returncode == 2 and "Traceback" not in out, out
     assert out == "error: the shipped policy 'ppo' needs the rl extra: pip install 'taps-gym[rl]'"
+
+
+# --------------------------------------------------------------------------- the wheel's two builds
+
+
+def test_editable_install_runs_the_local_build():
+    from taps_gym import _native
+
+    assert taps_gym.CORE_BUILD == "local" == _native.BUILD
+    assert not (PACKAGE / "_v3").exists()
+
+
+def test_cpu_flags_decide_the_v3_build(monkeypatch, tmp_path):
+    from taps_gym import _native
+
+    flags = "fpu sse2 avx avx2 bmi1 bmi2 f16c fma abm movbe xsave sse4_2"
+    real_read = Path.read_text
+
+    def fake(self, *a, **k):
+        return (
+            f"processor\t: 0\nflags\t\t: {fake.flags}\n"
+            if str(self) == "/proc/cpuinfo"
+            else real_read(self, *a, **k)
+        )
+
+    monkeypatch.setattr(Path, "read_text", fake)
+    monkeypatch.setattr(_native.platform, "machine", lambda: "x86_64")
+    monkeypatch.setattr(_native.sys, "platform", "linux")
+    fake.flags = flags
+    assert _native.cpu_has_v3()
+    fake.flags = flags.replace(" fma", "")  # an AVX2 CPU without FMA cannot run v3 code
+    assert not _native.cpu_has_v3()
+
+
+def test_wheel_member_added_with_a_valid_record(tmp_path):
+    import base64
+    import hashlib
+    import importlib.util
+    import zipfile
+
+    spec = importlib.util.spec_from_file_location("wheel_script", ROOT / "scripts" / "wheel.py")
+    wheel_script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(wheel_script)
+    whl = tmp_path / "x-0.1-cp310-abi3-linux_x86_64.whl"
+    with zipfile.ZipFile(whl, "w") as z:
+        z.writestr("x/__init__.py", "A = 1\n")
+        z.writestr("x-0.1.dist-info/RECORD", "x/__init__.py,sha256=bad,6\nx-0.1.dist-info/RECORD,,\n")
+    wheel_script.add_member(whl, "x/_v3/_core.abi3.so", b"\x7fELF fake")
+    with zipfile.ZipFile(whl) as z:
+        rows = [r.split(",") for r in z.read("x-0.1.dist-info/RECORD").decode().splitlines()]
+        assert sorted(r[0] for r in rows) == sorted(z.namelist())
+        for name, digest, size in rows:
+            if name.endswith("RECORD"):
+                assert digest == size == ""
+                continue
+            data = z.read(name)
+            want = base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=").decode()
+            assert digest == f"sha256={want}" and int(size) == len(data), name
