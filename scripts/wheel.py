@@ -4,10 +4,12 @@
 
 1. ``maturin build --release`` for baseline x86-64 (``RUSTFLAGS`` empty, cargo target
    ``target/wheel``): this is the wheel, it runs on any x86-64 CPU.
-2. The same build with ``-C target-cpu=x86-64-v3`` (cargo target ``target/wheel-v3``); its
+2. The same build with ``-C target-cpu=x86-64-v3``; its
    ``_core.abi3.so`` goes into the wheel as ``taps_gym/_v3/_core.abi3.so`` and ``RECORD`` is
    rewritten. At import, ``taps_gym._native`` takes it on a CPU with AVX2/FMA (about 5x faster
-   batches); elsewhere the baseline build runs. Both give bit-identical results.
+   batches); elsewhere the baseline build runs. Both give bit-identical results. On a CPU
+   with AVX2 this build shares ``target/`` with ``make setup``'s editable build, which uses the
+   same flags, so after ``make setup`` it costs nothing; elsewhere it uses ``target/wheel-v3``.
 
 On a non-x86-64 machine (e.g. aarch64) step 2 is skipped. Prints the wheel's path.
 """
@@ -39,6 +41,17 @@ def maturin_build(out: Path, target_dir: Path, rustflags: str) -> Path:
     subprocess.run([maturin, "build", "--release", "--quiet", "-o", str(out)], cwd=ROOT, env=env, check=True)
     made = sorted(set(out.glob("*.whl")) - before) or sorted(out.glob("*.whl"))
     return made[-1]
+
+
+def _v3_target_dir() -> Path:
+    """``target/`` where ``make setup`` builds with the same flags (the CPU has AVX2), else its own."""
+    try:
+        flags = next(
+            (ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")), ""
+        )
+    except OSError:
+        flags = ""
+    return ROOT / "target" if "avx2" in flags.split() else ROOT / "target" / "wheel-v3"
 
 
 def _record_hash(data: bytes) -> str:
@@ -76,7 +89,7 @@ def main() -> None:
     wheel = maturin_build(out, ROOT / "target" / "wheel", "")
     if not args.no_v3 and platform.machine() in ("x86_64", "AMD64"):
         with tempfile.TemporaryDirectory() as tmp:
-            v3 = maturin_build(Path(tmp), ROOT / "target" / "wheel-v3", "-C target-cpu=x86-64-v3")
+            v3 = maturin_build(Path(tmp), _v3_target_dir(), "-C target-cpu=x86-64-v3")
             with zipfile.ZipFile(v3) as z:
                 so = z.read(next(n for n in z.namelist() if n.startswith("taps_gym/_core")))
         add_member(wheel, V3_MEMBER, so)
