@@ -1,4 +1,4 @@
-"""RL training (DESIGN §7, RL): SB3 on the registered id, `taps train` with resume, the policy
+"""RL training (docs/design.md §7, RL): SB3 on the registered id, `taps train` with resume, the policy
 loader and its space checks, the suite VecEnv, and every shipped policy on the smoke suite."""
 
 from __future__ import annotations
@@ -263,7 +263,7 @@ def test_cli_train_and_eval(tmp_path):
     assert set(data) == {"flat/step", "single-side/zero", "iso-c/zero"}
     assert all(row["lqr"] < row["passive_J"] for row in data.values())
     res = runner.invoke(app, ["eval", "nosuch-agent", "--suite", "smoke"])
-    assert res.exit_code == 2 and "does not exist" in res.output
+    assert res.exit_code == 2 and "unknown agent 'nosuch-agent'; valid: passive, lqr, mpc" in res.output
 
 
 # --------------------------------------------------------------------------- bad models
