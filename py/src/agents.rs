@@ -10,7 +10,7 @@ use pyo3::types::PyDict;
 use taps_agents::{
     act_batch, act_batch_serial, Lqr, LqrMode, Mpc, MpcOptions, MpcStats, QpSolverKind,
 };
-use taps_env_core::{EnvError, RoadHold, SimConfig};
+use taps_env_core::{EnvError, Plant, RoadHold, SimConfig};
 
 use crate::errors::{agent_err, env_err, raise};
 use crate::sim::Sim;
@@ -187,8 +187,10 @@ impl MpcAgent {
         warm_start: bool,
     ) -> PyResult<Self> {
         let cfg = sim.config();
-        // The env's declared actuator limits are enforced unless asked otherwise.
-        let limited = cfg.params.speed_limit.is_some();
+        // The env's declared actuator limits are enforced on the linear plant unless asked
+        // otherwise. On the nonlinear plant (dead time, per-car limits) the nominal constraint
+        // model destabilizes some cars (docs/model.md), so the default there is the box only.
+        let limited = cfg.params.speed_limit.is_some() && matches!(cfg.plant, Plant::Linear);
         let options = MpcOptions {
             speed_constraints: speed_constraints.unwrap_or(limited),
             travel_state_constraints: travel_state_constraints.unwrap_or(limited),

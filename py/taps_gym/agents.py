@@ -183,9 +183,11 @@ class MPC(_Agent):
     Args:
         horizon: N, default 20.
         speed_constraints: constrain |u̇'| ≤ v_max. ``None`` (default): on when the env declares a
-            speed limit (``preset="vehicle"``, the robustness track).
+            speed limit (``preset="vehicle"``) on the linear plant. Off on the nonlinear plant (the
+            robustness track): its dead time and per-car limits make the nominal constraint model
+            destabilize some cars (measured in docs/model.md); pass ``True`` to enforce them anyway.
         travel_state_constraints: constrain the predicted extensions |u'| ≤ travel. ``None``
-            (default): on when the env declares a speed limit.
+            (default): as ``speed_constraints``.
         threads: worker threads for batches (None: all cores; 1: serial).
         road_model: the prediction model's road between samples. ``None`` (default) follows the
             env's plant (``road_hold``, ``"foh"`` unless set); ``"zoh"`` holds it constant, the
