@@ -46,6 +46,13 @@ pub enum EnvError {
     /// `step` called on a car that was never reset.
     #[error("step() called before reset(): call reset() first")]
     NotReset,
+    /// A configuration whose memory would exceed the limit (or that the allocator refused).
+    #[error("the configuration needs about {} of memory for {what}, more than the limit of {} (allowed: lower num_envs, preview_steps or the delays, or raise `memory_limit`)", gib(*estimate), if *limit == 0 { "what the allocator could give".to_string() } else { gib(*limit) })]
+    MemoryLimit {
+        what: String,
+        estimate: u64,
+        limit: u64,
+    },
     /// A numerical failure, e.g. a discretization that is not finite.
     #[error("numerical failure in {what}: {detail}")]
     Numerical { what: &'static str, detail: String },
@@ -64,6 +71,11 @@ impl EnvError {
             allowed: allowed.into(),
         }
     }
+}
+
+/// Bytes as GiB for messages.
+fn gib(bytes: u64) -> String {
+    format!("{:.3} GiB ({bytes} bytes)", bytes as f64 / (1u64 << 30) as f64)
 }
 
 /// The result type of this crate.

@@ -18,6 +18,7 @@ pub mod rng;
 pub mod road;
 pub mod scenario;
 pub mod sim;
+pub mod spec;
 
 pub use discretize::{DiscreteModel, RoadHold};
 pub use error::{EnvError, Result};
@@ -29,3 +30,4 @@ pub use reward::CostWeights;
 pub use road::Road;
 pub use scenario::Scenario;
 pub use sim::{AutoReset, BatchSim, SimConfig, StepOut};
+pub use spec::SimSpec;

@@ -84,6 +84,10 @@ use crate::rng::Rng;
 
 /// The longest allowed actuator dead time, s.
 pub const MAX_ACTUATOR_DELAY: f64 = 0.2;
+/// Most RK4 substeps per sample.
+pub const MAX_SUBSTEPS: usize = 1000;
+/// Most samples of the actuator dead-time buffer.
+pub const MAX_DELAY_SAMPLES: usize = 1 << 20;
 /// The largest allowed `ω_max · h` of an RK4 substep: the fastest mode must be resolved.
 pub const MAX_OMEGA_H: f64 = 1.0;
 /// Names of the IMU channels, in order.
@@ -201,8 +205,12 @@ impl NonlinearParams {
                 return Err(EnvError::invalid("imu_bias", v, "finite numbers"));
             }
         }
-        if self.substeps == 0 {
-            return Err(EnvError::invalid("substeps", 0, "an integer >= 1"));
+        if self.substeps == 0 || self.substeps > MAX_SUBSTEPS {
+            return Err(EnvError::invalid(
+                "substeps",
+                self.substeps,
+                format!("an integer in 1..={MAX_SUBSTEPS}"),
+            ));
         }
         let rate = self.fastest_rate();
         let min_sub = (rate * dt / MAX_OMEGA_H).ceil().max(1.0);
@@ -493,6 +501,13 @@ impl NonlinearCar {
         let delay_sub = (p.actuator_delay / h).round() as usize;
         let delay_q = delay_sub / p.substeps;
         let delay_r = delay_sub % p.substeps;
+        if delay_q > MAX_DELAY_SAMPLES {
+            return Err(EnvError::invalid(
+                "dt",
+                dt,
+                format!("actuator_delay / dt <= {MAX_DELAY_SAMPLES} samples (actuator_delay = {} s)", p.actuator_delay),
+            ));
+        }
         let mut car = Self {
             params: *p,
             plant: Plant::new(p),
@@ -508,6 +523,11 @@ impl NonlinearCar {
         };
         car.reset([0.0; NW], 0);
         Ok(car)
+    }
+
+    /// Heap bytes this car holds (its delay buffer).
+    pub fn heap_bytes(&self) -> usize {
+        self.demands.len() * 32
     }
 
     /// The parameters.

@@ -16,6 +16,9 @@ use crate::iso::{IsoClass, IsoTrack};
 use crate::model::NW;
 use crate::rng::Rng;
 
+/// Most front samples a stream keeps (rear delay plus preview): 2^22 samples, 100 MB per car.
+pub const MAX_ROAD_SAMPLES: usize = 1 << 22;
+
 /// Which tracks a bump or pothole covers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Tracks {
@@ -468,6 +471,13 @@ impl RoadStream {
             (delay.floor() as usize, delay - delay.floor())
         };
         let lookahead = preview_steps + 1;
+        if delay_whole.saturating_add(lookahead) > MAX_ROAD_SAMPLES {
+            return Err(EnvError::invalid(
+                "params.speed",
+                format!("{:.3e} m/s with wheelbase {wheelbase} m (a rear delay of {delay:.3e} samples)", dx),
+                format!("wheelbase / (speed * dt) + preview_steps <= {MAX_ROAD_SAMPLES} samples"),
+            ));
+        }
         let cap = (delay_whole + lookahead + 4).next_power_of_two();
         let mut s = Self {
             source: FrontSource::new(road, dx, seed)?,
@@ -498,6 +508,11 @@ impl RoadStream {
                 _ => [0.0, 0.0],
             };
         }
+    }
+
+    /// Heap bytes this stream holds (its ring buffers and the samples behind the start).
+    pub fn heap_bytes(&self) -> usize {
+        self.ring.len() * (16 + 8) + self.behind.len() * 16
     }
 
     /// Scales every height of the next [`RoadStream::reset`] by `scale` (> 0).

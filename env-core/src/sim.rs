@@ -140,7 +140,16 @@ pub struct SimConfig {
     pub randomize: Randomization,
     /// The plant: linear (default) or nonlinear.
     pub plant: Plant,
+    /// Largest memory the batch (with the caller's obs and stats buffers) may take, bytes.
+    pub memory_limit: usize,
 }
+
+/// Default [`SimConfig::memory_limit`]: 16 GiB.
+pub const DEFAULT_MEMORY_LIMIT: usize = 16 << 30;
+
+/// Rows of the reference kept in a table; later steps are computed when they are needed,
+/// so an episode of any length runs in constant memory.
+pub const REFERENCE_TABLE_ROWS: usize = 1 << 16;
 
 impl Default for SimConfig {
     fn default() -> Self {
@@ -161,6 +170,76 @@ impl Default for SimConfig {
             threads: None,
             randomize: Randomization::default(),
             plant: Plant::Linear,
+            memory_limit: DEFAULT_MEMORY_LIMIT,
+        }
+    }
+}
+
+/// The reference of a batch: a table of its first rows, then computed on demand.
+#[derive(Debug)]
+struct ReferenceRows {
+    reference: Reference,
+    dt: f64,
+    /// Rows 0..min(len, REFERENCE_TABLE_ROWS).
+    table: Vec<[f64; NY]>,
+    /// The table in f32, flat: the observation's preview is a slice copy.
+    table32: Vec<f32>,
+    /// Rows of the episode (steps + preview + 2); later steps hold the last one.
+    len: usize,
+}
+
+impl ReferenceRows {
+    fn new(reference: &Reference, dt: f64, len: usize) -> Result<Self> {
+        let rows = len.min(REFERENCE_TABLE_ROWS);
+        let mut table = Vec::new();
+        let mut table32 = Vec::new();
+        table
+            .try_reserve_exact(rows)
+            .and_then(|()| table32.try_reserve_exact(rows * NY))
+            .map_err(|e| EnvError::MemoryLimit {
+                what: format!("the reference table ({rows} rows): {e}"),
+                estimate: (rows * NY * 12) as u64,
+                limit: 0,
+            })?;
+        table.extend((0..rows).map(|k| reference.at(k, dt)));
+        table32.extend(table.iter().flatten().map(|&v| v as f32));
+        Ok(Self {
+            reference: reference.clone(),
+            dt,
+            table,
+            table32,
+            len,
+        })
+    }
+
+    /// Bytes held.
+    fn bytes(&self) -> usize {
+        self.table.len() * NY * 12
+    }
+
+    /// y_d at step `k` (held at the last row after the episode).
+    #[inline]
+    fn row(&self, k: usize) -> [f64; NY] {
+        let k = k.min(self.len - 1);
+        match self.table.get(k) {
+            Some(r) => *r,
+            None => self.reference.at(k, self.dt),
+        }
+    }
+
+    /// Rows k..k + out.len()/NY into `out` (f32).
+    #[inline]
+    fn preview_into(&self, k: usize, out: &mut [f32]) {
+        let rows = out.len() / NY;
+        if k + rows <= self.table.len() {
+            out.copy_from_slice(&self.table32[k * NY..(k + rows) * NY]);
+        } else {
+            for (i, o) in out.chunks_exact_mut(NY).enumerate() {
+                let r = self.row(k + i);
+                for j in 0..NY {
+                    o[j] = r[j] as f32;
+                }
+            }
         }
     }
 }
@@ -438,9 +517,7 @@ impl Coefs for LaneModel {
 struct Kernel {
     nominal: Arc<CarModel>,
     cache: ModelCache<CarModel>,
-    reference: Vec<[f64; NY]>,
-    /// The reference table in f32, flat: the observation's preview is a slice copy.
-    reference32: Vec<f32>,
+    reference: ReferenceRows,
     steps: usize,
     inv_scale: Vec<f32>,
 }
@@ -486,6 +563,33 @@ pub struct StepOut<'a> {
     pub done: &'a mut [u8],
 }
 
+/// A vector of `len` copies of `value`, or an error instead of an allocation failure.
+fn try_vec<T: Clone>(what: &str, value: T, len: usize) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len).map_err(|e| EnvError::MemoryLimit {
+        what: format!("{what} ({len} entries): {e}"),
+        estimate: (len as u64).saturating_mul(std::mem::size_of::<T>() as u64),
+        limit: 0,
+    })?;
+    v.resize(len, value);
+    Ok(v)
+}
+
+/// Bytes a batch of `n` cars takes, with the caller's obs (f32), stats (f64) and done buffers.
+fn memory_estimate(cfg: &SimConfig, n: usize, dim: usize, car: &Car, shared: usize) -> u128 {
+    let mut per_car = std::mem::size_of::<Car>() + car.road.heap_bytes();
+    if let Some(nl) = &car.nonlinear {
+        per_car += std::mem::size_of::<NonlinearCar>() + nl.heap_bytes();
+    }
+    // terminal_obs here, the obs buffer of the caller and the copy Gymnasium returns.
+    per_car += 3 * dim * std::mem::size_of::<f32>() + stat::N * 8 + 1;
+    let mut per_block = std::mem::size_of::<[Lane; NX]>() + std::mem::size_of::<usize>();
+    if !cfg.randomize.is_empty() {
+        per_block += std::mem::size_of::<LaneModel>() + std::mem::size_of::<[[Lane; NIN]; UP]>();
+    }
+    n as u128 * per_car as u128 + n.div_ceil(LANES) as u128 * per_block as u128 + shared as u128
+}
+
 fn shape_err(field: &'static str, expected: usize, got: usize) -> EnvError {
     EnvError::Shape {
         field,
@@ -526,10 +630,11 @@ impl BatchSim {
                 format!(">= dt = {}", cfg.dt),
             ));
         }
-        let reference = cfg
-            .scenario
-            .reference
-            .table(cfg.dt, steps + cfg.preview_steps + 2);
+        let reference = ReferenceRows::new(
+            &cfg.scenario.reference,
+            cfg.dt,
+            steps.saturating_add(cfg.preview_steps + 2),
+        )?;
         let inv_scale = layout
             .scales()
             .iter()
@@ -576,23 +681,38 @@ impl BatchSim {
             _ => None,
         };
         let blocks = n.div_ceil(LANES);
+        let estimate = memory_estimate(&cfg, n, layout.dim, &car, reference.bytes());
+        if estimate > cfg.memory_limit as u128 {
+            return Err(EnvError::MemoryLimit {
+                what: format!(
+                    "num_envs = {n} cars of {} bytes each (obs_dim = {}, preview_steps = {})",
+                    estimate / n as u128,
+                    layout.dim,
+                    cfg.preview_steps
+                ),
+                estimate: u64::try_from(estimate).unwrap_or(u64::MAX),
+                limit: cfg.memory_limit as u64,
+            });
+        }
+        let randomized = !cfg.randomize.is_empty();
+        let mut lanes = try_vec("lane models", None, blocks)?;
+        if randomized {
+            lanes.iter_mut().for_each(|l| *l = Some(Box::new(LaneModel::new())));
+        }
         Ok(Self {
             model,
             kernel: Kernel {
                 nominal,
                 cache: ModelCache::new(4096),
-                reference32: reference.iter().flatten().map(|&v| v as f32).collect(),
                 reference,
                 steps,
                 inv_scale,
             },
             n,
-            state: vec![[[0.0; LANES]; NX]; blocks],
-            lanes: (0..blocks)
-                .map(|_| (!cfg.randomize.is_empty()).then(|| Box::new(LaneModel::new())))
-                .collect(),
-            cars: vec![car; n],
-            terminal_obs: vec![0.0; n * layout.dim],
+            state: try_vec("states", [[0.0; LANES]; NX], blocks)?,
+            lanes,
+            cars: try_vec("cars", car, n)?,
+            terminal_obs: try_vec("terminal observations", 0.0, n * layout.dim)?,
             layout,
             pool,
             cfg,
@@ -891,8 +1011,6 @@ fn write_obs(
     obs: &mut [f32],
 ) {
     let h = ctx.layout.preview_steps;
-    let table = &ctx.k.reference;
-    let last = table.len() - 1;
     let mut at = match ctx.layout.mode {
         ObsMode::Full => {
             for j in 0..NX {
@@ -927,17 +1045,9 @@ fn write_obs(
             at + 2 * NU
         }
     };
-    let refs = &mut obs[at..at + (h + 1) * NY];
-    if car.k + h <= last {
-        refs.copy_from_slice(&ctx.k.reference32[car.k * NY..(car.k + h + 1) * NY]);
-    } else {
-        for (i, o) in refs.chunks_exact_mut(NY).enumerate() {
-            let r = &table[(car.k + i).min(last)];
-            for j in 0..NY {
-                o[j] = r[j] as f32;
-            }
-        }
-    }
+    ctx.k
+        .reference
+        .preview_into(car.k, &mut obs[at..at + (h + 1) * NY]);
     at += (h + 1) * NY;
     if ctx.layout.mode == ObsMode::Full {
         car.road
@@ -1069,15 +1179,14 @@ fn step_block<T: Copy + Into<f64>>(
             let y = car.model.output.lane(xb, l);
             write_obs(ctx, xb, l, &y, car, obs_row);
             row.iter_mut().for_each(|v| *v = 0.0);
-            fill_signals(row, &y, &ctx.k.reference[0], &car.road.contact(0));
+            fill_signals(row, &y, &ctx.k.reference.row(0), &car.road.contact(0));
             done[l] = done::RESET;
             continue;
         }
         car.k += 1;
         car.road.advance_to(car.k);
         let y: [f64; NY] = std::array::from_fn(|i| y_all[i][l]);
-        let table = &ctx.k.reference;
-        let y_ref = &table[car.k.min(table.len() - 1)];
+        let y_ref = &ctx.k.reference.row(car.k);
         let mut u = [0.0; NU];
         for j in 0..NU {
             u[j] = inp[IN_U + j][l];

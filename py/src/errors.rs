@@ -1,41 +1,97 @@
 //! The one mapping from Rust errors to the Python exception tree in `taps_gym.errors`.
+//!
+//! The classes are defined in Python (`taps_gym/errors.py`), where bad input also
+//! derives from `ValueError`; `import_exception!` binds each one here once, and an
+//! exhaustive `match` maps every error variant to its class, so a new variant
+//! does not compile until it has one.
 
 use pyo3::prelude::*;
-use pyo3::types::PyType;
 use taps_env_core::EnvError;
 
-/// Raises the named exception class of `taps_gym.errors` with `message`.
-pub fn raise(py: Python<'_>, class: &str, message: String) -> PyErr {
-    let class = py
-        .import("taps_gym.errors")
-        .and_then(|m| m.getattr(class))
-        .and_then(|c| c.cast_into::<PyType>().map_err(PyErr::from));
-    match class {
-        Ok(cls) => PyErr::from_type(cls, message),
-        // The package is always importable when the extension is; fall back defensively.
-        Err(_) => pyo3::exceptions::PyValueError::new_err(message),
+pyo3::import_exception!(taps_gym.errors, TapsError);
+pyo3::import_exception!(taps_gym.errors, ConfigError);
+pyo3::import_exception!(taps_gym.errors, UnknownNameError);
+pyo3::import_exception!(taps_gym.errors, ProfileError);
+pyo3::import_exception!(taps_gym.errors, ShapeError);
+pyo3::import_exception!(taps_gym.errors, ActionError);
+pyo3::import_exception!(taps_gym.errors, ObservationError);
+pyo3::import_exception!(taps_gym.errors, AgentError);
+pyo3::import_exception!(taps_gym.errors, ResetNeeded);
+pyo3::import_exception!(taps_gym.errors, NumericalError);
+
+/// The classes of `taps_gym.errors`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Class {
+    Taps,
+    Config,
+    UnknownName,
+    Profile,
+    Shape,
+    Action,
+    Observation,
+    Agent,
+    ResetNeeded,
+    Numerical,
+}
+
+impl Class {
+    /// The exception of this class with `message`.
+    pub fn err(self, message: String) -> PyErr {
+        match self {
+            Self::Taps => TapsError::new_err(message),
+            Self::Config => ConfigError::new_err(message),
+            Self::UnknownName => UnknownNameError::new_err(message),
+            Self::Profile => ProfileError::new_err(message),
+            Self::Shape => ShapeError::new_err(message),
+            Self::Action => ActionError::new_err(message),
+            Self::Observation => ObservationError::new_err(message),
+            Self::Agent => AgentError::new_err(message),
+            Self::ResetNeeded => ResetNeeded::new_err(message),
+            Self::Numerical => NumericalError::new_err(message),
+        }
+    }
+
+    /// The class called `name` (the call sites that name a class by its literal).
+    fn named(name: &str) -> Self {
+        match name {
+            "ConfigError" => Self::Config,
+            "UnknownNameError" => Self::UnknownName,
+            "ProfileError" => Self::Profile,
+            "ShapeError" => Self::Shape,
+            "ActionError" => Self::Action,
+            "ObservationError" => Self::Observation,
+            "AgentError" => Self::Agent,
+            "ResetNeeded" => Self::ResetNeeded,
+            "NumericalError" => Self::Numerical,
+            _ => Self::Taps,
+        }
     }
 }
 
+/// Raises the exception class of `taps_gym.errors` written `class` with `message`.
+pub fn raise(_py: Python<'_>, class: &str, message: String) -> PyErr {
+    Class::named(class).err(message)
+}
+
 /// The exception class for an env-core error.
-pub fn env_error_class(e: &EnvError) -> &'static str {
+pub fn env_error_class(e: &EnvError) -> Class {
     match e {
-        EnvError::InvalidParameter { .. } => "ConfigError",
-        EnvError::UnknownName { .. } => "UnknownNameError",
-        EnvError::ProfileParse { .. } => "ProfileError",
+        EnvError::InvalidParameter { .. } | EnvError::MemoryLimit { .. } => Class::Config,
+        EnvError::UnknownName { .. } => Class::UnknownName,
+        EnvError::ProfileParse { .. } => Class::Profile,
         EnvError::Shape {
             field: "action", ..
         }
-        | EnvError::NonFiniteAction { .. } => "ActionError",
-        EnvError::Shape { .. } => "ShapeError",
-        EnvError::NotReset => "ResetNeeded",
-        EnvError::Numerical { .. } => "NumericalError",
+        | EnvError::NonFiniteAction { .. } => Class::Action,
+        EnvError::Shape { .. } => Class::Shape,
+        EnvError::NotReset => Class::ResetNeeded,
+        EnvError::Numerical { .. } => Class::Numerical,
     }
 }
 
 /// Converts an env-core error into its Python exception.
 pub fn env_err(e: EnvError) -> PyErr {
-    Python::attach(|py| raise(py, env_error_class(&e), e.to_string()))
+    env_error_class(&e).err(e.to_string())
 }
 
 /// Converts an agents error into its Python exception.
@@ -47,14 +103,14 @@ pub fn agent_err(e: taps_agents::AgentError) -> PyErr {
         | A::NonFinite { .. }
         | A::MissingBlock { .. }
         | A::BlockShape { .. }
-        | A::PreviewTooShort { .. } => "ObservationError",
-        A::Shape { .. } => "ShapeError",
-        A::InvalidParameter { .. } => "ConfigError",
+        | A::PreviewTooShort { .. } => Class::Observation,
+        A::Shape { .. } => Class::Shape,
+        A::InvalidParameter { .. } => Class::Config,
         A::NotStabilizable { .. }
         | A::DareNotConverged { .. }
         | A::DareResidual { .. }
-        | A::Numerical { .. } => "NumericalError",
-        A::SolverSetup { .. } => "AgentError",
+        | A::Numerical { .. } => Class::Numerical,
+        A::SolverSetup { .. } => Class::Agent,
     };
-    Python::attach(|py| raise(py, class, e.to_string()))
+    class.err(e.to_string())
 }

@@ -18,6 +18,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<mcap_log::McapWriter>()?;
     m.add_function(wrap_pyfunction!(agents::solve_dare, m)?)?;
     m.add_function(wrap_pyfunction!(sim::linear_system, m)?)?;
+    m.add_function(wrap_pyfunction!(sim::sim_options, m)?)?;
+    m.add_function(wrap_pyfunction!(sim::obs_layout, m)?)?;
     sim::add_constants(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

@@ -2,337 +2,182 @@
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadwriteArray1, PyReadwriteArray2, ToPyArray};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
-use std::path::PathBuf;
-use std::sync::Arc;
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
+use serde::Deserialize;
+use serde_json::{Map, Value};
 
 use taps_env_core::observation::ObsLayout;
-use taps_env_core::randomize::{Distribution, Randomization};
-use taps_env_core::reference::CustomReference;
-use taps_env_core::road::{Profile, Tracks};
-use taps_env_core::sim::{done, stat, Plant};
+use taps_env_core::sim::{done, stat};
+use taps_env_core::spec::OPTIONS;
 use taps_env_core::{
-    AutoReset, BatchSim, ContinuousModel, CostWeights, DiscreteModel, EnvError, ObsMode, Reference,
-    Road, RoadHold, Scenario, SimConfig, StepOut, VehicleParams,
+    BatchSim, ContinuousModel, DiscreteModel, EnvError, ObsMode, SimConfig, SimSpec, StepOut,
+    VehicleParams,
 };
 
 use crate::errors::{env_err, raise};
 
-/// Builds vehicle parameters from a dict of overrides on a preset.
+/// A Python value as JSON data: the one conversion from Python options to a [`SimSpec`].
+/// Non-finite floats become the strings `"nan"`, `"inf"`, `"-inf"` (JSON has no such numbers),
+/// so the spec rejects them with the field's name instead of reading them as `None`.
+pub fn py_to_value(v: &Bound<'_, PyAny>, path: &str) -> PyResult<Value> {
+    if v.is_none() {
+        return Ok(Value::Null);
+    }
+    if let Ok(b) = v.cast::<PyBool>() {
+        return Ok(Value::Bool(b.is_true()));
+    }
+    if let Ok(s) = v.cast::<PyString>() {
+        return Ok(Value::String(s.to_str()?.to_owned()));
+    }
+    if v.is_instance_of::<PyInt>() || (v.hasattr("__index__")? && !v.is_instance_of::<PyFloat>()) {
+        if let Ok(i) = v.extract::<i64>() {
+            return Ok(Value::from(i));
+        }
+        if let Ok(u) = v.extract::<u64>() {
+            return Ok(Value::from(u));
+        }
+        // Larger integers: as a float, which the integer options reject by name.
+        return Ok(float_value(v.extract::<f64>().unwrap_or(f64::INFINITY)));
+    }
+    if v.is_instance_of::<PyFloat>() || v.hasattr("__float__")? && !v.hasattr("__len__")? {
+        if let Ok(f) = v.extract::<f64>() {
+            return Ok(float_value(f));
+        }
+    }
+    if let Ok(d) = v.cast::<PyDict>() {
+        let mut m = Map::new();
+        for (k, item) in d.iter() {
+            let key: String = k.extract().map_err(|_| {
+                env_err(EnvError::invalid(
+                    path.to_owned(),
+                    format!("a key {k}"),
+                    "a dict with string keys",
+                ))
+            })?;
+            let sub = if path.is_empty() { key.clone() } else { format!("{path}.{key}") };
+            m.insert(key, py_to_value(&item, &sub)?);
+        }
+        return Ok(Value::Object(m));
+    }
+    if v.hasattr("tolist")? {
+        return py_to_value(&v.call_method0("tolist")?, path);
+    }
+    if v.hasattr("__fspath__")? {
+        let p = v.py().import("os")?.call_method1("fspath", (v,))?;
+        return py_to_value(&p, path);
+    }
+    if v.is_instance_of::<PyList>() || v.is_instance_of::<PyTuple>() {
+        let items = v
+            .try_iter()?
+            .enumerate()
+            .map(|(i, item)| py_to_value(&item?, &format!("{path}[{i}]")))
+            .collect::<PyResult<Vec<_>>>()?;
+        return Ok(Value::Array(items));
+    }
+    let shown = v.repr().map(|r| r.to_string()).unwrap_or_default();
+    Err(env_err(EnvError::invalid(
+        if path.is_empty() { "options".to_owned() } else { path.to_owned() },
+        shown,
+        format!(
+            "a number, string, bool, None, list or dict ({} given)",
+            v.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+        ),
+    )))
+}
+
+fn float_value(f: f64) -> Value {
+    if f.is_finite() {
+        serde_json::Number::from_f64(f).map_or(Value::Null, Value::Number)
+    } else if f.is_nan() {
+        Value::String("nan".into())
+    } else if f > 0.0 {
+        Value::String("inf".into())
+    } else {
+        Value::String("-inf".into())
+    }
+}
+
+/// JSON data as a Python value (the spec back to a dict).
+pub fn value_to_py<'py>(py: Python<'py>, v: &Value) -> PyResult<Bound<'py, PyAny>> {
+    Ok(match v {
+        Value::Null => py.None().into_bound(py),
+        Value::Bool(b) => PyBool::new(py, *b).to_owned().into_any(),
+        Value::Number(n) => match (n.as_i64(), n.as_u64()) {
+            (Some(i), _) => i.into_pyobject(py)?.into_any(),
+            (None, Some(u)) => u.into_pyobject(py)?.into_any(),
+            _ => n.as_f64().unwrap_or(f64::NAN).into_pyobject(py)?.into_any(),
+        },
+        Value::String(s) => PyString::new(py, s).into_any(),
+        Value::Array(items) => {
+            let out = PyList::empty(py);
+            for item in items {
+                out.append(value_to_py(py, item)?)?;
+            }
+            out.into_any()
+        }
+        Value::Object(m) => {
+            let out = PyDict::new(py);
+            for (k, item) in m {
+                out.set_item(k, value_to_py(py, item)?)?;
+            }
+            out.into_any()
+        }
+    })
+}
+
+/// A spec from a dict of options.
+pub fn spec_from(options: &Bound<'_, PyDict>) -> PyResult<SimSpec> {
+    SimSpec::from_value(&py_to_value(options.as_any(), "")?).map_err(env_err)
+}
+
+/// Vehicle parameters: a preset with a dict of overrides.
 pub fn params_from(preset: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResult<VehicleParams> {
-    let mut p = match preset {
-        "default" => VehicleParams::default(),
-        "vehicle" => VehicleParams::vehicle(),
-        other => {
-            return Err(env_err(EnvError::UnknownName {
-                kind: "parameter preset",
-                name: other.into(),
-                valid: "default, vehicle".into(),
-            }))
-        }
-    };
-    if let Some(d) = overrides {
-        for (k, v) in d.iter() {
-            let name: String = k.extract()?;
-            if name == "speed_limit" && v.is_none() {
-                p.speed_limit = None;
-                continue;
-            }
-            let value: f64 = v.extract().map_err(|_| {
-                env_err(EnvError::invalid(
-                    name.clone(),
-                    v.to_string(),
-                    "a real number",
-                ))
-            })?;
-            p.set(&name, value).map_err(env_err)?;
-        }
-    }
-    Ok(p)
-}
-
-fn get_f64(d: &Bound<'_, PyDict>, key: &str) -> PyResult<Option<f64>> {
-    match d.get_item(key)? {
-        Some(v) => v
-            .extract::<f64>()
-            .map(Some)
-            .map_err(|_| env_err(EnvError::invalid(key, v.to_string(), "a real number"))),
-        None => Ok(None),
-    }
-}
-
-fn check_keys(d: &Bound<'_, PyDict>, what: &'static str, allowed: &[&str]) -> PyResult<()> {
-    for k in d.keys() {
-        let k: String = k.extract()?;
-        if !allowed.contains(&k.as_str()) {
-            return Err(env_err(EnvError::UnknownName {
-                kind: what,
-                name: k,
-                valid: allowed.join(", "),
-            }));
-        }
-    }
-    Ok(())
-}
-
-/// Applies road options (amplitude, wavelength, height, ...) to a parsed road.
-fn road_from(name: &str, opts: Option<&Bound<'_, PyDict>>) -> PyResult<Road> {
-    if name == "profile" {
-        let path = opts
-            .and_then(|o| o.get_item("path").ok().flatten())
-            .ok_or_else(|| {
-                env_err(EnvError::invalid(
-                    "road_options.path",
-                    "missing",
-                    "a CSV file of x,left,right",
-                ))
-            })?;
-        let path: PathBuf = path.extract()?;
-        let profile = Profile::read_csv(&path).map_err(env_err)?;
-        return Ok(Road::Profile(Arc::new(profile)));
-    }
-    let mut road = Road::parse(name).map_err(env_err)?;
-    if let Some(o) = opts {
-        match &mut road {
-            Road::Flat => check_keys(o, "road option", &[])?,
-            Road::Sine {
-                amplitude,
-                wavelength,
-            }
-            | Road::SingleSide {
-                amplitude,
-                wavelength,
-            } => {
-                check_keys(o, "road option", &["amplitude", "wavelength"])?;
-                if let Some(v) = get_f64(o, "amplitude")? {
-                    *amplitude = v;
-                }
-                if let Some(v) = get_f64(o, "wavelength")? {
-                    *wavelength = v;
-                }
-            }
-            Road::Iso {
-                independent_tracks, ..
-            } => {
-                check_keys(o, "road option", &["independent_tracks"])?;
-                if let Some(v) = o.get_item("independent_tracks")? {
-                    *independent_tracks = v.extract()?;
-                }
-            }
-            Road::Bump {
-                height,
-                length,
-                position,
-                tracks,
-            } => {
-                check_keys(
-                    o,
-                    "road option",
-                    &["height", "length", "position", "tracks"],
-                )?;
-                if let Some(v) = get_f64(o, "height")? {
-                    *height = v;
-                }
-                if let Some(v) = get_f64(o, "length")? {
-                    *length = v;
-                }
-                if let Some(v) = get_f64(o, "position")? {
-                    *position = v;
-                }
-                if let Some(v) = o.get_item("tracks")? {
-                    *tracks = Tracks::parse(&v.extract::<String>()?).map_err(env_err)?;
-                }
-            }
-            Road::Profile(_) => {}
-        }
-    }
-    road.validate().map_err(env_err)?;
-    Ok(road)
-}
-
-fn reference_from(name: &str, opts: Option<&Bound<'_, PyDict>>, dt: f64) -> PyResult<Reference> {
-    if name == "custom" {
-        let o = opts.ok_or_else(|| {
-            env_err(EnvError::invalid(
-                "reference_options.positions",
-                "missing",
-                "an array of shape (T, 3): z, theta, phi",
-            ))
-        })?;
-        check_keys(o, "reference option", &["positions", "accelerations"])?;
-        let rows = |key: &str| -> PyResult<Option<Vec<[f64; 3]>>> {
-            match o.get_item(key)? {
-                None => Ok(None),
-                Some(v) => {
-                    let rows: Vec<Vec<f64>> = v.extract().map_err(|_| {
-                        env_err(EnvError::invalid(
-                            format!("reference_options.{key}"),
-                            "not a 2-D array",
-                            "shape (T, 3)",
-                        ))
+    let map = match overrides {
+        None => Default::default(),
+        Some(d) => {
+            let v = py_to_value(d.as_any(), "params")?;
+            let mut map = std::collections::BTreeMap::new();
+            if let Value::Object(m) = v {
+                for (k, item) in m {
+                    let value: Option<f64> = Option::<f64>::deserialize(&item).map_err(|_| {
+                        env_err(EnvError::invalid(format!("params.{k}"), item.to_string(), "a real number"))
                     })?;
-                    rows.into_iter()
-                        .map(|r| {
-                            <[f64; 3]>::try_from(r.as_slice()).map_err(|_| {
-                                env_err(EnvError::invalid(
-                                    format!("reference_options.{key}"),
-                                    format!("a row of {}", r.len()),
-                                    "shape (T, 3)",
-                                ))
-                            })
-                        })
-                        .collect::<PyResult<Vec<_>>>()
-                        .map(Some)
+                    map.insert(k, value);
                 }
             }
-        };
-        let positions = rows("positions")?.ok_or_else(|| {
-            env_err(EnvError::invalid(
-                "reference_options.positions",
-                "missing",
-                "shape (T, 3)",
-            ))
-        })?;
-        let custom =
-            CustomReference::new(positions, rows("accelerations")?, dt).map_err(env_err)?;
-        return Ok(Reference::Custom(Arc::new(custom)));
-    }
-    let mut r = Reference::parse(name).map_err(env_err)?;
-    if let Some(o) = opts {
-        match &mut r {
-            Reference::Zero | Reference::Custom(_) | Reference::Combined(_) => {
-                check_keys(o, "reference option", &[])?
-            }
-            Reference::Step {
-                z,
-                theta,
-                phi,
-                t_step,
-            } => {
-                check_keys(o, "reference option", &["z", "theta", "phi", "t_step"])?;
-                for (k, slot) in [("z", z), ("theta", theta), ("phi", phi), ("t_step", t_step)] {
-                    if let Some(v) = get_f64(o, k)? {
-                        *slot = v;
-                    }
-                }
-            }
-            Reference::Sine {
-                z,
-                theta,
-                phi,
-                period,
-            } => {
-                check_keys(o, "reference option", &["z", "theta", "phi", "period"])?;
-                for (k, slot) in [("z", z), ("theta", theta), ("phi", phi), ("period", period)] {
-                    if let Some(v) = get_f64(o, k)? {
-                        *slot = v;
-                    }
-                }
-            }
+            map
         }
-    }
-    r.validate().map_err(env_err)?;
-    Ok(r)
-}
-
-/// Builds a scenario from its name and options.
-pub fn scenario_from(
-    name: &str,
-    duration: Option<f64>,
-    road_options: Option<&Bound<'_, PyDict>>,
-    reference_options: Option<&Bound<'_, PyDict>>,
-    dt: f64,
-) -> PyResult<Scenario> {
-    let Some((road, reference)) = name.split_once('/') else {
-        // Scenario::parse words the error and lists the valid names.
-        return Scenario::parse(name).map_err(env_err);
     };
-    let s = Scenario {
-        road: road_from(road, road_options)?,
-        reference: reference_from(reference, reference_options, dt)?,
-        duration: duration.unwrap_or(taps_env_core::scenario::DEFAULT_DURATION),
-    };
-    s.validate().map_err(env_err)?;
-    Ok(s)
+    taps_env_core::spec::params_from(preset, &map).map_err(env_err)
 }
 
-/// `"nonlinear"` with options (actuator_delay, imu_noise, ...) → the plant.
-fn plant_from(name: &str, opts: Option<&Bound<'_, PyDict>>) -> PyResult<Plant> {
-    let mut plant = Plant::parse(name).map_err(env_err)?;
-    match (&mut plant, opts) {
-        (_, None) => {}
-        (Plant::Linear, Some(o)) => check_keys(o, "plant option (the linear plant has none)", &[])?,
-        (Plant::Nonlinear(np), Some(o)) => {
-            check_keys(
-                o,
-                "plant option",
-                &[
-                    "gravity",
-                    "suspension_stroke",
-                    "end_stop_stiffness",
-                    "actuator_accel_limit",
-                    "actuator_delay",
-                    "imu_noise",
-                    "imu_bias",
-                    "substeps",
-                ],
-            )?;
-            for (k, slot) in [
-                ("gravity", &mut np.gravity),
-                ("suspension_stroke", &mut np.suspension_stroke),
-                ("end_stop_stiffness", &mut np.end_stop_stiffness),
-                ("actuator_delay", &mut np.actuator_delay),
-            ] {
-                if let Some(v) = get_f64(o, k)? {
-                    *slot = v;
-                }
-            }
-            if let Some(v) = o.get_item("actuator_accel_limit")? {
-                np.actuator_accel_limit = if v.is_none() {
-                    None
-                } else {
-                    Some(v.extract()?)
-                };
-            }
-            for (k, slot) in [
-                ("imu_noise", &mut np.imu_noise),
-                ("imu_bias", &mut np.imu_bias),
-            ] {
-                if let Some(v) = o.get_item(k)? {
-                    *slot = v.extract().map_err(|_| {
-                        env_err(EnvError::invalid(
-                            format!("plant_options.{k}"),
-                            v.to_string(),
-                            "3 numbers: attitude, rate, acceleration",
-                        ))
-                    })?;
-                }
-            }
-            if let Some(v) = o.get_item("substeps")? {
-                np.substeps = v.extract()?;
-            }
-        }
-    }
-    Ok(plant)
-}
-
-/// `{"m_b": ("uniform", 130, 190), "k_s": ("scale", 0.8, 1.2)}` → a randomization.
-fn randomization_from(d: Option<&Bound<'_, PyDict>>) -> PyResult<Randomization> {
-    let mut out = Randomization::default();
-    let Some(d) = d else { return Ok(out) };
-    for (k, v) in d.iter() {
-        let name: String = k.extract()?;
-        let (kind, low, high): (String, f64, f64) = v.extract().map_err(|_| {
-            env_err(EnvError::invalid(
-                format!("randomize.{name}"),
-                v.to_string(),
-                "a tuple (\"uniform\" | \"scale\", low, high)",
-            ))
-        })?;
-        let dist = Distribution::parse(&kind, low, high, &name).map_err(env_err)?;
-        out.params.push((name, dist));
+/// Every env option: name, type, default, allowed values, unit, doc, and where a suite may set it.
+#[pyfunction]
+pub fn sim_options<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+    let out = PyList::empty(py);
+    for o in OPTIONS {
+        let d = PyDict::new(py);
+        d.set_item("name", o.name)?;
+        d.set_item("type", o.kind)?;
+        d.set_item("default", o.default)?;
+        d.set_item("allowed", o.allowed)?;
+        d.set_item("unit", o.unit)?;
+        d.set_item("doc", o.doc)?;
+        d.set_item("suite", o.suite)?;
+        d.set_item("scenario", o.scenario)?;
+        d.set_item("fixed_by_env", o.fixed_by_env)?;
+        out.append(d)?;
     }
     Ok(out)
+}
+
+/// The observation layout of a mode and horizon, without building a simulator.
+#[pyfunction]
+#[pyo3(signature = (obs_mode="full", preview_steps=20))]
+pub fn obs_layout<'py>(py: Python<'py>, obs_mode: &str, preview_steps: usize) -> PyResult<Bound<'py, PyList>> {
+    let mode = ObsMode::parse(obs_mode).map_err(env_err)?;
+    let layout = ObsLayout::new(mode, preview_steps).map_err(env_err)?;
+    layout_to_py(py, &layout)
 }
 
 /// The batched TAPS simulator (N cars of one scenario).
@@ -340,6 +185,7 @@ fn randomization_from(d: Option<&Bound<'_, PyDict>>) -> PyResult<Randomization> 
 #[derive(Debug)]
 pub struct Sim {
     inner: BatchSim,
+    spec: SimSpec,
 }
 
 fn layout_to_py<'py>(py: Python<'py>, layout: &ObsLayout) -> PyResult<Bound<'py, PyList>> {
@@ -367,108 +213,23 @@ impl Sim {
 
 #[pymethods]
 impl Sim {
+    /// Builds a batch from a dict of options (see `sim_options()`); unknown keys raise
+    /// `UnknownNameError` with the closest valid name.
     #[new]
-    #[pyo3(signature = (
-        scenario, num_envs=1, *, dt=0.01, duration=None, road_hold="foh", obs_mode="full",
-        preview_steps=20, scaled=false, q=None, r=None, preset="default", params=None,
-        road_options=None, reference_options=None, autoreset="disabled", threads=None, randomize=None,
-        plant="linear", plant_options=None
-    ))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        scenario: &str,
-        num_envs: i64,
-        dt: f64,
-        duration: Option<f64>,
-        road_hold: &str,
-        obs_mode: &str,
-        preview_steps: i64,
-        scaled: bool,
-        q: Option<Vec<f64>>,
-        r: Option<Vec<f64>>,
-        preset: &str,
-        params: Option<&Bound<'_, PyDict>>,
-        road_options: Option<&Bound<'_, PyDict>>,
-        reference_options: Option<&Bound<'_, PyDict>>,
-        autoreset: &str,
-        threads: Option<i64>,
-        randomize: Option<&Bound<'_, PyDict>>,
-        plant: &str,
-        plant_options: Option<&Bound<'_, PyDict>>,
-    ) -> PyResult<Self> {
-        if num_envs < 1 {
-            return Err(env_err(EnvError::invalid(
-                "num_envs",
-                num_envs,
-                "an integer >= 1",
-            )));
-        }
-        if preview_steps < 0 {
-            return Err(env_err(EnvError::invalid(
-                "preview_steps",
-                preview_steps,
-                "an integer >= 0",
-            )));
-        }
-        let threads = match threads {
-            None => None,
-            Some(t) if t >= 1 => Some(t as usize),
-            Some(t) => {
-                return Err(env_err(EnvError::invalid(
-                    "threads",
-                    t,
-                    "an integer >= 1, or None for all cores",
-                )))
-            }
-        };
-        let mut weights = CostWeights::default();
-        if let Some(q) = q {
-            weights.q = <[f64; 6]>::try_from(q.as_slice()).map_err(|_| {
-                env_err(EnvError::invalid(
-                    "q",
-                    format!("{} entries", q.len()),
-                    "6 diagonal weights on [z, z_ddot, theta, theta_ddot, phi, phi_ddot]",
-                ))
-            })?;
-        }
-        if let Some(r) = r {
-            weights.r = <[f64; 4]>::try_from(r.as_slice()).map_err(|_| {
-                env_err(EnvError::invalid(
-                    "r",
-                    format!("{} entries", r.len()),
-                    "4 diagonal weights",
-                ))
-            })?;
-        }
-        let autoreset = match autoreset {
-            "disabled" => AutoReset::Disabled,
-            "next_step" => AutoReset::NextStep,
-            "same_step" => AutoReset::SameStep,
-            other => {
-                return Err(env_err(EnvError::UnknownName {
-                    kind: "autoreset mode",
-                    name: other.into(),
-                    valid: "disabled, next_step, same_step".into(),
-                }))
-            }
-        };
-        let cfg = SimConfig {
-            params: params_from(preset, params)?,
-            dt,
-            road_hold: RoadHold::parse(road_hold).map_err(env_err)?,
-            scenario: scenario_from(scenario, duration, road_options, reference_options, dt)?,
-            obs_mode: ObsMode::parse(obs_mode).map_err(env_err)?,
-            preview_steps: preview_steps as usize,
-            scaled,
-            weights,
-            autoreset,
-            threads,
-            randomize: randomization_from(randomize)?,
-            plant: plant_from(plant, plant_options)?,
-        };
-        Ok(Self {
-            inner: BatchSim::new(cfg, num_envs as usize).map_err(env_err)?,
-        })
+    fn new(py: Python<'_>, options: &Bound<'_, PyDict>) -> PyResult<Self> {
+        let spec = spec_from(options)?;
+        let inner = py
+            .detach(|| {
+                let (cfg, n) = spec.build()?;
+                BatchSim::new(cfg, n)
+            })
+            .map_err(env_err)?;
+        Ok(Self { inner, spec })
+    }
+
+    /// Every option of this batch, defaults included, as a dict.
+    fn spec<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        value_to_py(py, &self.spec.to_value().map_err(env_err)?)
     }
 
     /// Number of cars.
@@ -778,5 +539,30 @@ pub fn add_constants(m: &Bound<'_, PyModule>) -> PyResult<()> {
     )?;
     m.add("PARAM_NAMES", taps_env_core::params::PARAM_NAMES.to_vec())?;
     m.add("MAX_OMEGA_C_DT", taps_env_core::discretize::MAX_OMEGA_C_DT)?;
+    m.add("DEFAULT_DURATION", taps_env_core::scenario::DEFAULT_DURATION)?;
+    m.add("MAX_PREVIEW_STEPS", taps_env_core::observation::MAX_PREVIEW_STEPS)?;
+    use taps_env_core::model as md;
+    m.add("NX", md::NX)?;
+    m.add("NU", md::NU)?;
+    m.add("NW", md::NW)?;
+    m.add("NY", md::NY)?;
+    m.add("STATE_NAMES", md::STATE_NAMES.to_vec())?;
+    m.add("OUTPUT_NAMES", md::OUTPUT_NAMES.to_vec())?;
+    let idx = PyDict::new(py);
+    for (k, v) in [
+        ("Z", md::Z),
+        ("ZD", md::ZD),
+        ("TH", md::TH),
+        ("THD", md::THD),
+        ("PH", md::PH),
+        ("PHD", md::PHD),
+        ("ZW", md::ZW),
+        ("ZWD", md::ZWD),
+        ("UP", md::UP),
+        ("UPD", md::UPD),
+    ] {
+        idx.set_item(k, v)?;
+    }
+    m.add("STATE_INDEX", idx)?;
     Ok(())
 }

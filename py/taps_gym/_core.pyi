@@ -1,6 +1,6 @@
 """Type stubs of the compiled extension ``taps_gym._core`` (thin bindings of the Rust core)."""
 
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 import numpy.typing as npt
@@ -15,33 +15,27 @@ ROAD_NAMES: list[str]
 REFERENCE_NAMES: list[str]
 PARAM_NAMES: list[str]
 MAX_OMEGA_C_DT: float
+DEFAULT_DURATION: float
+MAX_PREVIEW_STEPS: int
+NX: int
+NU: int
+NW: int
+NY: int
+STATE_NAMES: list[str]
+OUTPUT_NAMES: list[str]
+STATE_INDEX: dict[str, int]
+
+def sim_options() -> list[dict[str, Any]]: ...
+def obs_layout(obs_mode: str = "full", preview_steps: int = 20) -> list[dict[str, Any]]: ...
+
+# BEGIN GENERATED: python -m taps_gym.schema
+# END GENERATED
 
 class Sim:
     """N TAPS cars of one scenario, stepped together in Rust."""
 
-    def __init__(
-        self,
-        scenario: str,
-        num_envs: int = 1,
-        *,
-        dt: float = 0.01,
-        duration: float | None = None,
-        road_hold: str = "foh",
-        obs_mode: str = "full",
-        preview_steps: int = 20,
-        scaled: bool = False,
-        q: list[float] | None = None,
-        r: list[float] | None = None,
-        preset: str = "default",
-        params: dict[str, float | None] | None = None,
-        road_options: dict[str, Any] | None = None,
-        reference_options: dict[str, Any] | None = None,
-        autoreset: str = "disabled",
-        threads: int | None = None,
-        randomize: dict[str, tuple[str, float, float]] | None = None,
-        plant: str = "linear",
-        plant_options: dict[str, Any] | None = None,
-    ) -> None: ...
+    def __init__(self, options: SimOptions) -> None: ...
+    def spec(self) -> dict[str, Any]: ...
     @property
     def num_envs(self) -> int: ...
     @property

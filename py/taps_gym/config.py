@@ -71,61 +71,51 @@ class ObsLayout:
         return obs * self.scales() if self.scaled else obs
 
 
-def build_sim(
-    scenario: str,
-    num_envs: int,
-    *,
-    autoreset: str,
-    dt: float = 0.01,
-    duration: float | None = None,
-    road_hold: str = "foh",
-    obs_mode: str = "full",
-    preview_steps: int = 20,
-    scaled: bool = False,
-    q: Any = None,
-    r: Any = None,
-    preset: str = "default",
-    params: dict[str, float | None] | None = None,
-    road_options: dict[str, Any] | None = None,
-    reference_options: dict[str, Any] | None = None,
-    threads: int | None = None,
-    randomize: dict[str, tuple[str, float, float]] | None = None,
-    plant: str = "linear",
-    plant_options: dict[str, Any] | None = None,
-) -> _core.Sim:
-    """Validate the options and build the Rust simulator (errors name the field and range)."""
+#: Every option of an env, from the Rust ``SimSpec`` (name, type, default, allowed, unit, doc).
+SIM_OPTIONS: tuple[dict[str, Any], ...] = tuple(_core.sim_options())
+#: The keyword options of the envs (the rest is set by the env class: scenario, num_envs, autoreset).
+OPTION_NAMES: tuple[str, ...] = tuple(o["name"] for o in SIM_OPTIONS if not o["fixed_by_env"])
+_FIXED = tuple(o["name"] for o in SIM_OPTIONS if o["fixed_by_env"])
+
+#: The state layout, from Rust.
+NX: int = _core.NX
+NU: int = _core.NU
+NW: int = _core.NW
+NY: int = _core.NY
+STATE_NAMES: tuple[str, ...] = tuple(_core.STATE_NAMES)
+#: Slices of the state vector x: body, wheels, actuator extensions and speeds.
+STATE = {
+    "z": _core.STATE_INDEX["Z"],
+    "theta": _core.STATE_INDEX["TH"],
+    "phi": _core.STATE_INDEX["PH"],
+    "wheel": slice(_core.STATE_INDEX["ZW"], _core.STATE_INDEX["ZW"] + NW),
+    "wheel_speed": slice(_core.STATE_INDEX["ZWD"], _core.STATE_INDEX["ZWD"] + NW),
+    "actuator": slice(_core.STATE_INDEX["UP"], _core.STATE_INDEX["UP"] + NU),
+    "actuator_speed": slice(_core.STATE_INDEX["UPD"], _core.STATE_INDEX["UPD"] + NU),
+}
+ACTUATOR = STATE["actuator"]
+ACTUATOR_SPEED = STATE["actuator_speed"]
+#: Default episode length of a scenario, s (from Rust).
+DEFAULT_DURATION: float = _core.DEFAULT_DURATION
+
+
+def build_sim(scenario: str, num_envs: int, *, autoreset: str, **options: Any) -> _core.Sim:
+    """Validate the options and build the Rust simulator (errors name the field and range).
+
+    ``options`` are the keywords of :data:`OPTION_NAMES` (see ``docs/model.md``); an
+    unknown one raises :class:`~taps_gym.errors.UnknownNameError` with the closest name.
+    """
     if not isinstance(scenario, str):
         raise ConfigError(f"`scenario` must be a string like 'iso-c/zero', got {type(scenario).__name__}")
-    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
-        raise ConfigError(f"invalid value for `num_envs`: {num_envs!r} (allowed: an integer >= 1)")
-    if isinstance(preview_steps, bool) or not isinstance(preview_steps, (int, np.integer)):
-        raise ConfigError(f"invalid value for `preview_steps`: {preview_steps!r} (allowed: an integer >= 0)")
-    if reference_options and "positions" in reference_options:
-        reference_options = dict(reference_options)
-        for key in ("positions", "accelerations"):
-            if key in reference_options:
-                reference_options[key] = np.asarray(reference_options[key], dtype=np.float64).tolist()
-    return _core.Sim(
-        scenario,
-        int(num_envs),
-        dt=float(dt),
-        duration=None if duration is None else float(duration),
-        road_hold=road_hold,
-        obs_mode=obs_mode,
-        preview_steps=int(preview_steps),
-        scaled=bool(scaled),
-        q=None if q is None else [float(v) for v in np.ravel(q)],
-        r=None if r is None else [float(v) for v in np.ravel(r)],
-        preset=preset,
-        params=params,
-        road_options=road_options,
-        reference_options=reference_options,
-        autoreset=autoreset,
-        threads=threads,
-        randomize=None if not randomize else {k: _distribution(k, v) for k, v in randomize.items()},
-        plant=plant,
-        plant_options=plant_options,
-    )
+    for key in _FIXED:
+        if key in options:
+            raise ConfigError(f"`{key}` is set by the env class and cannot be passed as an option")
+    randomize = options.get("randomize")
+    if randomize:
+        if not isinstance(randomize, dict):
+            raise ConfigError(f"invalid value for `randomize`: {randomize!r} (allowed: a dict, or None)")
+        options["randomize"] = {k: _distribution(k, v) for k, v in randomize.items()}
+    return _core.Sim({"scenario": scenario, "num_envs": num_envs, "autoreset": autoreset, **options})
 
 
 def _distribution(name: str, spec: Any) -> tuple[str, float, float]:
@@ -134,7 +124,7 @@ def _distribution(name: str, spec: Any) -> tuple[str, float, float]:
         kind, low, high = spec
         try:
             return str(kind), float(low), float(high)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             pass
     raise ConfigError(
         f'invalid value for `randomize.{name}`: {spec!r} (allowed: ("uniform" | "scale", low, high))'

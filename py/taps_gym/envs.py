@@ -62,14 +62,17 @@ class FullCarEnv(gym.Env):
 
     ## Arguments
     - ``scenario``: ``"{road}/{reference}"``, e.g. ``"single-side/zero"``, ``"iso-c/step"``.
-    - ``dt`` (0.01), ``duration`` (s), ``road_hold`` (``"foh"`` or ``"zoh"``, the paper-literal form).
-    - ``obs_mode`` (``"full"`` or ``"sensor"``), ``preview_steps`` (20), ``scaled`` (False).
-    - ``q`` (6), ``r`` (4): cost diagonals. ``preset`` (``"default"`` or ``"vehicle"``) and
-      ``params`` (overrides by name). ``road_options`` and ``reference_options`` (dicts).
+    - ``render_mode``: None or ``"rgb_array"``.
+
+    The keyword options, generated from the Rust ``SimSpec`` (an unknown one raises
+    ``UnknownNameError`` naming the closest):
+
+    {options}
 
     ## Info
     ``y``, ``reference``, ``road``, ``u``, the cost terms, and the counts ``clipped``,
-    ``saturated_travel`` and ``saturated_speed`` of this step.
+    ``saturated_travel`` and ``saturated_speed`` of this step. With ``randomize``, the
+    reset info holds ``car_params``: what the car drew (also ``env.car_params()``).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}  # noqa: RUF012
@@ -110,7 +113,17 @@ class FullCarEnv(gym.Env):
             # The next seed of the car's own stream: the same episodes as an autoresetting vector env.
             self._sim.reset_next(0, row)
         self._seeded = True
-        return row.copy(), {"step": 0}
+        info: dict[str, Any] = {"step": 0}
+        if self.options.get("randomize"):
+            info["car_params"] = self.car_params()
+        return row.copy(), info
+
+    def car_params(self) -> dict[str, Any]:
+        """The parameters the car runs with this episode: its draw when ``randomize`` is set.
+
+        ``self.params`` stays the nominal set the draws are made around.
+        """
+        return self._sim.car_params(0)
 
     def step(self, action):
         if not isinstance(action, np.ndarray) or action.dtype not in (np.float32, np.float64):
@@ -134,7 +147,7 @@ class FullCarEnv(gym.Env):
 
     @property
     def state(self) -> np.ndarray:
-        """The full 22-entry state x (float64), whatever the observation mode."""
+        """The full state x (``NX`` = 22 entries, float64; names in ``taps_gym.config.STATE_NAMES``)."""
         return self._sim.state(0)
 
     def linear_system(self):
@@ -142,3 +155,9 @@ class FullCarEnv(gym.Env):
         from taps_gym.model import linear_system
 
         return linear_system(self.params, self.dt)
+
+
+if FullCarEnv.__doc__:  # stripped under python -OO
+    from taps_gym.schema import options_docstring
+
+    FullCarEnv.__doc__ = FullCarEnv.__doc__.replace("    {options}", options_docstring())

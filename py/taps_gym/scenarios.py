@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from taps_gym.config import DEFAULT_DURATION, SIM_OPTIONS
 from taps_gym.errors import ConfigError, UnknownNameError
 
 if sys.version_info >= (3, 11):
@@ -30,14 +31,11 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-DEFAULT_DURATION = 15.0
 DEFAULT_FIT_START = 5.0
 
-SUITE_KEYS = {"name", "description", "seeds", "dt", "preset", "params", "randomize", "plant", "plant_options"}
-SCENARIO_KEYS = {
-    "name", "label", "duration", "fit_window", "seeds", "road_options", "reference_options", "params", "preset",
-    "randomize", "plant", "plant_options",
-}  # fmt: skip
+# The env options a suite may set come from the Rust ``SimSpec`` (``OptionInfo.suite`` / ``.scenario``).
+SUITE_KEYS = {"name", "description", "seeds"} | {o["name"] for o in SIM_OPTIONS if o["suite"]}
+SCENARIO_KEYS = {"name", "label", "fit_window", "seeds"} | {o["name"] for o in SIM_OPTIONS if o["scenario"]}
 
 
 def suites_dir() -> Path:

@@ -95,7 +95,12 @@ class FullCarVectorEnv(VectorEnv):
                 obs[i] = row
         self._obs = obs
         self._was_reset = True
-        return obs, {}
+        info: dict[str, Any] = {}
+        if self.options.get("randomize"):
+            # What each car drew: one array per parameter, as Gymnasium's vector infos.
+            drawn = self.car_params()
+            info["car_params"] = {k: np.array([p[k] for p in drawn]) for k in drawn[0]}
+        return obs, info
 
     def step(self, actions):
         if not isinstance(actions, np.ndarray) or actions.dtype not in (np.float32, np.float64):
@@ -120,8 +125,19 @@ class FullCarVectorEnv(VectorEnv):
         return obs, rewards, terminated, truncated, info
 
     def state(self, i: int) -> np.ndarray:
-        """The full 22-entry state of car ``i``."""
+        """The full state of car ``i`` (``NX`` = 22 entries, names in ``taps_gym.config.STATE_NAMES``)."""
         return self._sim.state(int(i))
+
+    def car_params(self, i: int | None = None) -> dict[str, Any] | list[dict[str, Any]]:
+        """The parameters car ``i`` runs with this episode (its draw when randomized); all cars for None.
+
+        ``self.params`` are the nominal ones; with ``randomize`` each car draws its own at every reset.
+        """
+        if i is None:
+            return [self._sim.car_params(k) for k in range(self.num_envs)]
+        if not 0 <= int(i) < self.num_envs:
+            raise ConfigError(f"invalid value for `i`: {i} (allowed: 0 <= i < num_envs = {self.num_envs})")
+        return self._sim.car_params(int(i))
 
     def close_extras(self, **kwargs: Any) -> None:
         pass
