@@ -7,7 +7,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 TAPS   := $(VENV)/bin/taps
 
-.PHONY: setup demo test test-rust test-py test-all lint bench clean
+.PHONY: setup demo test test-rust test-py test-all lint stubs docs bench clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -34,7 +34,13 @@ test-all: test
 	$(PIP) install -e '.[test,ray]'
 	$(VENV)/bin/pytest -m ray
 
+# The option tables of _core.pyi and docs/model.md are generated from the Rust SimSpec.
+stubs docs: setup
+	$(PY) -m taps_gym.schema
+
 lint: setup
+	$(PY) -m taps_gym.schema --check
+	$(PY) -m mypy.stubtest taps_gym._core --allowlist .stubtest-allowlist
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
 	$(VENV)/bin/ruff check .

@@ -1,6 +1,6 @@
 """Type stubs of the compiled extension ``taps_gym._core`` (thin bindings of the Rust core)."""
 
-from typing import Any, TypedDict
+from typing import Any, TypedDict, final
 
 import numpy as np
 import numpy.typing as npt
@@ -29,12 +29,37 @@ def sim_options() -> list[dict[str, Any]]: ...
 def obs_layout(obs_mode: str = "full", preview_steps: int = 20) -> list[dict[str, Any]]: ...
 
 # BEGIN GENERATED: python -m taps_gym.schema
+class SimOptions(TypedDict, total=False):
+    """The options of ``Sim`` (the Rust ``SimSpec``)."""
+
+    scenario: str
+    num_envs: int
+    dt: float
+    duration: float | None
+    road_hold: str
+    obs_mode: str
+    preview_steps: int
+    scaled: bool
+    q: list[float] | None
+    r: list[float] | None
+    preset: str
+    params: dict[str, float | None] | None
+    road_options: dict[str, Any] | None
+    reference_options: dict[str, Any] | None
+    autoreset: str
+    threads: int | None
+    randomize: dict[str, tuple[str, float, float]] | None
+    plant: str
+    plant_options: dict[str, Any] | None
+    memory_limit: float
+
 # END GENERATED
 
+@final
 class Sim:
     """N TAPS cars of one scenario, stepped together in Rust."""
 
-    def __init__(self, options: SimOptions) -> None: ...
+    def __new__(cls, options: SimOptions) -> Sim: ...
     def spec(self) -> dict[str, Any]: ...
     @property
     def num_envs(self) -> int: ...
@@ -70,13 +95,14 @@ def linear_system(
     dt: float = 0.01, preset: str = "default", params: dict[str, float | None] | None = None
 ) -> dict[str, Any]: ...
 
+@final
 class McapWriter:
     """An MCAP file of JSON channels (the Rust ``mcap`` crate), chunked and flushed at least every
     ``flush_interval`` seconds, so a crash loses at most that much."""
 
-    def __init__(
-        self, path: str, *, chunk_size: int = 262144, flush_interval: float = 0.5, profile: str = "taps-gym"
-    ) -> None: ...
+    def __new__(
+        cls, path: str, *, chunk_size: int = 262144, flush_interval: float = 0.5, profile: str = "taps-gym"
+    ) -> McapWriter: ...
     @property
     def path(self) -> str: ...
     @property
@@ -95,3 +121,48 @@ class McapWriter:
     def close(self) -> int: ...
     def __enter__(self) -> McapWriter: ...
     def __exit__(self, *args: object) -> bool: ...
+
+@final
+class LqrAgent:
+    """The paper's LQR with reference and road preview, on a ``Sim``'s model."""
+
+    def __new__(
+        cls, sim: Sim, mode: str = "frozen", preview_steps: int | None = None, road_model: str = "zoh"
+    ) -> LqrAgent: ...
+    def act(self, obs: npt.NDArray[np.float32], actions: npt.NDArray[np.float32]) -> None: ...
+    def control(self, obs: npt.NDArray[np.float32]) -> list[float]: ...
+    def riccati(self) -> dict[str, Any]: ...
+    @property
+    def mode(self) -> str: ...
+    @property
+    def road_model(self) -> str: ...
+
+@final
+class MpcAgent:
+    """The constrained MPC (a QP per step), on a ``Sim``'s model."""
+
+    def __new__(
+        cls,
+        sim: Sim,
+        horizon: int = 20,
+        speed_constraints: bool = False,
+        travel_state_constraints: bool = False,
+        threads: int | None = None,
+        road_model: str = "zoh",
+    ) -> MpcAgent: ...
+    def act(self, obs: npt.NDArray[np.float32], actions: npt.NDArray[np.float32]) -> None: ...
+    def stats(self) -> dict[str, Any]: ...
+    def last_status(self) -> list[str]: ...
+    def last_plan(self, i: int) -> list[float]: ...
+    def qp(self, obs: npt.NDArray[np.float32]) -> dict[str, Any]: ...
+    @property
+    def horizon(self) -> int: ...
+    @property
+    def road_model(self) -> str: ...
+
+def solve_dare(
+    a: npt.NDArray[np.float64],
+    b: npt.NDArray[np.float64],
+    q: npt.NDArray[np.float64],
+    r: npt.NDArray[np.float64],
+) -> dict[str, Any]: ...

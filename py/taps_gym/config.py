@@ -99,6 +99,21 @@ ACTUATOR_SPEED = STATE["actuator_speed"]
 DEFAULT_DURATION: float = _core.DEFAULT_DURATION
 
 
+def env_options() -> list[dict[str, Any]]:
+    """The keyword options of the envs (what ``gym.make(..., **options)`` accepts)."""
+    return [o for o in SIM_OPTIONS if not o["fixed_by_env"]]
+
+
+def options_docstring(indent: str = "    ") -> str:
+    """The options list of the env docstrings."""
+    lines = []
+    for o in env_options():
+        unit = f", {o['unit']}" if o["unit"] else ""
+        lines.append(f"{indent}- ``{o['name']}`` ({o['type']}, default ``{o['default']}``{unit}): {o['doc']}")
+        lines.append(f"{indent}  Allowed: {o['allowed']}.")
+    return "\n".join(lines)
+
+
 def build_sim(scenario: str, num_envs: int, *, autoreset: str, **options: Any) -> _core.Sim:
     """Validate the options and build the Rust simulator (errors name the field and range).
 

@@ -158,6 +158,6 @@ class FullCarEnv(gym.Env):
 
 
 if FullCarEnv.__doc__:  # stripped under python -OO
-    from taps_gym.schema import options_docstring
+    from taps_gym.config import options_docstring
 
     FullCarEnv.__doc__ = FullCarEnv.__doc__.replace("    {options}", options_docstring())

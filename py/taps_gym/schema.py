@@ -14,18 +14,14 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
-from taps_gym.config import SIM_OPTIONS
+from taps_gym.config import SIM_OPTIONS, env_options, options_docstring
+
+__all__ = ["env_options", "main", "options_docstring", "options_markdown", "options_stub"]
 
 _ROOT = Path(__file__).resolve().parents[2]
 BEGIN = "BEGIN GENERATED: python -m taps_gym.schema"
 END = "END GENERATED"
-
-
-def env_options() -> list[dict[str, Any]]:
-    """The keyword options of the envs (what ``gym.make(..., **options)`` accepts)."""
-    return [o for o in SIM_OPTIONS if not o["fixed_by_env"]]
 
 
 def options_markdown() -> str:
@@ -42,16 +38,6 @@ def options_markdown() -> str:
     return "\n".join(rows)
 
 
-def options_docstring(indent: str = "    ") -> str:
-    """The options list of the env docstrings."""
-    lines = []
-    for o in env_options():
-        unit = f", {o['unit']}" if o["unit"] else ""
-        lines.append(f"{indent}- ``{o['name']}`` ({o['type']}, default ``{o['default']}``{unit}): {o['doc']}")
-        lines.append(f"{indent}  Allowed: {o['allowed']}.")
-    return "\n".join(lines)
-
-
 def options_stub() -> str:
     """The ``SimOptions`` TypedDict of ``_core.pyi``."""
     lines = [
@@ -61,7 +47,8 @@ def options_stub() -> str:
     ]
     for o in SIM_OPTIONS:
         lines.append(f"    {o['name']}: {o['type']}")
-    return "\n".join(lines)
+    # A blank line before the end marker, as ruff formats a stub.
+    return "\n".join(lines) + "\n"
 
 
 def _regions() -> dict[Path, tuple[str, str]]:
