@@ -30,6 +30,9 @@ use crate::sim::{AutoReset, Plant, SimConfig};
 /// Default memory budget of one batch, GiB (the `memory_limit` option).
 pub const DEFAULT_MEMORY_LIMIT_GIB: f64 = 16.0;
 
+/// Most worker threads a batch may ask for.
+pub const MAX_THREADS: usize = 1024;
+
 /// One option of an env: what [`OPTIONS`] lists.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct OptionInfo {
@@ -144,7 +147,7 @@ pub const OPTIONS: &[OptionInfo] = &[
         "preview_steps",
         "int",
         "20",
-        "an integer in 0..=1000",
+        "an integer >= 0 and <= 1000",
         "steps",
         "H: the reference (and road) previews cover steps k..k+H.",
     ),
@@ -216,7 +219,7 @@ pub const OPTIONS: &[OptionInfo] = &[
         "threads",
         "int | None",
         "None",
-        "an integer >= 1, or None for all cores",
+        "an integer >= 1 and <= 1024, or None for all cores",
         "",
         "Worker threads for large batches.",
     ),
@@ -384,8 +387,15 @@ fn show(v: &Value) -> String {
 }
 
 /// `v` as a `T`, or an error naming `field` with the allowed values.
+/// Non-finite floats arrive as the strings `"nan"`, `"inf"` and `"-inf"` (JSON has no such
+/// numbers), so they are rejected here with the field's name instead of read as `None`.
 fn typed<T: DeserializeOwned>(field: &str, v: &Value, allowed: &str) -> Result<T> {
-    T::deserialize(v).map_err(|_| EnvError::invalid(field, show(v), allowed))
+    T::deserialize(v).map_err(|_| match v {
+        Value::String(s) if matches!(s.as_str(), "nan" | "inf" | "-inf") => {
+            EnvError::invalid(field, s, format!("a finite number; {allowed}"))
+        }
+        _ => EnvError::invalid(field, show(v), allowed),
+    })
 }
 
 fn allowed_of(name: &str) -> &'static str {
@@ -427,7 +437,7 @@ impl SimSpec {
                 "params" => {
                     s.params = BTreeMap::new();
                     for (k, pv) in object(key, v)? {
-                        let value = typed(&format!("params.{k}"), &pv, "a real number")?;
+                        let value = typed(&k, &pv, "a real number")?;
                         s.params.insert(k, value);
                     }
                 }
@@ -500,8 +510,8 @@ impl SimSpec {
                 allowed_of("preview_steps"),
             ));
         }
-        if self.threads == Some(0) {
-            return Err(EnvError::invalid("threads", 0, allowed_of("threads")));
+        if let Some(t) = self.threads.filter(|t| !(1..=MAX_THREADS).contains(t)) {
+            return Err(EnvError::invalid("threads", t, allowed_of("threads")));
         }
         if !(self.memory_limit.is_finite() && self.memory_limit > 0.0) {
             return Err(EnvError::invalid(
@@ -872,7 +882,7 @@ mod tests {
     fn a_wrong_type_names_the_field_and_range() {
         let e = SimSpec::from_value(&json!({"preview_steps": 2.5})).unwrap_err();
         assert!(
-            matches!(&e, EnvError::InvalidParameter { field, allowed, .. } if field == "preview_steps" && allowed.contains("0..=1000")),
+            matches!(&e, EnvError::InvalidParameter { field, allowed, .. } if field == "preview_steps" && allowed.contains("<= 1000")),
             "{e}"
         );
         let e = SimSpec::from_value(&json!({"duration": "nan"})).unwrap_err();

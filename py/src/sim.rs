@@ -29,6 +29,10 @@ pub fn py_to_value(v: &Bound<'_, PyAny>, path: &str) -> PyResult<Value> {
     if let Ok(s) = v.cast::<PyString>() {
         return Ok(Value::String(s.to_str()?.to_owned()));
     }
+    // numpy arrays and scalars: as Python lists and numbers.
+    if v.hasattr("tolist")? {
+        return py_to_value(&v.call_method0("tolist")?, path);
+    }
     if v.is_instance_of::<PyInt>() || (v.hasattr("__index__")? && !v.is_instance_of::<PyFloat>()) {
         if let Ok(i) = v.extract::<i64>() {
             return Ok(Value::from(i));
@@ -58,9 +62,6 @@ pub fn py_to_value(v: &Bound<'_, PyAny>, path: &str) -> PyResult<Value> {
             m.insert(key, py_to_value(&item, &sub)?);
         }
         return Ok(Value::Object(m));
-    }
-    if v.hasattr("tolist")? {
-        return py_to_value(&v.call_method0("tolist")?, path);
     }
     if v.hasattr("__fspath__")? {
         let p = v.py().import("os")?.call_method1("fspath", (v,))?;

@@ -114,7 +114,14 @@ def options_docstring(indent: str = "    ") -> str:
     return "\n".join(lines)
 
 
-def build_sim(scenario: str, num_envs: int, *, autoreset: str, **options: Any) -> _core.Sim:
+def reject_fixed(options: dict[str, Any]) -> None:
+    """A ``ConfigError`` for an option the env class sets itself (scenario, num_envs, autoreset)."""
+    for key in _FIXED:
+        if key in options:
+            raise ConfigError(f"`{key}` is set by the env class and cannot be passed as an option")
+
+
+def build_sim(scenario: str, num_envs: int, /, *, autoreset: str, **options: Any) -> _core.Sim:
     """Validate the options and build the Rust simulator (errors name the field and range).
 
     ``options`` are the keywords of :data:`OPTION_NAMES` (see ``docs/model.md``); an
@@ -122,9 +129,7 @@ def build_sim(scenario: str, num_envs: int, *, autoreset: str, **options: Any) -
     """
     if not isinstance(scenario, str):
         raise ConfigError(f"`scenario` must be a string like 'iso-c/zero', got {type(scenario).__name__}")
-    for key in _FIXED:
-        if key in options:
-            raise ConfigError(f"`{key}` is set by the env class and cannot be passed as an option")
+    reject_fixed(options)
     randomize = options.get("randomize")
     if randomize:
         if not isinstance(randomize, dict):

@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from taps_gym import _core
-from taps_gym.config import STAT, ObsLayout, build_sim, info_from_stats, layout_of
+from taps_gym.config import STAT, ObsLayout, build_sim, info_from_stats, layout_of, reject_fixed
 
 
 class FullCarEnv(gym.Env):
@@ -85,6 +85,7 @@ class FullCarEnv(gym.Env):
                 f"invalid value for `render_mode`: {render_mode!r} (allowed: None, 'rgb_array')"
             )
         self.render_mode = render_mode
+        reject_fixed(options)
         self._sim = build_sim(scenario, 1, autoreset="disabled", **options)
         self.scenario = self._sim.scenario_name
         self.obs_layout: ObsLayout = layout_of(self._sim, bool(options.get("scaled", False)))

@@ -11,7 +11,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from taps_gym import _core
-from taps_gym.config import STAT, ObsLayout, build_sim, info_from_stats, layout_of
+from taps_gym.config import STAT, ObsLayout, build_sim, info_from_stats, layout_of, reject_fixed
 from taps_gym.errors import ActionError, ConfigError
 
 _SEED_MASK = 0xFFFF_FFFF_FFFF_FFFF
@@ -50,6 +50,7 @@ class FullCarVectorEnv(VectorEnv):
     ):
         options.pop("render_mode", None)
         self.copy = bool(copy)
+        reject_fixed(options)
         self._sim = build_sim(scenario, num_envs, autoreset="next_step", **options)
         self.num_envs = self._sim.num_envs
         self.scenario = self._sim.scenario_name
