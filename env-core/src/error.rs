@@ -75,7 +75,10 @@ impl EnvError {
 
 /// Bytes as GiB for messages.
 fn gib(bytes: u64) -> String {
-    format!("{:.3} GiB ({bytes} bytes)", bytes as f64 / (1u64 << 30) as f64)
+    format!(
+        "{:.3} GiB ({bytes} bytes)",
+        bytes as f64 / (1u64 << 30) as f64
+    )
 }
 
 /// The result type of this crate.

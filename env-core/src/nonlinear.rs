@@ -505,7 +505,10 @@ impl NonlinearCar {
             return Err(EnvError::invalid(
                 "dt",
                 dt,
-                format!("actuator_delay / dt <= {MAX_DELAY_SAMPLES} samples (actuator_delay = {} s)", p.actuator_delay),
+                format!(
+                    "actuator_delay / dt <= {MAX_DELAY_SAMPLES} samples (actuator_delay = {} s)",
+                    p.actuator_delay
+                ),
             ));
         }
         let mut car = Self {

@@ -474,7 +474,10 @@ impl RoadStream {
         if delay_whole.saturating_add(lookahead) > MAX_ROAD_SAMPLES {
             return Err(EnvError::invalid(
                 "params.speed",
-                format!("{:.3e} m/s with wheelbase {wheelbase} m (a rear delay of {delay:.3e} samples)", dx),
+                format!(
+                    "{:.3e} m/s with wheelbase {wheelbase} m (a rear delay of {delay:.3e} samples)",
+                    dx
+                ),
                 format!("wheelbase / (speed * dt) + preview_steps <= {MAX_ROAD_SAMPLES} samples"),
             ));
         }

@@ -566,11 +566,12 @@ pub struct StepOut<'a> {
 /// A vector of `len` copies of `value`, or an error instead of an allocation failure.
 fn try_vec<T: Clone>(what: &str, value: T, len: usize) -> Result<Vec<T>> {
     let mut v = Vec::new();
-    v.try_reserve_exact(len).map_err(|e| EnvError::MemoryLimit {
-        what: format!("{what} ({len} entries): {e}"),
-        estimate: (len as u64).saturating_mul(std::mem::size_of::<T>() as u64),
-        limit: 0,
-    })?;
+    v.try_reserve_exact(len)
+        .map_err(|e| EnvError::MemoryLimit {
+            what: format!("{what} ({len} entries): {e}"),
+            estimate: (len as u64).saturating_mul(std::mem::size_of::<T>() as u64),
+            limit: 0,
+        })?;
     v.resize(len, value);
     Ok(v)
 }
@@ -697,7 +698,9 @@ impl BatchSim {
         let randomized = !cfg.randomize.is_empty();
         let mut lanes = try_vec("lane models", None, blocks)?;
         if randomized {
-            lanes.iter_mut().for_each(|l| *l = Some(Box::new(LaneModel::new())));
+            lanes
+                .iter_mut()
+                .for_each(|l| *l = Some(Box::new(LaneModel::new())));
         }
         Ok(Self {
             model,

@@ -575,7 +575,10 @@ impl SimSpec {
 }
 
 /// Vehicle parameters: a preset with overrides by name (`speed_limit: None` removes the limit).
-pub fn params_from(preset: &str, overrides: &BTreeMap<String, Option<f64>>) -> Result<VehicleParams> {
+pub fn params_from(
+    preset: &str,
+    overrides: &BTreeMap<String, Option<f64>>,
+) -> Result<VehicleParams> {
     let mut p = match preset {
         "default" => VehicleParams::default(),
         "vehicle" => VehicleParams::vehicle(),
@@ -652,11 +655,7 @@ fn road_from(name: &str, o: &Map<String, Value>) -> Result<Road> {
         } => {
             check_keys(o, "road option", &["independent_tracks"])?;
             if let Some(v) = o.get("independent_tracks") {
-                *independent_tracks = typed(
-                    "road_options.independent_tracks",
-                    v,
-                    "True or False",
-                )?;
+                *independent_tracks = typed("road_options.independent_tracks", v, "True or False")?;
             }
         }
         Road::Bump {
@@ -670,7 +669,11 @@ fn road_from(name: &str, o: &Map<String, Value>) -> Result<Road> {
                 "road option",
                 &["height", "length", "position", "tracks"],
             )?;
-            for (k, slot) in [("height", height), ("length", length), ("position", position)] {
+            for (k, slot) in [
+                ("height", height),
+                ("length", length),
+                ("position", position),
+            ] {
                 if let Some(v) = get_f64(o, P, k)? {
                     *slot = v;
                 }
@@ -687,7 +690,13 @@ fn road_from(name: &str, o: &Map<String, Value>) -> Result<Road> {
 
 fn rows3(o: &Map<String, Value>, key: &str) -> Result<Option<Vec<[f64; 3]>>> {
     o.get(key)
-        .map(|v| typed(&format!("reference_options.{key}"), v, "an array of shape (T, 3)"))
+        .map(|v| {
+            typed(
+                &format!("reference_options.{key}"),
+                v,
+                "an array of shape (T, 3)",
+            )
+        })
         .transpose()
 }
 
@@ -800,7 +809,10 @@ fn plant_from(name: &str, o: &Map<String, Value>) -> Result<Plant> {
                     "a finite number > 0 (m/s^2), or None",
                 )?;
             }
-            for (k, slot) in [("imu_noise", &mut np.imu_noise), ("imu_bias", &mut np.imu_bias)] {
+            for (k, slot) in [
+                ("imu_noise", &mut np.imu_noise),
+                ("imu_bias", &mut np.imu_bias),
+            ] {
                 if let Some(v) = o.get(k) {
                     *slot = typed(
                         &format!("{P}.{k}"),
@@ -892,10 +904,12 @@ mod tests {
             .build()
             .unwrap_err();
         assert!(e.to_string().contains("did you mean `m_b`?"), "{e}");
-        let e = SimSpec::from_value(&json!({"scenario": "sine/zero", "road_options": {"amplitud": 1.0}}))
-            .unwrap()
-            .build()
-            .unwrap_err();
+        let e = SimSpec::from_value(
+            &json!({"scenario": "sine/zero", "road_options": {"amplitud": 1.0}}),
+        )
+        .unwrap()
+        .build()
+        .unwrap_err();
         assert!(e.to_string().contains("did you mean `amplitude`?"), "{e}");
     }
 }

@@ -86,10 +86,7 @@ fn a_crawling_car_or_a_tiny_dt_is_a_named_error() {
     let e = build(json!({"plant": "nonlinear", "dt": 1e-9,
                          "plant_options": {"actuator_delay": 0.2}}))
     .unwrap_err();
-    assert!(
-        matches!(&e, EnvError::InvalidParameter { .. }),
-        "{e}"
-    );
+    assert!(matches!(&e, EnvError::InvalidParameter { .. }), "{e}");
     let e = build(json!({"plant": "nonlinear", "plant_options": {"substeps": 1_000_000_000_u64}}))
         .unwrap_err();
     assert!(
@@ -114,7 +111,11 @@ fn the_reference_is_streamed_past_its_table() {
         for i in 0..=5 {
             let want = reference.at(k + i, dt);
             for j in 0..NY {
-                assert_eq!(obs[at + i * NY + j], want[j] as f32, "k {k} row {i} col {j}");
+                assert_eq!(
+                    obs[at + i * NY + j],
+                    want[j] as f32,
+                    "k {k} row {i} col {j}"
+                );
             }
         }
     };
@@ -133,8 +134,8 @@ fn the_reference_is_streamed_past_its_table() {
 /// Within the table and after it, a short episode holds its last row past the end.
 #[test]
 fn the_preview_holds_the_last_row_after_the_episode() {
-    let mut sim = build(json!({"scenario": "flat/sine", "duration": 0.05, "preview_steps": 10}))
-        .unwrap();
+    let mut sim =
+        build(json!({"scenario": "flat/sine", "duration": 0.05, "preview_steps": 10})).unwrap();
     let mut b = Buffers::new(&sim);
     sim.reset(&[0], &mut b.obs).unwrap();
     let reference = sim.config().scenario.reference.clone();

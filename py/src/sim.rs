@@ -58,7 +58,11 @@ pub fn py_to_value(v: &Bound<'_, PyAny>, path: &str) -> PyResult<Value> {
                     "a dict with string keys",
                 ))
             })?;
-            let sub = if path.is_empty() { key.clone() } else { format!("{path}.{key}") };
+            let sub = if path.is_empty() {
+                key.clone()
+            } else {
+                format!("{path}.{key}")
+            };
             m.insert(key, py_to_value(&item, &sub)?);
         }
         return Ok(Value::Object(m));
@@ -77,11 +81,18 @@ pub fn py_to_value(v: &Bound<'_, PyAny>, path: &str) -> PyResult<Value> {
     }
     let shown = v.repr().map(|r| r.to_string()).unwrap_or_default();
     Err(env_err(EnvError::invalid(
-        if path.is_empty() { "options".to_owned() } else { path.to_owned() },
+        if path.is_empty() {
+            "options".to_owned()
+        } else {
+            path.to_owned()
+        },
         shown,
         format!(
             "a number, string, bool, None, list or dict ({} given)",
-            v.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+            v.get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_default()
         ),
     )))
 }
@@ -141,7 +152,11 @@ pub fn params_from(preset: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyRes
             if let Value::Object(m) = v {
                 for (k, item) in m {
                     let value: Option<f64> = Option::<f64>::deserialize(&item).map_err(|_| {
-                        env_err(EnvError::invalid(format!("params.{k}"), item.to_string(), "a real number"))
+                        env_err(EnvError::invalid(
+                            format!("params.{k}"),
+                            item.to_string(),
+                            "a real number",
+                        ))
                     })?;
                     map.insert(k, value);
                 }
@@ -175,7 +190,11 @@ pub fn sim_options<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
 /// The observation layout of a mode and horizon, without building a simulator.
 #[pyfunction]
 #[pyo3(signature = (obs_mode="full", preview_steps=20))]
-pub fn obs_layout<'py>(py: Python<'py>, obs_mode: &str, preview_steps: usize) -> PyResult<Bound<'py, PyList>> {
+pub fn obs_layout<'py>(
+    py: Python<'py>,
+    obs_mode: &str,
+    preview_steps: usize,
+) -> PyResult<Bound<'py, PyList>> {
     let mode = ObsMode::parse(obs_mode).map_err(env_err)?;
     let layout = ObsLayout::new(mode, preview_steps).map_err(env_err)?;
     layout_to_py(py, &layout)
@@ -540,8 +559,14 @@ pub fn add_constants(m: &Bound<'_, PyModule>) -> PyResult<()> {
     )?;
     m.add("PARAM_NAMES", taps_env_core::params::PARAM_NAMES.to_vec())?;
     m.add("MAX_OMEGA_C_DT", taps_env_core::discretize::MAX_OMEGA_C_DT)?;
-    m.add("DEFAULT_DURATION", taps_env_core::scenario::DEFAULT_DURATION)?;
-    m.add("MAX_PREVIEW_STEPS", taps_env_core::observation::MAX_PREVIEW_STEPS)?;
+    m.add(
+        "DEFAULT_DURATION",
+        taps_env_core::scenario::DEFAULT_DURATION,
+    )?;
+    m.add(
+        "MAX_PREVIEW_STEPS",
+        taps_env_core::observation::MAX_PREVIEW_STEPS,
+    )?;
     use taps_env_core::model as md;
     m.add("NX", md::NX)?;
     m.add("NU", md::NU)?;
