@@ -72,7 +72,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from taps_gym import _core
-from taps_gym.config import STAT
+from taps_gym.config import NW, NX, NY, STAT
 from taps_gym.errors import ActionError, ConfigError, ObservationError, UnknownNameError
 from taps_gym.sb3 import TapsVecEnv
 from taps_gym.scenarios import ScenarioSpec, Suite, load_suite
@@ -518,7 +518,7 @@ class TrainedPolicy:
         opts = dict(config.get("env_options") or {})
         if not opts:
             # No config.json: assume the defaults of `taps train` and infer H from a full-mode dim.
-            h = (self.observation_dim - 22) // 10 - 1
+            h = (self.observation_dim - NX) // (NY + NW) - 1
             opts = {"scaled": True, "preview_steps": max(h, 0), "obs_mode": "full"}
         self.env_options: dict[str, Any] = {k: opts[k] for k in OBS_OPTIONS if k in opts}
 

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from taps_gym.config import ObsLayout, build_sim, layout_of
+from taps_gym.config import ACTUATOR, ACTUATOR_SPEED, NU, NX, ObsLayout, build_sim, layout_of
 from taps_gym.model import LinearSystem, linear_system
 
 __all__ = [
@@ -37,7 +37,6 @@ __all__ = [
     "sensor_matrix",
 ]
 
-NX, NU = 22, 4
 #: State indices of the sensor entries that pick out a state (the rest are accelerations).
 _PICK = {
     0: 0,
@@ -46,8 +45,8 @@ _PICK = {
     3: 1,
     4: 3,
     5: 5,
-    **{9 + i: 14 + i for i in range(4)},
-    **{13 + i: 18 + i for i in range(4)},
+    **{9 + i: ACTUATOR.start + i for i in range(NU)},
+    **{13 + i: ACTUATOR_SPEED.start + i for i in range(NU)},
 }
 #: Output rows of C for the accelerations z̈, θ̈, φ̈ (sensor entries 6, 7, 8).
 _ACCEL_ROWS = {6: 1, 7: 3, 8: 5}

@@ -28,7 +28,7 @@ from typing import Any
 import can
 import numpy as np
 
-from taps_gym.config import build_sim
+from taps_gym.config import ACTUATOR, ACTUATOR_SPEED, build_sim
 from taps_gym.deploy.codec import SENSOR_MESSAGES, Codec, sensor_resolution
 from taps_gym.deploy.estimator import (
     DEFAULT_SENSOR_NOISE,
@@ -210,7 +210,7 @@ class HostPipeline:
         preview = road if road is not None else (road_hat if self.cfg.road_preview == "hold" else None)
         obs = self.builder.build(x_hat, preview)
         y_d = self.builder.reference_now()
-        pos, vel = x_hat[14:18], x_hat[18:22]
+        pos, vel = x_hat[ACTUATOR], x_hat[ACTUATOR_SPEED]
         t0 = self.clock()
         action: np.ndarray | None = None
         u = v_des = None
@@ -404,7 +404,7 @@ class CarModel:
     def step(self, v: np.ndarray) -> None:
         """One period of the plant with actuator speed command v (the servo model above)."""
         x = self.x
-        u = self.lpf.demand_for_speed(x[14:18], x[18:22], np.asarray(v, dtype=np.float64))
+        u = self.lpf.demand_for_speed(x[ACTUATOR], x[ACTUATOR_SPEED], np.asarray(v, dtype=np.float64))
         action = np.clip(u / self.travel, -1.0, 1.0)
         self.sim.step(action, self._obs, self._stats, self._done)
         s = self._stats[0]

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from taps_gym.config import ACTUATOR, ACTUATOR_SPEED
 from taps_gym.deploy.estimator import ActuatorLpf, sensor_matrix
 from taps_gym.deploy.mcaplog import SessionLog
 from taps_gym.model import linear_system
@@ -88,7 +89,7 @@ def record_suite(
                 action, _ = agent.predict(obs, deterministic=True)
                 action = np.asarray(action, dtype=np.float64).reshape(4)
                 u = np.clip(action, -1.0, 1.0) * travel
-                v = lpf.speed_for_demand(x[14:18], x[18:22], u)
+                v = lpf.speed_for_demand(x[ACTUATOR], x[ACTUATOR_SPEED], u)
                 log.agent(t_ns, k, action, u, v, episode=e)
                 log.supervised(t_ns, k, "ACTIVE", "ACTIVE", "NONE", v, u, False, episode=e)
                 obs, reward, _, truncated, _ = env.step(action.astype(np.float32))
