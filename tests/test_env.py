@@ -53,10 +53,23 @@ def test_make_reset_step_smoke():
     assert env.action_space.dtype == np.float32
     np.testing.assert_array_equal(env.action_space.low, -1.0)
     np.testing.assert_array_equal(env.action_space.high, 1.0)
-    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    action = np.array([0.5, -0.25, 1.5, 0.0], dtype=np.float32)
+    obs, reward, terminated, truncated, info = env.step(action)
     assert obs.shape == (232,) and obs.dtype == np.float32
     assert isinstance(reward, float)
-    assert reward <= 0.0
+    # The reward is the paper's stage cost, recomputed here from the signals in info.
+    e = info["reference"] - info["y"]
+    u = np.clip(action.astype(np.float64), -1.0, 1.0) * 0.25
+    np.testing.assert_array_equal(info["u"], u)
+    q = np.array([4e4, 0.04, 4e4, 0.04, 4e4, 0.04])
+    np.testing.assert_allclose(info["cost_tracking"], e @ (q * e), rtol=1e-12)
+    np.testing.assert_allclose(info["cost_control"], 100.0 * u @ u, rtol=1e-12)
+    np.testing.assert_allclose(reward, -(info["cost_tracking"] + info["cost_control"]), rtol=1e-12)
+    assert info["clipped"] == 1
+    # The observation starts with the state and holds the reference and road previews.
+    np.testing.assert_array_equal(obs[:22], env.unwrapped.state.astype(np.float32))
+    layout = env.unwrapped.obs_layout
+    np.testing.assert_array_equal(layout["reference"].take(obs)[0], info["reference"].astype(np.float32))
     assert terminated is False and truncated is False
     for key in (
         "y",

@@ -21,6 +21,28 @@ def test_nonlinear_env_passes_the_checker_and_reports_its_signals():
     assert info["lateral_acc"] > 0  # left side up on the single-side road: φ > 0, a_y > 0
 
 
+def test_the_nonlinear_plant_tends_to_the_linear_one_for_small_motions():
+    # 5 mm bumps: small angles, the tyres stay loaded, no end stop, no actuator motion,
+    # so the large-angle model must reproduce the linear one (measured: 3e-5 relative).
+    # A sign or lever-arm error in either model shows up here at the percent level.
+    opts = {"preset": "vehicle", "duration": 1.0, "road_options": {"amplitude": 0.005}}
+    lin = taps_gym.FullCarEnv("single-side/zero", **opts)
+    nl = taps_gym.FullCarEnv("single-side/zero", plant="nonlinear", **opts)
+    lin.reset(seed=0)
+    nl.reset(seed=0)
+    zero = np.zeros(4, dtype=np.float32)
+    y_lin, y_nl = [], []
+    for _ in range(100):
+        y_lin.append(lin.step(zero)[4]["y"])
+        info = nl.step(zero)[4]
+        y_nl.append(info["y"])
+        assert info["lift_off"] == 0 and info["end_stop"] == 0
+    y_lin, y_nl = np.array(y_lin), np.array(y_nl)
+    scale = np.abs(y_lin).max(axis=0)
+    assert (scale > 0).all()
+    np.testing.assert_array_less(np.abs(y_nl - y_lin).max(axis=0), 1e-3 * scale)
+
+
 def test_symmetric_road_has_no_lateral_acceleration():
     env = taps_gym.FullCarEnv("sine/zero", plant="nonlinear", duration=2.0)
     env.reset(seed=0)

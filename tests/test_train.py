@@ -49,7 +49,17 @@ def _sb3_make_vec_env_trains_ppo_and_evaluates(env_kwargs):
     model.learn(total_timesteps=2048)
     assert model.num_timesteps >= 2048
     mean, std = evaluate_policy(model, venv, n_eval_episodes=4, deterministic=True)
-    assert np.isfinite(mean) and np.isfinite(std) and mean < 0  # the reward is a negative cost
+    # The sine road is not random: every deterministic episode is the same, and its return
+    # is minus the summed stage cost of a rollout of the same policy on a fresh env.
+    env = taps_gym.FullCarEnv(**{k: v for k, v in env_kwargs.items() if k != "render_mode"})
+    obs, _ = env.reset(seed=0)
+    total, truncated = 0.0, False
+    while not truncated:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, _, truncated, info = env.step(action)
+        total -= info["cost_tracking"] + info["cost_control"]
+    np.testing.assert_allclose(mean, total, rtol=1e-5)
+    assert std < 1e-6 * abs(mean)
 
 
 def test_sb3_make_vec_env_trains_ppo_and_evaluates():
