@@ -67,7 +67,7 @@ def test_make_reset_step_smoke():
     np.testing.assert_allclose(reward, -(info["cost_tracking"] + info["cost_control"]), rtol=1e-12)
     assert info["clipped"] == 1
     # The observation starts with the state and holds the reference and road previews.
-    np.testing.assert_array_equal(obs[:22], env.unwrapped.state.astype(np.float32))
+    np.testing.assert_array_equal(obs[: taps_gym.config.NX], env.unwrapped.state.astype(np.float32))
     layout = env.unwrapped.obs_layout
     np.testing.assert_array_equal(layout["reference"].take(obs)[0], info["reference"].astype(np.float32))
     assert terminated is False and truncated is False
@@ -156,7 +156,7 @@ def test_travel_limit_saturates_the_actuator_state():
     for _ in range(60):
         _, _, _, _, info = env.step(np.ones(4, dtype=np.float32))
         saturated += int(info["saturated_travel"])
-        assert np.all(np.abs(env.state[14:18]) <= 0.25 + 1e-15)
+        assert np.all(np.abs(env.state[taps_gym.config.ACTUATOR]) <= 0.25 + 1e-15)
     # The LPF (ζ = 0.7) overshoots a full-travel demand, so the end stop is reached.
     assert saturated > 0
 

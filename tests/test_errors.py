@@ -296,7 +296,7 @@ def test_finite_actions_keep_the_observation_finite(actions, scenario, as_float3
         assert np.isfinite(obs).all(), k
         assert np.isfinite(reward), k
         assert np.isfinite(env.state).all(), k
-        assert np.all(np.abs(env.state[14:18]) <= 0.25 + 1e-12)  # travel limit
+        assert np.all(np.abs(env.state[taps_gym.config.ACTUATOR]) <= 0.25 + 1e-12)  # travel limit
         # The applied demand is the clipped action times the travel limit, exactly.
         np.testing.assert_array_equal(info["u"], np.clip(a.astype(np.float64), -1.0, 1.0) * 0.25)
         assert info["clipped"] == int(np.sum(np.abs(a.astype(np.float64)) > 1.0))

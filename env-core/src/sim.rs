@@ -149,7 +149,7 @@ pub const DEFAULT_MEMORY_LIMIT: usize = 16 << 30;
 
 /// Rows of the reference kept in a table; later steps are computed when they are needed,
 /// so an episode of any length runs in constant memory.
-pub const REFERENCE_TABLE_ROWS: usize = 1 << 16;
+pub const REFERENCE_TABLE_ROWS: usize = 1 << 18;
 
 impl Default for SimConfig {
     fn default() -> Self {
