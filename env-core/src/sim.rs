@@ -217,7 +217,22 @@ impl ReferenceRows {
         self.table.len() * NY * 12
     }
 
-    /// y_d at step `k` (held at the last row after the episode).
+    /// The window a car needs past the table (empty when the table covers the episode).
+    fn window(&self, preview_steps: usize) -> RefWindow {
+        let cap = if self.len > self.table.len() {
+            (preview_steps + 2).next_power_of_two()
+        } else {
+            0
+        };
+        RefWindow {
+            rows: vec![[0.0; NY]; cap],
+            rows32: vec![[0.0; NY]; cap],
+            start: 0,
+            next: 0,
+        }
+    }
+
+    /// y_d at step `k` (held at the last row after the episode), computed.
     #[inline]
     fn row(&self, k: usize) -> [f64; NY] {
         let k = k.min(self.len - 1);
@@ -227,20 +242,65 @@ impl ReferenceRows {
         }
     }
 
-    /// Rows k..k + out.len()/NY into `out` (f32).
+    /// y_d at step `k`, from the table or the car's window when it holds it.
     #[inline]
-    fn preview_into(&self, k: usize, out: &mut [f32]) {
+    fn row_in(&self, k: usize, w: &RefWindow) -> [f64; NY] {
+        if k >= self.table.len() && k >= w.start && k < w.next {
+            w.rows[k & (w.rows.len() - 1)]
+        } else {
+            self.row(k)
+        }
+    }
+
+    /// Rows k..k + out.len()/NY into `out` (f32): a slice of the table, or past it the car's
+    /// window, which computes one new row per step.
+    #[inline]
+    fn preview_into(&self, k: usize, out: &mut [f32], w: &mut RefWindow) {
         let rows = out.len() / NY;
         if k + rows <= self.table.len() {
             out.copy_from_slice(&self.table32[k * NY..(k + rows) * NY]);
-        } else {
+            return;
+        }
+        let cap = w.rows.len();
+        if cap < rows {
+            // No window (cannot happen past the table): compute every row.
             for (i, o) in out.chunks_exact_mut(NY).enumerate() {
                 let r = self.row(k + i);
                 for j in 0..NY {
                     o[j] = r[j] as f32;
                 }
             }
+            return;
         }
+        if k < w.start || k > w.next {
+            (w.start, w.next) = (k, k);
+        }
+        while w.next < k + rows {
+            let r = self.row(w.next);
+            w.rows[w.next & (cap - 1)] = r;
+            w.rows32[w.next & (cap - 1)] = r.map(|v| v as f32);
+            w.next += 1;
+        }
+        w.start = w.start.max(w.next - cap);
+        for (i, o) in out.chunks_exact_mut(NY).enumerate() {
+            o.copy_from_slice(&w.rows32[(k + i) & (cap - 1)]);
+        }
+    }
+}
+
+/// One car's reference rows past the shared table: a ring over its preview window.
+#[derive(Debug, Clone)]
+struct RefWindow {
+    rows: Vec<[f64; NY]>,
+    rows32: Vec<[f32; NY]>,
+    /// Rows start..next are held.
+    start: usize,
+    next: usize,
+}
+
+impl RefWindow {
+    fn heap_bytes(&self) -> usize {
+        self.rows.len() * NY * 12
     }
 }
 
@@ -529,6 +589,8 @@ struct Car {
     /// The nonlinear plant's state, when the batch runs it.
     nonlinear: Option<Box<NonlinearCar>>,
     road: RoadStream,
+    /// Reference rows past the shared table.
+    refs: RefWindow,
     /// Draws the seeds of automatic resets.
     rng: Rng,
     k: usize,
@@ -578,7 +640,7 @@ fn try_vec<T: Clone>(what: &str, value: T, len: usize) -> Result<Vec<T>> {
 
 /// Bytes a batch of `n` cars takes, with the caller's obs (f32), stats (f64) and done buffers.
 fn memory_estimate(cfg: &SimConfig, n: usize, dim: usize, car: &Car, shared: usize) -> u128 {
-    let mut per_car = std::mem::size_of::<Car>() + car.road.heap_bytes();
+    let mut per_car = std::mem::size_of::<Car>() + car.road.heap_bytes() + car.refs.heap_bytes();
     if let Some(nl) = &car.nonlinear {
         per_car += std::mem::size_of::<NonlinearCar>() + nl.heap_bytes();
     }
@@ -664,6 +726,7 @@ impl BatchSim {
             model: Arc::clone(&nominal),
             nonlinear,
             road,
+            refs: reference.window(cfg.preview_steps),
             rng: Rng::new(0),
             k: 0,
             ready: false,
@@ -1050,7 +1113,7 @@ fn write_obs(
     };
     ctx.k
         .reference
-        .preview_into(car.k, &mut obs[at..at + (h + 1) * NY]);
+        .preview_into(car.k, &mut obs[at..at + (h + 1) * NY], &mut car.refs);
     at += (h + 1) * NY;
     if ctx.layout.mode == ObsMode::Full {
         car.road
@@ -1189,7 +1252,7 @@ fn step_block<T: Copy + Into<f64>>(
         car.k += 1;
         car.road.advance_to(car.k);
         let y: [f64; NY] = std::array::from_fn(|i| y_all[i][l]);
-        let y_ref = &ctx.k.reference.row(car.k);
+        let y_ref = &ctx.k.reference.row_in(car.k, &car.refs);
         let mut u = [0.0; NU];
         for j in 0..NU {
             u[j] = inp[IN_U + j][l];
