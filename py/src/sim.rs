@@ -14,7 +14,7 @@ use taps_env_core::{
     VehicleParams,
 };
 
-use crate::errors::{env_err, raise};
+use crate::errors::{env_err, Class};
 
 /// A Python value as JSON data: the one conversion from Python options to a [`SimSpec`].
 /// Non-finite floats become the strings `"nan"`, `"inf"`, `"-inf"` (JSON has no such numbers),
@@ -299,42 +299,31 @@ impl Sim {
     }
 
     /// Resets every car (car i with seeds[i]) into `obs` (N × obs_dim, float32).
-    fn reset(
-        &mut self,
-        py: Python<'_>,
-        seeds: Vec<u64>,
-        mut obs: PyReadwriteArray2<'_, f32>,
-    ) -> PyResult<()> {
+    fn reset(&mut self, seeds: Vec<u64>, mut obs: PyReadwriteArray2<'_, f32>) -> PyResult<()> {
         let obs = obs
             .as_slice_mut()
-            .map_err(|e| shape_py(py, "obs", e.to_string()))?;
+            .map_err(|e| shape_py("obs", e.to_string()))?;
         self.inner.reset(&seeds, obs).map_err(env_err)
     }
 
     /// Resets car `i` with `seed` into `obs` (obs_dim, float32).
     fn reset_one(
         &mut self,
-        py: Python<'_>,
         i: usize,
         seed: u64,
         mut obs: PyReadwriteArray1<'_, f32>,
     ) -> PyResult<()> {
         let obs = obs
             .as_slice_mut()
-            .map_err(|e| shape_py(py, "obs", e.to_string()))?;
+            .map_err(|e| shape_py("obs", e.to_string()))?;
         self.inner.reset_one(i, seed, obs).map_err(env_err)
     }
 
     /// Resets car `i` with the next seed of its own stream, as an automatic reset would.
-    fn reset_next(
-        &mut self,
-        py: Python<'_>,
-        i: usize,
-        mut obs: PyReadwriteArray1<'_, f32>,
-    ) -> PyResult<()> {
+    fn reset_next(&mut self, i: usize, mut obs: PyReadwriteArray1<'_, f32>) -> PyResult<()> {
         let obs = obs
             .as_slice_mut()
-            .map_err(|e| shape_py(py, "obs", e.to_string()))?;
+            .map_err(|e| shape_py("obs", e.to_string()))?;
         self.inner.reset_next(i, obs).map_err(env_err)
     }
 
@@ -350,46 +339,34 @@ impl Sim {
     ) -> PyResult<()> {
         let obs = obs
             .as_slice_mut()
-            .map_err(|e| shape_py(py, "obs", e.to_string()))?;
+            .map_err(|e| shape_py("obs", e.to_string()))?;
         let stats = stats
             .as_slice_mut()
-            .map_err(|e| shape_py(py, "stats", e.to_string()))?;
+            .map_err(|e| shape_py("stats", e.to_string()))?;
         let done = done
             .as_slice_mut()
-            .map_err(|e| shape_py(py, "done", e.to_string()))?;
+            .map_err(|e| shape_py("done", e.to_string()))?;
         let inner = &mut self.inner;
         if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f32>>() {
             let a = a
                 .try_readonly()
-                .map_err(|e| raise(py, "ActionError", e.to_string()))?;
-            let a = a.as_slice().map_err(|_| {
-                raise(
-                    py,
-                    "ActionError",
-                    "`action` must be a contiguous array".into(),
-                )
-            })?;
+                .map_err(|e| Class::Action.err(e.to_string()))?;
+            let a = a
+                .as_slice()
+                .map_err(|_| Class::Action.err("`action` must be a contiguous array".into()))?;
             py.detach(|| inner.step(a, StepOut { obs, stats, done }))
                 .map_err(env_err)
         } else if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f64>>() {
             let a = a
                 .try_readonly()
-                .map_err(|e| raise(py, "ActionError", e.to_string()))?;
-            let a = a.as_slice().map_err(|_| {
-                raise(
-                    py,
-                    "ActionError",
-                    "`action` must be a contiguous array".into(),
-                )
-            })?;
+                .map_err(|e| Class::Action.err(e.to_string()))?;
+            let a = a
+                .as_slice()
+                .map_err(|_| Class::Action.err("`action` must be a contiguous array".into()))?;
             py.detach(|| inner.step(a, StepOut { obs, stats, done }))
                 .map_err(env_err)
         } else {
-            Err(raise(
-                py,
-                "ActionError",
-                "`action` must be a float32 or float64 numpy array".into(),
-            ))
+            Err(Class::Action.err("`action` must be a float32 or float64 numpy array".into()))
         }
     }
 
@@ -401,26 +378,17 @@ impl Sim {
     }
 
     /// Copies the final observation of car `i` into `out`.
-    fn terminal_obs_row(
-        &self,
-        py: Python<'_>,
-        i: usize,
-        mut out: PyReadwriteArray1<'_, f32>,
-    ) -> PyResult<()> {
+    fn terminal_obs_row(&self, i: usize, mut out: PyReadwriteArray1<'_, f32>) -> PyResult<()> {
         let dim = self.inner.layout().dim;
         let out = out
             .as_slice_mut()
-            .map_err(|e| shape_py(py, "out", e.to_string()))?;
+            .map_err(|e| shape_py("out", e.to_string()))?;
         if i >= self.inner.num_cars() || out.len() != dim {
-            return Err(raise(
-                py,
-                "ShapeError",
-                format!(
-                    "car {i} / out of {} entries (expected car < {}, {dim} entries)",
-                    out.len(),
-                    self.inner.num_cars()
-                ),
-            ));
+            return Err(Class::Shape.err(format!(
+                "car {i} / out of {} entries (expected car < {}, {dim} entries)",
+                out.len(),
+                self.inner.num_cars()
+            )));
         }
         out.copy_from_slice(&self.inner.terminal_obs()[i * dim..(i + 1) * dim]);
         Ok(())
@@ -450,12 +418,10 @@ impl Sim {
     }
 }
 
-fn shape_py(py: Python<'_>, field: &str, detail: String) -> PyErr {
-    raise(
-        py,
-        "ShapeError",
-        format!("`{field}` must be a contiguous, writable array: {detail}"),
-    )
+fn shape_py(field: &str, detail: String) -> PyErr {
+    Class::Shape.err(format!(
+        "`{field}` must be a contiguous, writable array: {detail}"
+    ))
 }
 
 fn params_to_py<'py>(py: Python<'py>, p: &VehicleParams) -> PyResult<Bound<'py, PyDict>> {
