@@ -10,7 +10,8 @@ use pyo3::types::PyDict;
 use taps_agents::{
     act_batch, act_batch_serial, Lqr, LqrMode, Mpc, MpcOptions, MpcStats, QpSolverKind,
 };
-use taps_env_core::{EnvError, Plant, RoadHold, SimConfig};
+use taps_env_core::sim::Plant;
+use taps_env_core::{EnvError, RoadHold, SimConfig};
 
 use crate::errors::{agent_err, env_err, raise};
 use crate::sim::Sim;
