@@ -127,7 +127,7 @@ class LqrAgent:
     """The paper's LQR with reference and road preview, on a ``Sim``'s model."""
 
     def __new__(
-        cls, sim: Sim, mode: str = "frozen", preview_steps: int | None = None, road_model: str = "zoh"
+        cls, sim: Sim, mode: str = "frozen", preview_steps: int | None = None, road_model: str | None = None
     ) -> LqrAgent: ...
     def act(self, obs: npt.NDArray[np.float32], actions: npt.NDArray[np.float32]) -> None: ...
     def control(self, obs: npt.NDArray[np.float32]) -> list[float]: ...
@@ -139,16 +139,18 @@ class LqrAgent:
 
 @final
 class MpcAgent:
-    """The constrained MPC (a QP per step), on a ``Sim``'s model."""
+    """The constrained MPC (a QP per step: active set, clarabel as reference and fallback)."""
 
     def __new__(
         cls,
         sim: Sim,
         horizon: int = 20,
-        speed_constraints: bool = False,
-        travel_state_constraints: bool = False,
+        speed_constraints: bool | None = None,
+        travel_state_constraints: bool | None = None,
         threads: int | None = None,
-        road_model: str = "zoh",
+        road_model: str | None = None,
+        solver: str = "active-set",
+        warm_start: bool = True,
     ) -> MpcAgent: ...
     def act(self, obs: npt.NDArray[np.float32], actions: npt.NDArray[np.float32]) -> None: ...
     def stats(self) -> dict[str, Any]: ...
@@ -159,6 +161,10 @@ class MpcAgent:
     def horizon(self) -> int: ...
     @property
     def road_model(self) -> str: ...
+    @property
+    def solver(self) -> str: ...
+    @property
+    def constraints(self) -> tuple[bool, bool]: ...
 
 def solve_dare(
     a: npt.NDArray[np.float64],
