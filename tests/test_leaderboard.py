@@ -100,6 +100,21 @@ def test_parse_agent_options():
         lb.parse_agent("mpc:horizon")
 
 
+def test_agent_lists_keep_each_agents_options_together():
+    from taps_gym.registry import split_agents
+
+    assert split_agents(
+        "passive, mpc:horizon=50,speed_constraints=false,solver=clarabel,lqr:mode=preview,ppo"
+    ) == [
+        "passive",
+        "mpc:horizon=50,speed_constraints=false,solver=clarabel",
+        "lqr:mode=preview",
+        "ppo",
+    ]
+    assert split_agents("mpc,runs/a=1/model.zip,lqr") == ["mpc", "runs/a=1/model.zip", "lqr"]
+    assert split_agents("") == []
+
+
 def test_suite_unknown_key_names_key_and_line(tmp_path):
     p = tmp_path / "bad.toml"
     p.write_text(

@@ -110,9 +110,9 @@ def leaderboard(
 
     try:
         s = load_suite(suite)
-        from taps_gym.registry import available_agents
+        from taps_gym.registry import available_agents, split_agents
 
-        names = [a.strip() for a in agents.split(",") if a.strip()]
+        names = split_agents(agents)
         if names == ["all"]:
             names = available_agents()
         with progress_bar() as bar:

@@ -190,6 +190,24 @@ def command_line(argv: list[str] | None = None) -> str:
 # --------------------------------------------------------------------------- agents
 
 
+def split_agents(names: str) -> list[str]:
+    """``"passive,mpc:horizon=50,solver=clarabel,lqr"`` → ``["passive", "mpc:horizon=50,solver=clarabel", "lqr"]``.
+
+    Agents and an agent's options share the comma: a ``key=value`` part whose key is a plain
+    name is another option of the agent before it, never an agent (a path or ``mpc:…`` is one).
+    """
+    out: list[str] = []
+    for part in (p.strip() for p in names.split(",")):
+        if not part:
+            continue
+        key = part.partition("=")[0]
+        if out and "=" in part and key.isidentifier():
+            out[-1] += "," + part
+        else:
+            out.append(part)
+    return out
+
+
 def parse_agent(name: str) -> tuple[str, dict[str, Any]]:
     """``"mpc:horizon=50,speed_constraints=true"`` → ``("mpc", {"horizon": 50, ...})``."""
     kind, _, rest = name.partition(":")
