@@ -10,6 +10,7 @@ import math
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import conftest
 import gymnasium as gym
@@ -117,7 +118,10 @@ def test_the_schema_drives_every_option_list():
     assert SUITE_KEYS - {"name", "description", "seeds"} == {o["name"] for o in SIM_OPTIONS if o["suite"]}
     assert {"duration", "road_options", "plant"} <= SCENARIO_KEYS
     # The stubs and docs/model.md hold the generated tables.
-    r = subprocess.run([sys.executable, "-m", "taps_gym.schema", "--check"], capture_output=True, text=True)
+    root = str(Path(__file__).resolve().parents[1])
+    r = subprocess.run(
+        [sys.executable, "-m", "taps_gym.schema", "--check", "--root", root], capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr
 
 

@@ -19,7 +19,6 @@ from taps_gym.config import SIM_OPTIONS, env_options, options_docstring
 
 __all__ = ["env_options", "main", "options_docstring", "options_markdown", "options_stub"]
 
-_ROOT = Path(__file__).resolve().parents[2]
 BEGIN = "BEGIN GENERATED: python -m taps_gym.schema"
 END = "END GENERATED"
 
@@ -51,11 +50,11 @@ def options_stub() -> str:
     return "\n".join(lines) + "\n"
 
 
-def _regions() -> dict[Path, tuple[str, str]]:
-    """file → (comment prefix, generated text)."""
+def _regions(root: Path) -> dict[Path, tuple[str, str]]:
+    """file of the checkout at ``root`` → (comment prefix, generated text)."""
     return {
-        _ROOT / "py" / "taps_gym" / "_core.pyi": ("# ", options_stub()),
-        _ROOT / "docs" / "model.md": ("<!-- ", options_markdown()),
+        root / "py" / "taps_gym" / "_core.pyi": ("# ", options_stub()),
+        root / "docs" / "model.md": ("<!-- ", options_markdown()),
     }
 
 
@@ -74,17 +73,21 @@ def render(text: str, prefix: str, body: str, path: Path) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="fail when a generated region is out of date")
+    ap.add_argument(
+        "--root", type=Path, default=Path.cwd(), help="the checkout (default: the current folder)"
+    )
     args = ap.parse_args(argv)
+    root = args.root.resolve()
     stale = []
-    for path, (prefix, body) in _regions().items():
+    for path, (prefix, body) in _regions(root).items():
         old = path.read_text(encoding="utf-8")
         new = render(old, prefix, body, path)
         if new != old:
             if args.check:
-                stale.append(str(path.relative_to(_ROOT)))
+                stale.append(str(path.relative_to(root)))
             else:
                 path.write_text(new, encoding="utf-8")
-                print(f"wrote {path.relative_to(_ROOT)}")
+                print(f"wrote {path.relative_to(root)}")
     if stale:
         print(f"generated regions out of date (run `make stubs`): {', '.join(stale)}", file=sys.stderr)
         return 1
