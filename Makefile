@@ -7,7 +7,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 TAPS   := $(VENV)/bin/taps
 
-.PHONY: setup demo test test-rust test-py test-all lint bench clean
+.PHONY: setup demo test test-rust test-py test-all lint bench check-page clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,18 @@ lint: setup
 	cargo clippy --workspace --all-targets -- -D warnings
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+
+# Renders the leaderboard page (default: the one `make demo` writes) in headless Chromium to a PNG
+# for a person to look at. Chromium comes from Debian: apt-get install chromium-headless-shell.
+PAGE ?= results/index.html
+SHOT ?= results/page.png
+check-page:
+	@test -f $(PAGE) || { echo "check-page: $(PAGE) does not exist (run make demo first)"; exit 1; }
+	@BROWSER=$$(command -v chromium-headless-shell || command -v chromium || command -v /usr/lib/chromium/chromium-headless-shell || true); \
+	if [ -z "$$BROWSER" ] && [ -x /usr/lib/chromium/headless_shell ]; then BROWSER=/usr/lib/chromium/headless_shell; fi; \
+	if [ -z "$$BROWSER" ]; then echo "check-page: skipped, no Chromium (apt-get install chromium-headless-shell)"; exit 0; fi; \
+	"$$BROWSER" --headless --no-sandbox --disable-gpu --hide-scrollbars --window-size=1280,6000 \
+		--screenshot=$(abspath $(SHOT)) file://$(abspath $(PAGE)) 2>/dev/null && echo "check-page: wrote $(SHOT)"
 
 bench: setup
 	$(PY) benchmarks/throughput.py

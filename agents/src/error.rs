@@ -127,6 +127,26 @@ pub enum AgentError {
         /// The solver's message.
         detail: String,
     },
+
+    /// A policy file that cannot be read or loaded (missing, truncated, not ONNX, wrong graph).
+    #[error("policy file `{path}`: {detail}")]
+    OnnxFile {
+        /// The file.
+        path: String,
+        /// What is wrong with it.
+        detail: String,
+    },
+
+    /// An exported policy's metadata entry (`taps.*` in the ONNX file) is missing or invalid.
+    #[error("policy file `{path}`: metadata `{key}` is {detail}")]
+    OnnxMetadata {
+        /// The file.
+        path: String,
+        /// The metadata key, e.g. `"taps.obs_normalization"`.
+        key: String,
+        /// What is wrong with it.
+        detail: String,
+    },
 }
 
 impl AgentError {

@@ -4,6 +4,7 @@
 //! * [`lqr`]: LQR tracking (eqs. 13–22) with road and reference feedforward.
 //! * [`mpc`]: the condensed QP (eqs. 23–30, errata fixed) solved with clarabel.
 //! * [`passive`]: u = 0.
+//! * [`onnx`]: an exported RL policy (`taps export --onnx`) on `tract-onnx`.
 //! * [`agent`]: the common [`Agent`] trait and the batched [`act_batch`].
 //!
 //! Every agent reads x, the reference preview and the road preview from the
@@ -22,6 +23,7 @@ pub mod lqr;
 pub mod model;
 pub mod mpc;
 pub mod obs;
+pub mod onnx;
 pub mod passive;
 pub mod riccati;
 
@@ -31,6 +33,7 @@ pub use lqr::{Lqr, LqrMode};
 pub use model::ControlModel;
 pub use mpc::{Mpc, MpcOptions, MpcStats, MpcStatus, MpcStep, QpProblem, DEFAULT_HORIZON};
 pub use obs::{ObsChecker, ObsReader};
+pub use onnx::{OnnxMeta, OnnxPolicy};
 pub use passive::Passive;
 pub use riccati::{
     dare_residual, solve_dare, solve_dare_with, spectral_radius, DareOptions, DareSolution,

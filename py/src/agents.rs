@@ -309,3 +309,57 @@ pub fn solve_dare<'py>(
     d.set_item("iterations", sol.iterations)?;
     Ok(d)
 }
+
+/// An exported policy (`taps export --onnx`) on `tract-onnx`: raw observation in, env action out.
+#[pyclass(module = "taps_gym._core")]
+#[derive(Debug)]
+pub struct OnnxAgent {
+    inner: taps_agents::OnnxPolicy,
+}
+
+#[pymethods]
+impl OnnxAgent {
+    #[new]
+    fn new(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
+        let inner = py
+            .detach(|| taps_agents::OnnxPolicy::load(&path))
+            .map_err(agent_err)?;
+        Ok(Self { inner })
+    }
+
+    /// Actions (N × 4, float32) for observations (N × obs_dim, float32), one graph run.
+    fn act(
+        &self,
+        py: Python<'_>,
+        obs: PyReadonlyArray2<'_, f32>,
+        mut actions: PyReadwriteArray2<'_, f32>,
+    ) -> PyResult<()> {
+        let (o, a) = slices(py, &obs, &mut actions)?;
+        let inner = &self.inner;
+        if o.len() <= inner.meta().obs_dim {
+            // One observation: the GIL round trip would cost more than the graph.
+            return inner.action_rows(o, a).map_err(agent_err);
+        }
+        py.detach(|| inner.action_rows(o, a)).map_err(agent_err)
+    }
+
+    /// The file's `taps.*` metadata, in file order.
+    fn metadata(&self) -> Vec<(String, String)> {
+        self.inner.metadata().to_vec()
+    }
+
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.inner.meta().obs_dim
+    }
+
+    #[getter]
+    fn action_dim(&self) -> usize {
+        self.inner.meta().action_dim
+    }
+
+    #[getter]
+    fn path(&self) -> String {
+        self.inner.path().to_string()
+    }
+}

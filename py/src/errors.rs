@@ -49,7 +49,7 @@ pub fn agent_err(e: taps_agents::AgentError) -> PyErr {
         | A::BlockShape { .. }
         | A::PreviewTooShort { .. } => "ObservationError",
         A::Shape { .. } => "ShapeError",
-        A::InvalidParameter { .. } => "ConfigError",
+        A::InvalidParameter { .. } | A::OnnxFile { .. } | A::OnnxMetadata { .. } => "ConfigError",
         A::NotStabilizable { .. }
         | A::DareNotConverged { .. }
         | A::DareResidual { .. }

@@ -15,6 +15,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<sim::Sim>()?;
     m.add_class::<agents::LqrAgent>()?;
     m.add_class::<agents::MpcAgent>()?;
+    m.add_class::<agents::OnnxAgent>()?;
     m.add_class::<mcap_log::McapWriter>()?;
     m.add_function(wrap_pyfunction!(agents::solve_dare, m)?)?;
     m.add_function(wrap_pyfunction!(sim::linear_system, m)?)?;

@@ -14,6 +14,7 @@ internal model is the paper's eq. 9 (road held over a sample) unless
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,7 +23,7 @@ from taps_gym import _core
 from taps_gym.config import ObsLayout, build_sim, layout_of
 from taps_gym.errors import ConfigError, ObservationError
 
-__all__ = ["LQR", "MPC", "Passive", "solve_dare"]
+__all__ = ["LQR", "MPC", "OnnxPolicy", "Passive", "solve_dare"]
 
 
 def _sim_of(env: Any) -> tuple[_core.Sim, bool]:
@@ -222,6 +223,111 @@ class MPC(_Agent):
     def qp(self, observation: np.ndarray) -> dict[str, np.ndarray]:
         """The QP of one step: ``min ½UᵀHU + qᵀU s.t. A U ≤ b`` (for cross-checks)."""
         return self._inner.qp(np.ascontiguousarray(observation, dtype=np.float32))
+
+
+class OnnxPolicy(_Agent):
+    """An exported RL policy (``taps export POLICY --onnx OUT``) run in Rust on ``tract-onnx``; no torch.
+
+    The graph maps the env's raw observation to the env's action, with the policy's observation
+    normalization and action squashing inside, so ``predict`` gives SB3's
+    ``predict(deterministic=True)`` of the exported policy (to 1e-5)::
+
+        policy = OnnxPolicy("benchmarks/policies/ppo/policy.onnx")
+        env = FullCarEnv("iso-c/zero", **policy.env_options)
+        action, _ = policy.predict(obs)      # (obs_dim,) -> (4,), or (N, obs_dim) -> (N, 4)
+
+    Attributes:
+        path: the file.
+        metadata: the file's ``taps.*`` metadata (``taps.obs_dim``, ``taps.suites``, ...).
+        env_options: the env options the policy needs: ``scaled``, ``preview_steps``, ``obs_mode``.
+        suites: the suites the policy was made for.
+        algo: the SB3 algorithm it was trained with.
+
+    Raises:
+        ConfigError: a missing, truncated or invalid file, a graph that is not
+            ``(N, obs_dim) -> (N, 4)``, or missing ``taps.*`` metadata (a file not written by
+            ``taps export``, whose normalization and observation options are unknown).
+    """
+
+    name = "onnx"
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._inner = _core.OnnxAgent(str(self.path))
+        self.metadata: dict[str, str] = dict(self._inner.metadata())
+        self.obs_dim = int(self._inner.obs_dim)
+        self.action_dim = int(self._inner.action_dim)
+        self.observation_dim = self.obs_dim
+        m = self.metadata
+        self.env_options: dict[str, Any] = {
+            "scaled": m["taps.scaled"] == "true",
+            "preview_steps": int(m["taps.preview_steps"]),
+            "obs_mode": m["taps.obs_mode"],
+        }
+        self.suites: list[str] = [s for s in m["taps.suites"].split(",") if s]
+        self.algo = m.get("taps.algo", "")
+        self._layout: ObsLayout | None = None
+
+    def __repr__(self) -> str:
+        return f"OnnxPolicy({str(self.path)!r}, algo={self.algo!r}, env_options={self.env_options})"
+
+    @property
+    def obs_layout(self) -> ObsLayout:  # type: ignore[override]
+        """The layout of the observation the policy reads (built on first use)."""
+        if self._layout is None:
+            sim = build_sim("flat/step", 1, autoreset="disabled", **self.env_options)
+            self._layout = layout_of(sim, bool(self.env_options["scaled"]))
+        return self._layout
+
+    @obs_layout.setter
+    def obs_layout(self, value: ObsLayout | None) -> None:
+        self._layout = value
+
+    def _act(self, obs: np.ndarray, actions: np.ndarray) -> None:
+        self._inner.act(obs, actions)
+
+    def check_env(self, env: Any) -> None:
+        """Raise :class:`ConfigError` naming the dimension or option where ``env`` does not fit the policy."""
+        obs_space = getattr(env, "single_observation_space", None) or env.observation_space
+        layout = getattr(env, "obs_layout", None) or getattr(getattr(env, "unwrapped", None), "obs_layout", None)
+        dim = int(np.prod(obs_space.shape))
+        where = f"ONNX policy {self.path.name}"
+        if dim != self.obs_dim:
+            raise ConfigError(
+                f"{where}: expects observation dim {self.obs_dim} "
+                f"({', '.join(f'{k}={v!r}' for k, v in self.env_options.items())}), env gives {dim}"
+            )
+        if layout is not None and bool(layout.scaled) != bool(self.env_options["scaled"]):
+            raise ConfigError(
+                f"{where}: made for scaled={self.env_options['scaled']} observations, env gives scaled={layout.scaled}"
+            )
+
+    @classmethod
+    def from_env(cls, env: Any, path: str | Path | None = None, **kwargs: Any) -> OnnxPolicy:
+        """Load ``path`` and check that ``env`` gives the observation it reads (raises ``ConfigError``)."""
+        if path is None:
+            raise ConfigError("OnnxPolicy.from_env needs `path`, the exported .onnx file")
+        policy = cls(path, **kwargs)
+        policy.check_env(env)
+        return policy
+
+    @classmethod
+    def from_spec(  # type: ignore[override]
+        cls,
+        scenario: str = "single-side/zero",
+        agent_options: dict[str, Any] | None = None,
+        **env_options: Any,
+    ) -> OnnxPolicy:
+        """Load ``agent_options["path"]`` for the env ``FullCarEnv(scenario, **env_options)`` would be."""
+        opts = dict(agent_options or {})
+        policy = cls(opts.pop("path", None) or "", **opts)
+        sim = build_sim(scenario, 1, autoreset="disabled", **{**policy.env_options, **env_options})
+        if sim.obs_dim != policy.obs_dim:
+            raise ConfigError(
+                f"ONNX policy {policy.path.name}: expects observation dim {policy.obs_dim}, "
+                f"the env of {scenario!r} with {env_options} gives {sim.obs_dim}"
+            )
+        return policy
 
 
 def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> dict[str, Any]:

@@ -100,7 +100,7 @@ def leaderboard(
 
         names = [a.strip() for a in agents.split(",") if a.strip()]
         if names == ["all"]:
-            names = available_agents()
+            names = available_agents(s.name)  # only the shipped policies made for this suite
         with progress_bar() as bar:
             task = bar.add_task("leaderboard", total=len(s) * (len(names) + ("passive" not in names)))
 
@@ -735,6 +735,32 @@ def can_hub(
         pass
     console.print(
         f"hub stopped ({hub.stopped_reason}); {hub.frames} frames, {hub.clients_seen} clients",
+        highlight=False,
+    )
+
+
+@app.command("export")
+def export(
+    policy: str = typer.Argument(..., help="a shipped policy name (ppo, sac, ...), a run directory or an SB3 .zip"),
+    onnx: str = typer.Option(..., "--onnx", help="the ONNX file to write"),
+    suites: str = typer.Option("", help="comma-separated suites the policy is for (default: config.json's)"),
+    opset: int = typer.Option(17, help="ONNX opset"),
+) -> None:
+    """Export a policy to ONNX: raw observation in, env action out (normalization and squashing inside)."""
+    from taps_gym.export import export_onnx
+
+    try:
+        res = export_onnx(
+            policy, onnx, suites=[x.strip() for x in suites.split(",") if x.strip()] or None, opset=opset
+        )
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    meta = res["metadata"]
+    console.print(
+        f"wrote {res['path']}: {meta['taps.algo'].upper()} obs ({meta['taps.obs_dim']}) -> action "
+        f"({meta['taps.action_dim']}), normalization {meta['taps.obs_normalization']}, suites "
+        f"{meta['taps.suites'] or '-'}; max |ONNX - SB3| = {res['max_abs_error']:.2g} on random observations",
         highlight=False,
     )
 

@@ -1,8 +1,11 @@
 """The benchmark leaderboard: every agent on the same seeded scenarios.
 
 Agents are named by a registry entry (``passive``, ``lqr``, ``lqr:mode=preview``,
-``mpc``, ``mpc:horizon=50``, the shipped ``ppo`` and ``sac``) or by a path to an
-SB3 ``.zip``. Each scenario's seeds run as one batch of the native vector env.
+``mpc``, ``mpc:horizon=50``, the shipped ``ppo`` and ``sac``), by a path to an
+SB3 ``.zip``, or by ``onnx:PATH`` (an exported policy, run without torch). A
+shipped policy runs through its ``policy.onnx`` when torch is not installed, and
+declares the suites it was made for (``config.json`` ``suites``): ``--agents all``
+takes only the agents that fit the suite, and naming one on another suite warns. Each scenario's seeds run as one batch of the native vector env.
 The score of a scenario is the mean episode cost J (the unscaled eq. 12 cost
 with the env's Q and R) with its spread over seeds; the overall rank is the mean
 over scenarios of J normalized by passive's J on the same scenario.
@@ -15,12 +18,14 @@ from __future__ import annotations
 
 import base64
 import csv
+import importlib.util
 import json
 import math
 import platform
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,9 +82,31 @@ def parse_agent(name: str) -> tuple[str, dict[str, Any]]:
     return kind.strip(), kwargs
 
 
-def available_agents() -> list[str]:
-    """Registry names usable now (built-ins and the shipped policies that exist)."""
-    return [*BUILTIN_AGENTS, *(n for n in SHIPPED_POLICIES if shipped_policy_path(n) is not None)]
+def torch_available() -> bool:
+    """Whether torch (and so SB3) can be imported; without it shipped policies run through ONNX."""
+    return importlib.util.find_spec("torch") is not None
+
+
+def shipped_policy_suites(name: str) -> list[str] | None:
+    """The suites a shipped policy declares (``config.json`` ``suites``); ``None`` when it declares none."""
+    path = shipped_policy_path(name)
+    config = path.parent / "config.json" if path is not None else None
+    if config is None or not config.is_file():
+        return None
+    suites = json.loads(config.read_text()).get("suites")
+    return [str(x) for x in suites] if suites else None
+
+
+def available_agents(suite: str | None = None) -> list[str]:
+    """Registry names usable now: the built-ins and the shipped policies that exist.
+
+    With ``suite``, only the shipped policies made for it (their declared ``suites``; a policy
+    that declares none fits every suite).
+    """
+    shipped = [n for n in SHIPPED_POLICIES if shipped_policy_path(n) is not None]
+    if suite is not None:
+        shipped = [n for n in shipped if (s := shipped_policy_suites(n)) is None or suite in s]
+    return [*BUILTIN_AGENTS, *shipped]
 
 
 @dataclass
@@ -89,6 +116,32 @@ class AgentFactory:
     name: str
     build: Callable[[Any], Any]
     env_options: dict[str, Any] = field(default_factory=dict)
+    suites: list[str] | None = None
+    """The suites the agent was made for (``None``: any)."""
+
+    def check_suite(self, suite: str) -> str | None:
+        """A warning when the agent declares suites and ``suite`` is not one of them, else ``None``."""
+        if self.suites is None or suite in self.suites:
+            return None
+        return (
+            f"agent {self.name!r} was made for suite(s) {', '.join(self.suites)}, not {suite!r}: "
+            "its scores here are outside what it was trained for"
+        )
+
+
+def _onnx_factory(name: str, path: Path) -> AgentFactory:
+    """The factory of an exported ONNX policy (``onnx:PATH``, or a shipped policy without torch)."""
+    from taps_gym.agents import OnnxPolicy
+
+    if not path.is_file():
+        raise ConfigError(f"agent {name!r}: no such ONNX file {str(path)!r}")
+    policy = OnnxPolicy(path)
+
+    def build(env: Any) -> Any:
+        policy.check_env(env)
+        return policy
+
+    return AgentFactory(name, build, dict(policy.env_options), policy.suites or None)
 
 
 def resolve_agent(name: str) -> AgentFactory:
@@ -100,9 +153,22 @@ def resolve_agent(name: str) -> AgentFactory:
     if kind in classes:
         cls = classes[kind]
         return AgentFactory(name, lambda env: cls.from_env(env, **kwargs))
+    if kind == "onnx":
+        return _onnx_factory(name, Path(name.partition(":")[2].strip()))
     path: Path | None = None
+    suites: list[str] | None = None
     if kind in SHIPPED_POLICIES:
         path = shipped_policy_path(kind)
+        suites = shipped_policy_suites(kind)
+        if path is not None and not torch_available():
+            onnx_path = path.parent / "policy.onnx"
+            if not onnx_path.is_file():
+                raise ConfigError(f"agent {name!r}: torch is not installed and {onnx_path} does not exist")
+            factory = _onnx_factory(name, onnx_path)
+            factory.suites = suites
+            return factory
+    elif kind.endswith(".onnx"):
+        return _onnx_factory(name, Path(kind))
     elif kind.endswith(".zip") or Path(kind).is_file():
         path = Path(kind)
         if not path.is_file():
@@ -110,7 +176,7 @@ def resolve_agent(name: str) -> AgentFactory:
     if path is None:
         raise UnknownNameError(
             f"unknown agent {name!r}; valid: {', '.join(available_agents())}, "
-            "options like mpc:horizon=50, or a path to an SB3 .zip"
+            "options like mpc:horizon=50, a path to an SB3 .zip, or onnx:PATH"
         )
     from taps_gym.train import load_policy
 
@@ -123,7 +189,7 @@ def resolve_agent(name: str) -> AgentFactory:
             check(env)
         return policy
 
-    return AgentFactory(name, build, options)
+    return AgentFactory(name, build, options, suites)
 
 
 @dataclass
@@ -312,6 +378,8 @@ class Leaderboard:
         lines = [f"# Leaderboard: suite `{self.suite.name}`", ""]
         if not self.complete:
             lines += ["*Partial: the run was interrupted; finished scenarios only.*", ""]
+        for w in self.info.get("warnings", []):
+            lines += [f"*Warning: {w}*", ""]
         lines += ["| rank | agent | mean J / J_passive | scenarios |", "|---:|---|---:|---:|"]
         for i, (a, v, n) in enumerate(self.ranking(), 1):
             lines.append(f"| {i} | {a} | {v:.4g} | {n} |")
@@ -331,7 +399,7 @@ class Leaderboard:
 
         lines += table(
             "Per scenario (mean J ± std over seeds; J / J_passive)",
-            lambda r: f"{r.J_mean:.4g} ± {r.J_std:.2g} ({r.J_norm:.3g})",
+            lambda r: f"{r.J_mean:.4g} ± {format_spread(r.J_std, r.J_mean)} ({r.J_norm:.3g})",
         )
         if any("J_worst_decile" in r.metrics for r in self.rows):
             lines += table(
@@ -376,7 +444,19 @@ class Leaderboard:
         (self.out / "leaderboard.json").write_text(json.dumps(doc, indent=2, allow_nan=True))
         md = self.markdown()
         (self.out / "leaderboard.md").write_text(md)
-        (self.out / "index.html").write_text(render_html(md, self.figures, self.out))
+        summary = None
+        if self.figures:
+            summary = plot_summary(self.rows, self.agents, self.out / "plots" / "summary.png")
+        (self.out / "index.html").write_text(render_html(md, self.figures, self.out, summary))
+
+
+def format_spread(std: float, mean: float) -> str:
+    """A seed spread for the tables: ``0`` when it is round-off (below 1e-9 of the mean), else 2 digits."""
+    if not math.isfinite(std):
+        return "nan"
+    if std <= 1e-9 * max(abs(mean), 1e-300):
+        return "0"
+    return f"{std:.2g}"
 
 
 def _md_table_to_html(md: str) -> str:
@@ -406,14 +486,27 @@ def _md_table_to_html(md: str) -> str:
     return "\n".join(html)
 
 
-def render_html(md: str, figures: dict[str, Path], out: Path) -> str:
-    """A self-contained page: the tables, and every plot embedded as base64 (opens offline)."""
-    imgs = []
-    for scen, path in figures.items():
-        p = path if path.is_absolute() else out / path
-        if p.is_file():
-            data = base64.b64encode(p.read_bytes()).decode()
-            imgs.append(f'<h3>{scen}</h3><img alt="{scen}" src="data:image/png;base64,{data}"/>')
+def render_html(md: str, figures: dict[str, Path], out: Path, summary: Path | None = None) -> str:
+    """A self-contained page: the summary figure, the tables, and every plot embedded as base64 (opens offline).
+
+    A figure path may be absolute, relative to the working directory (as ``run_leaderboard`` makes
+    them from a relative ``out``), or relative to ``out``.
+    """
+
+    def embed(title: str, path: Path | None) -> str:
+        if path is None:
+            return ""
+        p = Path(path)
+        if not p.is_file() and not p.is_absolute():
+            p = Path(out) / p
+        if not p.is_file():
+            return ""
+        data = base64.b64encode(p.read_bytes()).decode()
+        return f'<h3>{title}</h3><img alt="{title}" src="data:image/png;base64,{data}"/>'
+
+    imgs = [embed(scen, path) for scen, path in figures.items()]
+    top = embed("summary", summary)
+    top = f"<h2>Summary: J / J_passive per scenario</h2>{top}" if top else ""
     style = (
         "body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;margin:1em 0}"
         "td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
@@ -421,8 +514,60 @@ def render_html(md: str, figures: dict[str, Path], out: Path) -> str:
     )
     return (
         f"<!doctype html><html><head><meta charset='utf-8'><title>taps-gym leaderboard</title>"
-        f"<style>{style}</style></head><body>{_md_table_to_html(md)}<h2>Plots</h2>{''.join(imgs)}</body></html>"
+        f"<style>{style}</style></head><body>{top}{_md_table_to_html(md)}<h2>Plots</h2>{''.join(imgs)}</body></html>"
     )
+
+
+def plot_summary(rows: Sequence[Row], agents: Sequence[str], path: Path) -> Path | None:
+    """J/J_passive per scenario (x) and agent (markers), log scale; bars span the per-seed ratios.
+
+    The per-seed ratio divides each seed's J by passive's J on the same seed. Returns ``None``
+    when there is nothing to plot (no passive row yet).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    passive = {r.scenario: r for r in rows if r.agent == "passive"}
+    scen = [s for s in dict.fromkeys(r.scenario for r in rows) if s in passive]
+    shown = [a for a in agents if a != "passive"]
+    if not scen or not shown:
+        return None
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.8 * len(scen) + 2), 4.2), dpi=80)
+    width = 0.8 / len(shown)
+    for k, a in enumerate(shown):
+        xs, mid, lo, hi = [], [], [], []
+        for i, s in enumerate(scen):
+            r = next((x for x in rows if x.agent == a and x.scenario == s), None)
+            p = passive[s]
+            if r is None or not p.J_mean > 0:
+                continue
+            per_seed = [
+                j / pj for j, pj in zip(r.J_per_seed, p.J_per_seed, strict=False) if pj > 0 and j > 0
+            ] or [r.J_mean / p.J_mean]
+            m = r.J_mean / p.J_mean
+            if not m > 0:
+                continue
+            xs.append(i - 0.4 + width * (k + 0.5))
+            mid.append(m)
+            lo.append(max(m - min(per_seed), 0.0))
+            hi.append(max(max(per_seed) - m, 0.0))
+        if xs:
+            ax.errorbar(xs, mid, yerr=[lo, hi], fmt="o", ms=5, capsize=3, lw=1, label=a)
+    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="passive")
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(scen)))
+    ax.set_xticklabels(scen, rotation=35, ha="right", fontsize=8)
+    ax.set_ylabel("J / J_passive (log)")
+    ax.grid(alpha=0.3, which="both", axis="y")
+    ax.legend(fontsize=8, ncol=min(4, len(shown) + 1), loc="best")
+    ax.set_title("Mean J / J_passive per scenario; bars: min–max over seeds")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
 
 
 def plot_scenario(spec: ScenarioSpec, trajs: dict[str, Trajectory], path: Path) -> Path:
@@ -469,11 +614,15 @@ def run_leaderboard(
     if "passive" not in [parse_agent(a)[0] for a in names]:
         names = ["passive", *names]  # the normalization baseline
     factories = [resolve_agent(a) for a in names]
+    notes = [w for f in factories if (w := f.check_suite(suite.name)) is not None]
+    for w in notes:
+        warnings.warn(w, UserWarning, stacklevel=2)
     seed_list = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
     if not seed_list:
         raise ConfigError("`seeds` must be >= 1")
     board = Leaderboard(suite=suite, agents=names, seeds=seed_list, out=out)
     board.info = provenance(suite, names, seed_list)
+    board.info["warnings"] = notes
     total = len(suite) * len(factories)
     done = 0
     if ray_address is not None:
@@ -522,6 +671,8 @@ __all__ = [
     "available_agents",
     "evaluate",
     "parse_agent",
+    "plot_summary",
+    "render_html",
     "resolve_agent",
     "run_leaderboard",
     "scenario_metrics",
