@@ -26,6 +26,7 @@ Needs ``torch`` and ``onnx`` (the ``test`` extra); running the exported file nee
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -81,6 +82,7 @@ def _normalize_expected(config: dict[str, Any]) -> bool:
 def _graph_module(policy: Any) -> Any:
     """A torch module: raw observation → env action, for the policy's algorithm."""
     import torch
+    from stable_baselines3.common.policies import BasePolicy
     from torch import nn
 
     model = policy.model
@@ -115,7 +117,8 @@ def _graph_module(policy: Any) -> Any:
             x = self.normalized(obs)
             p = self.policy
             if policy.algo == "ppo":
-                features = p.extract_features(x, p.pi_features_extractor)
+                # The actor's own features (ActorCriticPolicy.extract_features would return both).
+                features = BasePolicy.extract_features(p, x, p.pi_features_extractor)
                 latent = p.mlp_extractor.forward_actor(features)
                 mean_action = p.action_net(latent)
                 if p.squash_output:
@@ -203,7 +206,9 @@ def export_onnx(
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     dummy = torch.zeros((1, loaded.observation_dim), dtype=torch.float32)
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():
+        # The TorchScript exporter is deprecated but needs no extra package (dynamo needs onnxscript).
+        warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(
             module,
             (dummy,),

@@ -61,6 +61,8 @@ def shipped_policy_path(name: str) -> Path | None:
 def parse_agent(name: str) -> tuple[str, dict[str, Any]]:
     """``"mpc:horizon=50,speed_constraints=true"`` → ``("mpc", {"horizon": 50, ...})``."""
     kind, _, rest = name.partition(":")
+    if kind.strip() == "onnx":  # onnx:PATH — the rest is a path, not options
+        return "onnx", {"path": rest.strip()}
     kwargs: dict[str, Any] = {}
     for part in filter(None, rest.split(",")):
         key, eq, raw = part.partition("=")
@@ -154,7 +156,7 @@ def resolve_agent(name: str) -> AgentFactory:
         cls = classes[kind]
         return AgentFactory(name, lambda env: cls.from_env(env, **kwargs))
     if kind == "onnx":
-        return _onnx_factory(name, Path(name.partition(":")[2].strip()))
+        return _onnx_factory(name, Path(kwargs["path"]))
     path: Path | None = None
     suites: list[str] | None = None
     if kind in SHIPPED_POLICIES:
