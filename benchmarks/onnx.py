@@ -89,12 +89,19 @@ def main() -> None:
         for label, fn in (("onnx", onnx_policy.predict), ("sb3", sb3_predict)):
             lat = latencies(fn, real, secs)
             single[label] = (statistics.median(lat) * 1e6, float(np.percentile(lat, 99)) * 1e6)
-        thr = {label: throughput(fn, batch, secs) for label, fn in (("onnx", onnx_policy.predict), ("sb3", sb3_predict))}
+        thr = {
+            label: throughput(fn, batch, secs)
+            for label, fn in (("onnx", onnx_policy.predict), ("sb3", sb3_predict))
+        }
         err = float(np.abs(onnx_policy.predict(batch)[0] - sb3_predict(batch)[0]).max())
         rows.append((name, single, thr, err))
 
-    print(f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores, threads={args.threads}, torch {torch.__version__}\n")
-    print("| policy | single obs ONNX p50 / p99 (µs) | SB3 p50 / p99 (µs) | SB3 / ONNX | batch 1024 ONNX (obs/s) | SB3 (obs/s) | ONNX / SB3 | max abs diff |")
+    print(
+        f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores, threads={args.threads}, torch {torch.__version__}\n"
+    )
+    print(
+        "| policy | single obs ONNX p50 / p99 (µs) | SB3 p50 / p99 (µs) | SB3 / ONNX | batch 1024 ONNX (obs/s) | SB3 (obs/s) | ONNX / SB3 | max abs diff |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for name, single, thr, err in rows:
         o, s = single["onnx"], single["sb3"]

@@ -10,7 +10,6 @@ from html.parser import HTMLParser
 
 import matplotlib.image
 import numpy as np
-
 from taps_gym import leaderboard as lb
 from taps_gym.scenarios import load_suite
 
@@ -73,7 +72,15 @@ def test_round_off_spreads_print_as_zero():
     assert lb.format_spread(0.0, 0.0) == "0"
     assert lb.format_spread(12.0, 1.3e4) == "12"
     assert lb.format_spread(0.031, 0.5) == "0.031"
-    row = lb.Row("lqr", "flat/step", [0, 1], 1.3e4, 2e-12, [1.3e4, 1.3e4], {"heave_rms": 0, "pitch_rms": 0, "roll_rms": 0})
+    row = lb.Row(
+        "lqr",
+        "flat/step",
+        [0, 1],
+        1.3e4,
+        2e-12,
+        [1.3e4, 1.3e4],
+        {"heave_rms": 0, "pitch_rms": 0, "roll_rms": 0},
+    )
     board = lb.Leaderboard(suite=load_suite("smoke"), agents=["lqr"], seeds=[0, 1], out=None, rows=[row])
     md = board.markdown()
     assert "± 0 " in md and "e-12" not in md

@@ -12,7 +12,6 @@ import warnings
 
 import numpy as np
 import pytest
-
 from taps_gym import leaderboard as lb
 from taps_gym.agents import OnnxPolicy
 from taps_gym.errors import ConfigError, ObservationError
@@ -123,12 +122,12 @@ def test_bad_files_get_named_errors(exports, tmp_path):
     cut.write_bytes(data[: len(data) // 2])
     with pytest.raises(ConfigError, match="truncated"):
         OnnxPolicy(cut)
-    with pytest.raises(ConfigError, match="policy file .*missing.onnx"):
+    with pytest.raises(ConfigError, match=r"policy file .*missing\.onnx"):
         OnnxPolicy(tmp_path / "missing.onnx")
     bare = onnx.load(str(path))
     del bare.metadata_props[:]
     onnx.save(bare, str(tmp_path / "bare.onnx"))
-    with pytest.raises(ConfigError, match="metadata `taps.format` is missing"):
+    with pytest.raises(ConfigError, match=r"metadata `taps\.format` is missing"):
         OnnxPolicy(tmp_path / "bare.onnx")
     policy = OnnxPolicy(path)
     with pytest.raises(ObservationError, match="232"):

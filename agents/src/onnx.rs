@@ -19,7 +19,7 @@
 //! Other `taps.*` keys (algorithm, source) are kept and shown by [`OnnxPolicy::metadata`].
 
 use std::path::Path;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use taps_env_core::{ObsLayout, ObsMode};
 use tract_onnx::prelude::*;
@@ -41,6 +41,9 @@ pub const REQUIRED_KEYS: [&str; 8] = [
 ];
 
 type Plan = TypedSimplePlan<TypedModel>;
+
+/// How many batch sizes keep a plan of their own (beyond that, the symbolic-batch plan runs).
+const SIZED_PLANS: usize = 8;
 
 /// The facts an exported policy declares in its ONNX metadata.
 #[derive(Debug, Clone, PartialEq)]
@@ -165,12 +168,17 @@ impl OnnxMeta {
 /// An exported policy: raw observation in, env action out, on `tract-onnx`.
 ///
 /// One instance serves any batch size: a plan specialized for one observation
-/// (the control loop's case) and one for a symbolic batch. Both plans are shared
-/// (`Arc`), so clones are cheap and run in parallel.
+/// (the control loop's case), plans specialized for the first few batch sizes
+/// seen (a vector env's batch size is fixed, and tract's kernels are several
+/// times faster on a concrete size), and one for a symbolic batch. The plans are
+/// shared (`Arc`), so clones are cheap and run in parallel.
 #[derive(Debug, Clone)]
 pub struct OnnxPolicy {
     single: Arc<Plan>,
     batch: Arc<Plan>,
+    typed: Arc<TypedModel>,
+    batch_symbol: Symbol,
+    sized: Arc<Mutex<Vec<(usize, Arc<Plan>)>>>,
     meta: OnnxMeta,
     checker: ObsChecker,
     path: String,
@@ -221,7 +229,7 @@ impl OnnxPolicy {
         let model = onnx
             .model_for_proto_model(&proto)
             .map_err(|e| file_err(name, format!("the graph does not load: {e:#}")))?;
-        let (single, batch) = Self::plans(model, &meta).map_err(|e| {
+        let (typed, batch_symbol, single, batch) = Self::plans(model, &meta).map_err(|e| {
             file_err(
                 name,
                 format!(
@@ -249,13 +257,19 @@ impl OnnxPolicy {
         Ok(Self {
             single: Arc::new(single),
             batch: Arc::new(batch),
+            typed: Arc::new(typed),
+            batch_symbol,
+            sized: Arc::new(Mutex::new(Vec::new())),
             meta,
             checker,
             path: name.to_string(),
         })
     }
 
-    fn plans(model: InferenceModel, meta: &OnnxMeta) -> TractResult<(Plan, Plan)> {
+    fn plans(
+        model: InferenceModel,
+        meta: &OnnxMeta,
+    ) -> TractResult<(TypedModel, Symbol, Plan, Plan)> {
         let n = model.symbols.sym("N");
         let typed = model
             .with_input_fact(0, f32::fact([n.to_dim(), meta.obs_dim.to_dim()]).into())?
@@ -272,8 +286,34 @@ impl OnnxPolicy {
             .concretize_dims(&SymbolValues::default().with(&n, 1))?
             .into_optimized()?
             .into_runnable()?;
-        let batch = typed.into_optimized()?.into_runnable()?;
-        Ok((one, batch))
+        let batch = typed.clone().into_optimized()?.into_runnable()?;
+        Ok((typed, n, one, batch))
+    }
+
+    /// The plan for `rows` observations: a sized one (built on first use), or the symbolic one.
+    fn plan_for(&self, rows: usize) -> Result<Arc<Plan>> {
+        // A poisoned lock only means another thread panicked while holding it; the list is still valid.
+        let mut sized = self.sized.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, p)) = sized.iter().find(|(n, _)| *n == rows) {
+            return Ok(p.clone());
+        }
+        if sized.len() >= SIZED_PLANS {
+            return Ok(self.batch.clone());
+        }
+        let rows_i64 = i64::try_from(rows)
+            .map_err(|_| AgentError::shape("obs", "at most i64::MAX rows", rows))?;
+        let plan = self
+            .typed
+            .concretize_dims(&SymbolValues::default().with(&self.batch_symbol, rows_i64))
+            .and_then(|m| m.into_optimized())
+            .and_then(|m| m.into_runnable())
+            .map_err(|e| AgentError::Numerical {
+                what: "ONNX policy",
+                detail: format!("cannot plan a batch of {rows}: {e:#}"),
+            })?;
+        let plan = Arc::new(plan);
+        sized.push((rows, plan.clone()));
+        Ok(plan)
     }
 
     /// The metadata the file declares.
@@ -351,7 +391,10 @@ impl OnnxPolicy {
         match rows {
             0 => Ok(()),
             1 => self.run(&self.single, 1, obs, actions),
-            _ => self.run(&self.batch, rows, obs, actions),
+            _ => {
+                let plan = self.plan_for(rows)?;
+                self.run(&plan, rows, obs, actions)
+            }
         }
     }
 }

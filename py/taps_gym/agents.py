@@ -289,7 +289,9 @@ class OnnxPolicy(_Agent):
     def check_env(self, env: Any) -> None:
         """Raise :class:`ConfigError` naming the dimension or option where ``env`` does not fit the policy."""
         obs_space = getattr(env, "single_observation_space", None) or env.observation_space
-        layout = getattr(env, "obs_layout", None) or getattr(getattr(env, "unwrapped", None), "obs_layout", None)
+        layout = getattr(env, "obs_layout", None) or getattr(
+            getattr(env, "unwrapped", None), "obs_layout", None
+        )
         dim = int(np.prod(obs_space.shape))
         where = f"ONNX policy {self.path.name}"
         if dim != self.obs_dim:

@@ -741,7 +741,9 @@ def can_hub(
 
 @app.command("export")
 def export(
-    policy: str = typer.Argument(..., help="a shipped policy name (ppo, sac, ...), a run directory or an SB3 .zip"),
+    policy: str = typer.Argument(
+        ..., help="a shipped policy name (ppo, sac, ...), a run directory or an SB3 .zip"
+    ),
     onnx: str = typer.Option(..., "--onnx", help="the ONNX file to write"),
     suites: str = typer.Option("", help="comma-separated suites the policy is for (default: config.json's)"),
     opset: int = typer.Option(17, help="ONNX opset"),

@@ -448,7 +448,7 @@ class Leaderboard:
         (self.out / "leaderboard.md").write_text(md)
         summary = None
         if self.figures:
-            summary = plot_summary(self.rows, self.agents, self.out / "plots" / "summary.png")
+            summary = plot_summary(self.rows, self.agents, self.out / "summary.png")
         (self.out / "index.html").write_text(render_html(md, self.figures, self.out, summary))
 
 
