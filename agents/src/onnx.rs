@@ -45,6 +45,9 @@ type Plan = TypedSimplePlan<TypedModel>;
 /// How many batch sizes keep a plan of their own (beyond that, the symbolic-batch plan runs).
 const SIZED_PLANS: usize = 8;
 
+/// The plans built for concrete batch sizes, shared by clones.
+type SizedPlans = Arc<Mutex<Vec<(usize, Arc<Plan>)>>>;
+
 /// The facts an exported policy declares in its ONNX metadata.
 #[derive(Debug, Clone, PartialEq)]
 pub struct OnnxMeta {
@@ -178,7 +181,7 @@ pub struct OnnxPolicy {
     batch: Arc<Plan>,
     typed: Arc<TypedModel>,
     batch_symbol: Symbol,
-    sized: Arc<Mutex<Vec<(usize, Arc<Plan>)>>>,
+    sized: SizedPlans,
     meta: OnnxMeta,
     checker: ObsChecker,
     path: String,
