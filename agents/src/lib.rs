@@ -6,6 +6,7 @@
 //!   (a dual active-set method on the factored Hessian) with clarabel as the
 //!   reference and fallback.
 //! * [`passive`]: u = 0.
+//! * [`onnx`]: an exported RL policy (`taps export --onnx`) on `tract-onnx`.
 //! * [`agent`]: the common [`Agent`] trait and the batched [`act_batch`].
 //!
 //! Every agent reads x, the reference preview and the road preview from the
@@ -24,6 +25,7 @@ pub mod lqr;
 pub mod model;
 pub mod mpc;
 pub mod obs;
+pub mod onnx;
 pub mod passive;
 pub mod qp;
 pub mod riccati;
@@ -36,6 +38,7 @@ pub use mpc::{
     Mpc, MpcOptions, MpcStats, MpcStatus, MpcStep, QpProblem, QpSolverKind, DEFAULT_HORIZON,
 };
 pub use obs::{ObsChecker, ObsReader};
+pub use onnx::{OnnxMeta, OnnxPolicy};
 pub use passive::Passive;
 pub use qp::{ActiveSetQp, QpBounds, QpData, QpOutcome, QpSettings, QpStatus};
 pub use riccati::{

@@ -105,7 +105,7 @@ pub fn agent_err(e: taps_agents::AgentError) -> PyErr {
         | A::BlockShape { .. }
         | A::PreviewTooShort { .. } => Class::Observation,
         A::Shape { .. } => Class::Shape,
-        A::InvalidParameter { .. } => Class::Config,
+        A::InvalidParameter { .. } | A::OnnxFile { .. } | A::OnnxMetadata { .. } => Class::Config,
         A::NotStabilizable { .. }
         | A::DareNotConverged { .. }
         | A::DareResidual { .. }

@@ -24,7 +24,7 @@ from taps_gym.errors import MissingExtraError
 __all__ = ["EXTRAS", "available", "requires"]
 
 EXTRAS: dict[str, tuple[str, ...]] = {
-    "rl": ("stable_baselines3", "torch", "tensorboard"),
+    "rl": ("stable_baselines3", "torch", "tensorboard", "onnx"),
     "deploy": ("can", "cantools"),
     "ray": ("ray",),
 }

@@ -136,7 +136,7 @@ def _onnx_file(directory: Path) -> Path | None:
 def _onnx_ready() -> bool:
     from taps_gym import agents
 
-    return hasattr(agents, "OnnxPolicy")
+    return hasattr(agents, "OnnxPolicy")  # a build without the ONNX runtime
 
 
 def _usable(name: str, directory: Path) -> bool:
@@ -211,6 +211,8 @@ def split_agents(names: str) -> list[str]:
 def parse_agent(name: str) -> tuple[str, dict[str, Any]]:
     """``"mpc:horizon=50,speed_constraints=true"`` → ``("mpc", {"horizon": 50, ...})``."""
     kind, _, rest = name.partition(":")
+    if kind.strip() == "onnx":  # onnx:PATH: the rest is a path, not options
+        return "onnx", {"path": rest.strip()}
     kwargs: dict[str, Any] = {}
     for part in filter(None, rest.split(",")):
         key, eq, raw = part.partition("=")
@@ -232,9 +234,26 @@ def parse_agent(name: str) -> tuple[str, dict[str, Any]]:
     return kind.strip(), kwargs
 
 
-def available_agents() -> list[str]:
-    """Registry names usable now: the built-ins and the shipped policies that can run in this install."""
-    return [*BUILTIN_AGENTS, *(n for n, d in shipped_policies().items() if _usable(n, d))]
+def shipped_policy_suites(name: str) -> list[str] | None:
+    """The suites a shipped policy declares (``config.json`` ``suites``); ``None`` when it declares none."""
+    directory = shipped_policies().get(name)
+    config = directory / "config.json" if directory is not None else None
+    if config is None or not config.is_file():
+        return None
+    suites = json.loads(config.read_text()).get("suites")
+    return [str(x) for x in suites] if suites else None
+
+
+def available_agents(suite: str | None = None) -> list[str]:
+    """Registry names usable now: the built-ins and the shipped policies that can run in this install.
+
+    With ``suite``, only the shipped policies made for it (their declared ``suites``; a policy
+    that declares none fits every suite).
+    """
+    shipped = [n for n, d in shipped_policies().items() if _usable(n, d)]
+    if suite is not None:
+        shipped = [n for n in shipped if (s := shipped_policy_suites(n)) is None or suite in s]
+    return [*BUILTIN_AGENTS, *shipped]
 
 
 @dataclass
@@ -248,9 +267,20 @@ class AgentFactory:
     build: Callable[[Any], Any]
     env_options: dict[str, Any] = field(default_factory=dict)
     label: str = ""
+    suites: list[str] | None = None
+    """The suites the agent was made for (``None``: any)."""
 
     def __post_init__(self) -> None:
         self.label = self.label or self.name
+
+    def check_suite(self, suite: str) -> str | None:
+        """A warning when the agent declares suites and ``suite`` is not one of them, else ``None``."""
+        if self.suites is None or suite in self.suites:
+            return None
+        return (
+            f"agent {self.name!r} was made for suite(s) {', '.join(self.suites)}, not {suite!r}: "
+            "its scores here are outside what it was trained for"
+        )
 
 
 def _policy_factory(name: str, policy: Any, label: str) -> AgentFactory:
@@ -266,14 +296,16 @@ def _policy_factory(name: str, policy: Any, label: str) -> AgentFactory:
 
 
 def _onnx_factory(name: str, onnx: Path) -> AgentFactory:
+    """An exported policy (``onnx:PATH``, a ``.onnx`` path, or a shipped policy without torch)."""
     from taps_gym import agents
 
-    policy = agents.OnnxPolicy(str(onnx))  # type: ignore[attr-defined]
-    if not getattr(policy, "env_options", None):
-        cfg = onnx.with_name("config.json")
-        options = json.loads(cfg.read_text()).get("env_options", {}) if cfg.is_file() else {}
-        return AgentFactory(name, lambda env: policy, dict(options), f"{onnx.parent.name} (ONNX)")
-    return _policy_factory(name, policy, f"{onnx.parent.name} (ONNX)")
+    if not onnx.is_file():
+        raise ConfigError(f"agent {name!r}: no such ONNX file {str(onnx)!r}")
+    policy = agents.OnnxPolicy(str(onnx))
+    label = f"{onnx.parent.name} (ONNX)" if onnx.name == "policy.onnx" else f"{onnx.stem} (ONNX)"
+    factory = _policy_factory(name, policy, label)
+    factory.suites = list(getattr(policy, "suites", None) or []) or None
+    return factory
 
 
 def _sb3_factory(name: str, path: Path) -> AgentFactory:
@@ -307,14 +339,18 @@ def resolve_agent(name: str, **defaults: Any) -> AgentFactory:
         takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
         merged = {**{k: v for k, v in defaults.items() if takes_any or k in params}, **kwargs}
         return AgentFactory(name, lambda env: cls.from_env(env, **merged))
+    if kind == "onnx":
+        return _onnx_factory(name, Path(kwargs["path"]))
     shipped = shipped_policies().get(kind)
     if shipped is not None:
         if (shipped / "model.zip").is_file() and extras.available("rl"):
-            return _sb3_factory(name, shipped)
-        onnx = _onnx_file(shipped)
-        if onnx is not None and _onnx_ready():
-            return _onnx_factory(name, onnx)
-        raise MissingExtraError(f"the shipped policy {kind!r}", "rl")
+            factory = _sb3_factory(name, shipped)
+        elif (onnx := _onnx_file(shipped)) is not None and _onnx_ready():
+            factory = _onnx_factory(name, onnx)
+        else:
+            raise MissingExtraError(f"the shipped policy {kind!r}", "rl")
+        factory.suites = shipped_policy_suites(kind) or factory.suites
+        return factory
     path = Path(kind)
     if kind.endswith(".zip") or path.is_file() or (path.is_dir() and (path / "model.zip").is_file()):
         if not path.exists():
