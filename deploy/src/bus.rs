@@ -1,0 +1,359 @@
+//! CAN buses behind one trait: an in-process bus (tests), a socketcand TCP
+//! client (the `taps can-hub` hub and remote buses) and, with the `socketcan`
+//! feature, SocketCAN (vcan, Kvaser, PEAK through their Linux drivers).
+
+use std::collections::VecDeque;
+use std::io::{ErrorKind, Read, Write};
+use std::net::TcpStream;
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+
+use crate::codec::CanFrame;
+use crate::error::{DeployError, Result};
+
+/// A CAN bus endpoint.
+pub trait Bus: Send {
+    /// Sends one frame.
+    fn send(&mut self, frame: &CanFrame) -> Result<()>;
+    /// Receives one frame, waiting at most `timeout` (None: nothing arrived).
+    fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>>;
+    /// Protocol errors seen and survived (malformed lines, non-hex ids, ...).
+    fn errors(&self) -> u64 {
+        0
+    }
+    /// What it is, for reports.
+    fn describe(&self) -> String;
+}
+
+#[derive(Debug, Default)]
+struct Hub {
+    queues: Vec<VecDeque<CanFrame>>,
+}
+
+/// An in-process bus: every endpoint receives what the others send (not its own).
+#[derive(Debug, Clone)]
+pub struct InProcBus {
+    hub: Arc<(Mutex<Hub>, Condvar)>,
+    me: usize,
+}
+
+impl InProcBus {
+    /// A new bus with its first endpoint.
+    pub fn new() -> Self {
+        let hub = Arc::new((
+            Mutex::new(Hub {
+                queues: vec![VecDeque::with_capacity(1024)],
+            }),
+            Condvar::new(),
+        ));
+        Self { hub, me: 0 }
+    }
+
+    /// Another endpoint on the same bus.
+    pub fn endpoint(&self) -> Self {
+        let (lock, _) = &*self.hub;
+        let me = match lock.lock() {
+            Ok(mut h) => {
+                h.queues.push(VecDeque::with_capacity(1024));
+                h.queues.len() - 1
+            }
+            Err(_) => usize::MAX,
+        };
+        Self {
+            hub: Arc::clone(&self.hub),
+            me,
+        }
+    }
+}
+
+impl Default for InProcBus {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+fn poisoned() -> DeployError {
+    DeployError::Bus("in-process bus lock poisoned".into())
+}
+
+impl Bus for InProcBus {
+    fn send(&mut self, frame: &CanFrame) -> Result<()> {
+        let (lock, cv) = &*self.hub;
+        let mut h = lock.lock().map_err(|_| poisoned())?;
+        for (i, q) in h.queues.iter_mut().enumerate() {
+            if i != self.me {
+                q.push_back(*frame);
+            }
+        }
+        cv.notify_all();
+        Ok(())
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>> {
+        let (lock, cv) = &*self.hub;
+        let deadline = Instant::now() + timeout;
+        let mut h = lock.lock().map_err(|_| poisoned())?;
+        loop {
+            if let Some(f) = h.queues.get_mut(self.me).and_then(VecDeque::pop_front) {
+                return Ok(Some(f));
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            h = cv
+                .wait_timeout(h, deadline - now)
+                .map_err(|_| poisoned())?
+                .0;
+        }
+    }
+
+    fn describe(&self) -> String {
+        format!("in-process bus (endpoint {})", self.me)
+    }
+}
+
+/// Parses one socketcand `< frame ID SEC.USEC HEXDATA >` body (without the brackets).
+/// Returns None for anything else; `Err` for a frame line that is malformed.
+pub fn parse_frame_line(body: &str) -> std::result::Result<Option<CanFrame>, String> {
+    let mut parts = body.split_ascii_whitespace();
+    if parts.next() != Some("frame") {
+        return Ok(None);
+    }
+    let id_s = parts.next().ok_or("frame without id")?;
+    if id_s.is_empty() || id_s.len() > 8 || !id_s.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return Err(format!("frame id {id_s:?} is not hex"));
+    }
+    let id = u32::from_str_radix(id_s, 16).map_err(|e| format!("frame id {id_s:?}: {e}"))?;
+    let _stamp = parts.next().ok_or("frame without time stamp")?;
+    let hex: String = parts.collect();
+    if hex.len() % 2 != 0 || hex.len() > 16 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return Err(format!("frame data {hex:?} is not 0..8 hex bytes"));
+    }
+    let mut data = [0u8; 8];
+    for (i, d) in data.iter_mut().enumerate().take(hex.len() / 2) {
+        *d = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).map_err(|e| e.to_string())?;
+    }
+    let mut f = CanFrame::new(id & 0x1FFF_FFFF, &data[..hex.len() / 2]);
+    f.extended = id_s.len() > 3;
+    Ok(Some(f))
+}
+
+/// A socketcand client in raw mode (`< open CH >`, `< rawmode >`, `< send ... >`, `< frame ... >`).
+#[derive(Debug)]
+pub struct SocketcandBus {
+    stream: TcpStream,
+    buf: Vec<u8>,
+    pending: VecDeque<CanFrame>,
+    errors: u64,
+    last_error: String,
+    line: String,
+    addr: String,
+}
+
+impl SocketcandBus {
+    /// Connects, opens `channel` and enters raw mode.
+    pub fn connect(host: &str, port: u16, channel: &str, timeout: Duration) -> Result<Self> {
+        use std::net::ToSocketAddrs;
+        let addr = format!("{host}:{port}");
+        let sa = addr
+            .to_socket_addrs()?
+            .next()
+            .ok_or_else(|| DeployError::Bus(format!("no address for {addr}")))?;
+        let stream = TcpStream::connect_timeout(&sa, timeout)?;
+        stream.set_nodelay(true)?;
+        let mut bus = Self {
+            stream,
+            buf: Vec::with_capacity(4096),
+            pending: VecDeque::with_capacity(256),
+            errors: 0,
+            last_error: String::new(),
+            line: String::with_capacity(64),
+            addr,
+        };
+        bus.expect(&["hi"], timeout)?;
+        bus.write_line(&format!("< open {channel} >"))?;
+        bus.expect(&["ok"], timeout)?;
+        bus.write_line("< rawmode >")?;
+        bus.expect(&["ok"], timeout)?;
+        Ok(bus)
+    }
+
+    /// The last protocol error survived.
+    pub fn last_error(&self) -> &str {
+        &self.last_error
+    }
+
+    fn write_line(&mut self, s: &str) -> Result<()> {
+        self.stream.write_all(s.as_bytes())?;
+        Ok(())
+    }
+
+    fn expect(&mut self, words: &[&str], timeout: Duration) -> Result<()> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(body) = self.next_body() {
+                let first = body.split_ascii_whitespace().next().unwrap_or("");
+                if words.contains(&first) {
+                    return Ok(());
+                }
+                if first == "error" {
+                    return Err(DeployError::Bus(format!("socketcand: < {body} >")));
+                }
+                continue;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Err(DeployError::Bus(format!(
+                    "socketcand {}: no {words:?} within {timeout:?}",
+                    self.addr
+                )));
+            }
+            self.fill(deadline - now)?;
+        }
+    }
+
+    /// The next `< ... >` body in the buffer (bytes outside brackets are skipped).
+    fn next_body(&mut self) -> Option<String> {
+        let start = self.buf.iter().position(|&b| b == b'<')?;
+        let end = start + self.buf[start..].iter().position(|&b| b == b'>')?;
+        let body = String::from_utf8_lossy(&self.buf[start + 1..end])
+            .trim()
+            .to_string();
+        self.buf.drain(..=end);
+        Some(body)
+    }
+
+    fn fill(&mut self, timeout: Duration) -> Result<usize> {
+        let t = timeout.max(Duration::from_micros(50));
+        self.stream.set_read_timeout(Some(t))?;
+        let mut tmp = [0u8; 4096];
+        match self.stream.read(&mut tmp) {
+            Ok(0) => Err(DeployError::Bus(format!("socketcand {} closed", self.addr))),
+            Ok(n) => {
+                self.buf.extend_from_slice(&tmp[..n]);
+                // A peer that never closes a bracket must not grow the buffer without bound.
+                if self.buf.len() > 65_536 {
+                    self.buf.clear();
+                    self.errors += 1;
+                    self.last_error = "over 64 KiB without a complete < > element".into();
+                }
+                Ok(n)
+            }
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => Ok(0),
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    fn parse_pending(&mut self) {
+        while let Some(body) = self.next_body() {
+            match parse_frame_line(&body) {
+                Ok(Some(f)) => self.pending.push_back(f),
+                Ok(None) => {}
+                Err(e) => {
+                    self.errors += 1;
+                    self.last_error = e;
+                }
+            }
+        }
+    }
+}
+
+impl Bus for SocketcandBus {
+    fn send(&mut self, frame: &CanFrame) -> Result<()> {
+        use std::fmt::Write as _;
+        self.line.clear();
+        let _ = if frame.extended {
+            write!(self.line, "< send {:08X} {}", frame.id, frame.len)
+        } else {
+            write!(self.line, "< send {:03X} {}", frame.id, frame.len)
+        };
+        for b in frame.payload() {
+            let _ = write!(self.line, " {b:02X}");
+        }
+        self.line.push_str(" >");
+        self.stream.write_all(self.line.as_bytes())?;
+        Ok(())
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(f) = self.pending.pop_front() {
+                return Ok(Some(f));
+            }
+            self.parse_pending();
+            if let Some(f) = self.pending.pop_front() {
+                return Ok(Some(f));
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            self.fill(deadline - now)?;
+        }
+    }
+
+    fn errors(&self) -> u64 {
+        self.errors
+    }
+
+    fn describe(&self) -> String {
+        format!("socketcand {}", self.addr)
+    }
+}
+
+/// SocketCAN through the `socketcan` crate.
+#[cfg(feature = "socketcan")]
+#[derive(Debug)]
+pub struct SocketCanBus {
+    sock: socketcan::CanSocket,
+    name: String,
+}
+
+#[cfg(feature = "socketcan")]
+impl SocketCanBus {
+    /// Opens an interface (`can0`, `vcan0`).
+    pub fn open(ifname: &str) -> Result<Self> {
+        use socketcan::Socket;
+        let sock = socketcan::CanSocket::open(ifname)
+            .map_err(|e| DeployError::Bus(format!("socketcan {ifname}: {e}")))?;
+        Ok(Self {
+            sock,
+            name: ifname.into(),
+        })
+    }
+}
+
+#[cfg(feature = "socketcan")]
+impl Bus for SocketCanBus {
+    fn send(&mut self, frame: &CanFrame) -> Result<()> {
+        use socketcan::{EmbeddedFrame, Socket, StandardId};
+        let id = StandardId::new(frame.id as u16)
+            .ok_or_else(|| DeployError::Bus(format!("id {:#x} is not 11-bit", frame.id)))?;
+        let f = socketcan::CanFrame::new(id, frame.payload())
+            .ok_or_else(|| DeployError::Bus("frame longer than 8 bytes".into()))?;
+        self.sock.write_frame(&f)?;
+        Ok(())
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>> {
+        use socketcan::{EmbeddedFrame, Frame, Socket};
+        self.sock
+            .set_read_timeout(timeout.max(Duration::from_micros(50)))?;
+        match self.sock.read_frame() {
+            Ok(f) => {
+                let mut out = CanFrame::new(f.raw_id(), f.data());
+                out.extended = f.is_extended();
+                out.special = f.is_remote_frame() || f.is_error_frame();
+                Ok(Some(out))
+            }
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => Ok(None),
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    fn describe(&self) -> String {
+        format!("socketcan {}", self.name)
+    }
+}

@@ -1,0 +1,417 @@
+//! The host's per-tick work without I/O: decode and check frames, estimate,
+//! build the observation (previews from the scenario spec, no simulator), run
+//! the agent (built from the model), map the demand to a speed, supervise, encode.
+
+use taps_agents::{Agent, ControlModel, Lqr, LqrMode, Mpc, MpcOptions, Passive};
+use taps_env_core::model::{NU, NX, NY};
+use taps_env_core::{CostWeights, DiscreteModel, ObsLayout, ObsMode, Reference, VehicleParams};
+
+use crate::codec::{CanFrame, Decoded};
+use crate::error::{DeployError, Result};
+use crate::estimator::{ActuatorLpf, KalmanOptions, SteadyStateKalman};
+use crate::protocol::{Protocol, N_SENSORS};
+use crate::supervisor::{Output, State, Supervisor};
+
+/// The DBC's SUSP_CMD speed range, m/s.
+pub const DBC_V_MAX: f64 = 0.5;
+
+/// What the host runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostConfig {
+    /// `passive`, `lqr`, `mpc`, with options: `mpc:horizon=30`, `lqr:mode=frozen`.
+    pub agent: String,
+    /// `zero`, `step`, `sine` (or sums, `step+sine`).
+    pub reference: String,
+    /// `default` or `vehicle`.
+    pub preset: String,
+    /// The control period, s.
+    pub dt: f64,
+    /// H: the previews cover k..k+H.
+    pub preview_steps: usize,
+    /// Seconds of ACTIVE control.
+    pub duration: f64,
+    /// Without a profile: `hold` the estimated road over the preview, or `zero`.
+    pub road_preview: String,
+    /// Supervisor speed limit (None: the preset's, else 0.3).
+    pub v_max: Option<f64>,
+    /// Supervisor rate limit, m/s².
+    pub a_max: f64,
+    /// Sensor timeout in periods.
+    pub timeout_periods: f64,
+    /// Controller output deadline after its inputs (None: one period).
+    pub deadline: Option<f64>,
+    /// The operator heartbeat (None: none).
+    pub operator_timeout: Option<f64>,
+}
+
+impl Default for HostConfig {
+    fn default() -> Self {
+        Self {
+            agent: "mpc".into(),
+            reference: "step".into(),
+            preset: "vehicle".into(),
+            dt: 0.01,
+            preview_steps: 20,
+            duration: 20.0,
+            road_preview: "hold".into(),
+            v_max: None,
+            a_max: 20.0,
+            timeout_periods: 5.0,
+            deadline: None,
+            operator_timeout: None,
+        }
+    }
+}
+
+/// The vehicle parameters of a preset name.
+pub fn preset_params(name: &str) -> Result<VehicleParams> {
+    match name {
+        "default" => Ok(VehicleParams::default()),
+        "vehicle" => Ok(VehicleParams::vehicle()),
+        other => Err(DeployError::invalid("preset", other, "default, vehicle")),
+    }
+}
+
+/// The agent of a spec (`passive`, `lqr[:mode=M]`, `mpc[:horizon=N]`) for a model and layout
+/// (observations in SI units, unscaled).
+pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<Box<dyn Agent>> {
+    let (name, opts) = spec.split_once(':').unwrap_or((spec, ""));
+    let mut kv = Vec::new();
+    for item in opts.split(',').filter(|s| !s.trim().is_empty()) {
+        let (k, v) = item.split_once('=').ok_or_else(|| {
+            DeployError::invalid("agent", spec, "NAME or NAME:key=value[,key=value]")
+        })?;
+        kv.push((k.trim().to_string(), v.trim().to_string()));
+    }
+    let bad_key = |k: &str, allowed: &str| DeployError::invalid("agent option", k, allowed);
+    match name {
+        "passive" => {
+            if let Some((k, _)) = kv.first() {
+                return Err(bad_key(k, "none for passive"));
+            }
+            Ok(Box::new(Passive::new(layout)))
+        }
+        "lqr" => {
+            let mut mode = "frozen".to_string();
+            for (k, v) in &kv {
+                match k.as_str() {
+                    "mode" => mode = v.clone(),
+                    other => return Err(bad_key(other, "mode")),
+                }
+            }
+            let m = LqrMode::parse(&mode, layout.preview_steps)?;
+            Ok(Box::new(Lqr::from_model(cm, layout, false, m)?))
+        }
+        "mpc" => {
+            let mut horizon = taps_agents::DEFAULT_HORIZON;
+            let mut options = MpcOptions::default();
+            for (k, v) in &kv {
+                let flag = || matches!(v.as_str(), "1" | "true" | "True" | "yes");
+                match k.as_str() {
+                    "horizon" => {
+                        horizon = v.parse().map_err(|_| {
+                            DeployError::invalid("horizon", v, "an integer 1..=preview_steps")
+                        })?;
+                    }
+                    "speed_constraints" => options.speed_constraints = flag(),
+                    "travel_state_constraints" => options.travel_state_constraints = flag(),
+                    other => {
+                        return Err(bad_key(
+                            other,
+                            "horizon, speed_constraints, travel_state_constraints",
+                        ))
+                    }
+                }
+            }
+            Ok(Box::new(Mpc::from_model(
+                cm.clone(),
+                layout,
+                false,
+                horizon,
+                options,
+            )?))
+        }
+        other => Err(DeployError::invalid(
+            "agent",
+            other,
+            "passive, lqr, mpc (options like mpc:horizon=30)",
+        )),
+    }
+}
+
+/// Everything one host tick computed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickResult {
+    /// A fresh valid frame of every sensor message arrived.
+    pub complete: bool,
+    /// The supervised output.
+    pub output: Output,
+    /// SUSP_CMD and HOST_STATUS.
+    pub frames: [CanFrame; 2],
+    /// The speeds the car will apply (quantized).
+    pub v_sent: [f64; 4],
+    /// The agent's action (u / travel), if it ran.
+    pub action: [f64; NU],
+    /// The reference at this step.
+    pub y_d: [f64; NY],
+    /// The agent's compute time, s.
+    pub compute_s: f64,
+    /// The ACTIVE step index (−1 outside ACTIVE).
+    pub active_index: i64,
+}
+
+/// The host pipeline on an injected clock (times are passed in).
+pub struct Host {
+    /// The message set and codec.
+    pub proto: Protocol,
+    /// The supervisor.
+    pub sup: Supervisor,
+    /// The estimator.
+    pub kf: SteadyStateKalman,
+    /// The actuator LPF model.
+    pub lpf: ActuatorLpf,
+    agent: Box<dyn Agent>,
+    obs: Vec<f32>,
+    reference: Vec<[f64; NY]>,
+    layout: ObsLayout,
+    hold_road: bool,
+    travel: f64,
+    sensors: [f64; N_SENSORS],
+    latest: [f64; N_SENSORS],
+    fresh: u8,
+    /// ACTIVE ticks so far (the preview index).
+    pub active_ticks: u64,
+    /// Ticks whose send was after the end of their window.
+    pub late_ticks: u64,
+    /// The parameters.
+    pub params: VehicleParams,
+    /// The v_max in force.
+    pub v_max: f64,
+}
+
+impl std::fmt::Debug for Host {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Host")
+            .field("agent", &self.agent.name())
+            .field("state", &self.sup.state())
+            .field("active_ticks", &self.active_ticks)
+            .finish()
+    }
+}
+
+impl Host {
+    /// Builds the model, estimator, agent, previews and supervisor.
+    pub fn new(cfg: &HostConfig) -> Result<Self> {
+        if !(cfg.dt.is_finite() && cfg.dt > 0.0) {
+            return Err(DeployError::invalid(
+                "dt",
+                cfg.dt,
+                "a finite number > 0 (s)",
+            ));
+        }
+        if !(cfg.duration.is_finite() && cfg.duration > 0.0 && cfg.duration <= 86_400.0) {
+            return Err(DeployError::invalid(
+                "duration",
+                cfg.duration,
+                "a finite number in (0, 86400] s",
+            ));
+        }
+        let hold_road = match cfg.road_preview.as_str() {
+            "hold" => true,
+            "zero" => false,
+            other => return Err(DeployError::invalid("road_preview", other, "hold, zero")),
+        };
+        let params = preset_params(&cfg.preset)?;
+        let cm = ControlModel::new(&params, cfg.dt, &CostWeights::default())?;
+        let model = DiscreteModel::new(&params, cfg.dt)?;
+        let layout = ObsLayout::new(ObsMode::Full, cfg.preview_steps)?;
+        let agent = build_agent(&cfg.agent, &cm, &layout)?;
+        let proto = Protocol::new()?;
+        let mut resolution = [0.0; N_SENSORS];
+        for (k, &(pos, sig)) in proto.sensor_sigs.iter().enumerate() {
+            resolution[k] = proto
+                .codec
+                .spec(proto.sensor_msgs[pos])
+                .and_then(|m| m.signals.get(sig))
+                .map_or(0.0, |s| s.factor);
+        }
+        let kf = SteadyStateKalman::new(
+            &model,
+            &KalmanOptions {
+                resolution: Some(resolution),
+                ..KalmanOptions::default()
+            },
+        )?;
+        let lpf = ActuatorLpf::from_model(&model)?;
+        let v_max = cfg.v_max.unwrap_or(params.speed_limit.unwrap_or(0.3));
+        if !(v_max.is_finite() && v_max > 0.0 && v_max <= DBC_V_MAX) {
+            return Err(DeployError::invalid(
+                "v_max",
+                v_max,
+                format!("0 < v_max <= {DBC_V_MAX} m/s, the DBC range"),
+            ));
+        }
+        let mut sc = proto.supervisor_config(cfg.dt, v_max, cfg.a_max, cfg.operator_timeout);
+        sc.timeout_periods = cfg.timeout_periods;
+        sc.deadline = cfg.deadline;
+        let sup = Supervisor::new(sc)?;
+        let reference = Reference::parse(&cfg.reference)?;
+        let steps = (cfg.duration / cfg.dt).round() as usize;
+        let table = reference.table(cfg.dt, steps + cfg.preview_steps + 2);
+        let obs = vec![0.0f32; layout.dim];
+        Ok(Self {
+            proto,
+            sup,
+            kf,
+            lpf,
+            agent,
+            obs,
+            reference: table,
+            layout,
+            hold_road,
+            travel: params.travel_limit,
+            sensors: [0.0; N_SENSORS],
+            latest: [0.0; N_SENSORS],
+            fresh: 0,
+            active_ticks: 0,
+            late_ticks: 0,
+            params,
+            v_max,
+        })
+    }
+
+    /// The agent's name.
+    pub fn agent_name(&self) -> &'static str {
+        self.agent.name()
+    }
+
+    /// Decodes and checks one received frame; a valid sensor frame updates the latest values.
+    pub fn on_frame(&mut self, frame: &CanFrame, now: f64) -> Option<Decoded> {
+        let d = self.proto.codec.decode(frame)?;
+        if self.sup.on_frame(&d, now) {
+            if let Some(pos) = self.proto.sensor_position(&d) {
+                self.proto.store_sensors(&d, &mut self.latest);
+                self.fresh |= 1 << pos;
+            }
+        }
+        Some(d)
+    }
+
+    /// Whether a fresh valid frame of every sensor message arrived since the last tick.
+    pub fn complete(&self) -> bool {
+        self.fresh == 0x7F
+    }
+
+    /// The reference at the current preview step.
+    pub fn reference_now(&self) -> [f64; NY] {
+        let k = (self.active_ticks as usize).min(self.reference.len().saturating_sub(1));
+        self.reference.get(k).copied().unwrap_or([0.0; NY])
+    }
+
+    fn build_obs(&mut self) {
+        let h1 = self.layout.preview_steps + 1;
+        let k = self.active_ticks as usize;
+        let last = self.reference.len().saturating_sub(1);
+        let mut at = 0;
+        for &v in self.kf.x() {
+            self.obs[at] = v as f32;
+            at += 1;
+        }
+        for j in 0..h1 {
+            let row = self
+                .reference
+                .get((k + j).min(last))
+                .copied()
+                .unwrap_or([0.0; NY]);
+            for v in row {
+                self.obs[at] = v as f32;
+                at += 1;
+            }
+        }
+        let road = self.kf.road();
+        for _ in 0..h1 {
+            for w in 0..4 {
+                self.obs[at] = if self.hold_road { road[w] as f32 } else { 0.0 };
+                at += 1;
+            }
+        }
+    }
+
+    /// One control period (the frames are not sent here). `inputs_time`: when the
+    /// inputs were complete; `clock` gives the time for the deadline check and exec time.
+    pub fn tick(&mut self, inputs_time: f64, clock: &dyn Fn() -> f64) -> Result<TickResult> {
+        let complete = self.complete();
+        if complete {
+            self.sensors = self.latest;
+            self.kf.update(Some(&self.sensors));
+        } else {
+            self.kf.update(None);
+        }
+        self.build_obs();
+        let y_d = self.reference_now();
+        let mut pos = [0.0; 4];
+        let mut vel = [0.0; 4];
+        pos.copy_from_slice(&self.kf.x()[14..18]);
+        vel.copy_from_slice(&self.kf.x()[18..22]);
+        let t0 = clock();
+        let mut action32 = [0.0f32; NU];
+        let ok = self.agent.act(&self.obs, &mut action32).is_ok();
+        let compute_s = clock() - t0;
+        let mut action = [0.0; NU];
+        let mut v_des = [0.0; NU];
+        for i in 0..NU {
+            action[i] = f64::from(action32[i]);
+            let u = action[i].clamp(-1.0, 1.0) * self.travel;
+            v_des[i] = self.lpf.speed_for_demand(pos[i], vel[i], u);
+        }
+        let now = clock();
+        let out = self.sup.step(
+            if ok { Some(&v_des[..]) } else { None },
+            Some(inputs_time),
+            now,
+        );
+        let frames = self
+            .proto
+            .command_frames(&out, clock() - inputs_time, self.late_ticks)?;
+        let v_sent = self.proto.sent_speeds(&frames[0]).map_or([0.0; 4], |x| x.1);
+        let mut u_applied = [0.0; NU];
+        for i in 0..NU {
+            u_applied[i] = self.lpf.demand_for_speed(pos[i], vel[i], v_sent[i]);
+        }
+        self.kf.predict(&u_applied);
+        let mut active_index = -1;
+        if out.state == State::Active {
+            active_index = self.active_ticks as i64;
+            self.active_ticks += 1;
+        }
+        self.fresh = 0;
+        Ok(TickResult {
+            complete,
+            output: out,
+            frames,
+            v_sent,
+            action,
+            y_d,
+            compute_s,
+            active_index,
+        })
+    }
+
+    /// Shutdown frames whose HOST_STATUS carries the real state (see [`Supervisor::shutdown`]).
+    pub fn shutdown_frames(
+        &mut self,
+        now: f64,
+        reason: &str,
+        clean: bool,
+    ) -> Result<[CanFrame; 2]> {
+        let out = self.sup.shutdown(now, reason, clean);
+        self.proto.command_frames(&out, 0.0, self.late_ticks)
+    }
+
+    /// The state estimate (for logs).
+    pub fn x_hat(&self) -> [f64; NX] {
+        let mut x = [0.0; NX];
+        x.copy_from_slice(self.kf.x());
+        x
+    }
+}
