@@ -114,27 +114,40 @@ impl Bus for InProcBus {
 }
 
 /// Parses one socketcand `< frame ID SEC.USEC HEXDATA >` body (without the brackets).
-/// Returns None for anything else; `Err` for a frame line that is malformed.
-pub fn parse_frame_line(body: &str) -> std::result::Result<Option<CanFrame>, String> {
+/// Returns None for anything else; `Err` for a frame line that is malformed (a non-hex
+/// id, odd or too many data digits). Allocates nothing on success.
+pub fn parse_frame_line(body: &str) -> std::result::Result<Option<CanFrame>, &'static str> {
     let mut parts = body.split_ascii_whitespace();
     if parts.next() != Some("frame") {
         return Ok(None);
     }
     let id_s = parts.next().ok_or("frame without id")?;
     if id_s.is_empty() || id_s.len() > 8 || !id_s.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(format!("frame id {id_s:?} is not hex"));
+        return Err("frame id is not hex");
     }
-    let id = u32::from_str_radix(id_s, 16).map_err(|e| format!("frame id {id_s:?}: {e}"))?;
+    let id = u32::from_str_radix(id_s, 16).map_err(|_| "frame id is not hex")?;
     let _stamp = parts.next().ok_or("frame without time stamp")?;
-    let hex: String = parts.collect();
-    if hex.len() % 2 != 0 || hex.len() > 16 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(format!("frame data {hex:?} is not 0..8 hex bytes"));
-    }
     let mut data = [0u8; 8];
-    for (i, d) in data.iter_mut().enumerate().take(hex.len() / 2) {
-        *d = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).map_err(|e| e.to_string())?;
+    let mut nibbles = 0usize;
+    for part in parts {
+        for b in part.bytes() {
+            let v = match b {
+                b'0'..=b'9' => b - b'0',
+                b'a'..=b'f' => b - b'a' + 10,
+                b'A'..=b'F' => b - b'A' + 10,
+                _ => return Err("frame data is not hex"),
+            };
+            if nibbles >= 16 {
+                return Err("frame data longer than 8 bytes");
+            }
+            data[nibbles / 2] |= if nibbles % 2 == 0 { v << 4 } else { v };
+            nibbles += 1;
+        }
     }
-    let mut f = CanFrame::new(id & 0x1FFF_FFFF, &data[..hex.len() / 2]);
+    if nibbles % 2 != 0 {
+        return Err("frame data has an odd number of hex digits");
+    }
+    let mut f = CanFrame::new(id & 0x1FFF_FFFF, &data[..nibbles / 2]);
     f.extended = id_s.len() > 3;
     Ok(Some(f))
 }
@@ -167,7 +180,7 @@ impl SocketcandBus {
             buf: Vec::with_capacity(4096),
             pending: VecDeque::with_capacity(256),
             errors: 0,
-            last_error: String::new(),
+            last_error: String::with_capacity(64),
             line: String::with_capacity(64),
             addr,
         };
@@ -236,7 +249,9 @@ impl SocketcandBus {
                 if self.buf.len() > 65_536 {
                     self.buf.clear();
                     self.errors += 1;
-                    self.last_error = "over 64 KiB without a complete < > element".into();
+                    self.last_error.clear();
+                    self.last_error
+                        .push_str("over 64 KiB without a complete < > element");
                 }
                 Ok(n)
             }
@@ -246,16 +261,32 @@ impl SocketcandBus {
     }
 
     fn parse_pending(&mut self) {
-        while let Some(body) = self.next_body() {
-            match parse_frame_line(&body) {
+        let mut used = 0;
+        loop {
+            let rest = &self.buf[used..];
+            let Some(start) = rest.iter().position(|&b| b == b'<') else {
+                break;
+            };
+            let Some(len) = rest[start..].iter().position(|&b| b == b'>') else {
+                break;
+            };
+            let body = &rest[start + 1..start + len];
+            used += start + len + 1;
+            let parsed = match std::str::from_utf8(body) {
+                Ok(text) => parse_frame_line(text.trim()),
+                Err(_) => Err("not UTF-8"),
+            };
+            match parsed {
                 Ok(Some(f)) => self.pending.push_back(f),
                 Ok(None) => {}
                 Err(e) => {
                     self.errors += 1;
-                    self.last_error = e;
+                    self.last_error.clear();
+                    self.last_error.push_str(e);
                 }
             }
         }
+        self.buf.drain(..used);
     }
 }
 

@@ -16,6 +16,7 @@ pub mod estimator;
 pub mod host;
 pub mod protocol;
 pub mod runtime;
+pub mod simcar;
 pub mod supervisor;
 
 pub use codec::{crc8_autosar, CanFrame, Codec, Decoded};

@@ -1,1 +1,508 @@
-//! runtime
+//! The real-time loop of `taps-deploy`.
+//!
+//! - Absolute-time schedule on `CLOCK_MONOTONIC`: `clock_nanosleep(TIMER_ABSTIME)`
+//!   until shortly before the window, then a short spin.
+//! - Per tick: receive until the sensor set is complete (then drain what is
+//!   queued) or the window's deadline, run the host pipeline, send SUSP_CMD and
+//!   HOST_STATUS. The statistics go into buffers reserved before the loop; the
+//!   tick allocates only when the supervisor logs an event.
+//! - A stop request (SIGTERM/SIGINT through [`install_signal_flag`]) is checked
+//!   at the tick boundary only, so a tick is never split: the counters stay
+//!   continuous and the shutdown's SAFE frames follow a complete tick.
+//! - `--fault-exit`: after a latched FAULT/ESTOP, SAFE frames for that long,
+//!   then exit 3; the hold restarts after every reset and re-arm.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use nix::sys::time::TimeSpec;
+use nix::time::{clock_gettime, clock_nanosleep, ClockId, ClockNanosleepFlags};
+use serde_json::{json, Value};
+
+use crate::bus::Bus;
+use crate::error::{DeployError, Result};
+use crate::host::{Host, HostConfig};
+use crate::supervisor::{Fault, State};
+
+/// Exit codes (as `taps deploy`).
+pub mod exit {
+    /// Scenario done.
+    pub const OK: i32 = 0;
+    /// A fatal error (bus failure).
+    pub const FATAL: i32 = 1;
+    /// Bad arguments or configuration.
+    pub const BAD_ARGS: i32 = 2;
+    /// A latched FAULT/ESTOP (after `--fault-exit` of SAFE frames).
+    pub const LATCHED: i32 = 3;
+    /// Not ACTIVE within `--max-wait`.
+    pub const NOT_ACTIVE: i32 = 4;
+    /// Stopped by SIGINT/SIGTERM.
+    pub const INTERRUPTED: i32 = 130;
+}
+
+/// How the session arms.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ArmMode {
+    /// Once STANDBY for `arm_delay` (virtual/socketcand, or explicitly allowed).
+    Auto,
+    /// Only on an OPERATOR_CMD arm request.
+    Operator,
+}
+
+/// A deploy session.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunConfig {
+    /// The host.
+    pub host: HostConfig,
+    /// Loop rate, Hz.
+    pub rate: f64,
+    /// Arming.
+    pub arm: ArmMode,
+    /// Seconds in STANDBY before the automatic arm.
+    pub arm_delay: f64,
+    /// Give up if not ACTIVE after this long, s.
+    pub max_wait: f64,
+    /// SAFE frames this long after a latched FAULT/ESTOP, then exit 3.
+    pub fault_exit: f64,
+    /// Spin this long before each window, s.
+    pub spin: f64,
+}
+
+fn now_s() -> f64 {
+    clock_gettime(ClockId::CLOCK_MONOTONIC)
+        .map(|t| t.tv_sec() as f64 + t.tv_nsec() as f64 * 1e-9)
+        .unwrap_or(0.0)
+}
+
+/// The monotonic clock, s.
+pub fn monotonic() -> f64 {
+    now_s()
+}
+
+/// Sleeps until the absolute monotonic time `t` (s) minus `spin`, then spins until `t`.
+pub fn sleep_until(t: f64, spin: f64) {
+    let wake = t - spin;
+    if wake > now_s() {
+        let sec = wake.floor();
+        let ts = TimeSpec::new(sec as i64, ((wake - sec) * 1e9) as i64);
+        // EINTR (a signal) ends the sleep early; the spin and the loop's checks handle it.
+        let _ = clock_nanosleep(
+            ClockId::CLOCK_MONOTONIC,
+            ClockNanosleepFlags::TIMER_ABSTIME,
+            &ts,
+        );
+    }
+    while now_s() < t {
+        std::hint::spin_loop();
+    }
+}
+
+/// A flag set by SIGTERM and SIGINT (checked at tick boundaries).
+pub fn install_signal_flag() -> Result<Arc<AtomicBool>> {
+    let flag = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, Arc::clone(&flag))?;
+    }
+    Ok(flag)
+}
+
+/// Percentiles of a sample (n, p50, p99, max), NaN-free.
+pub fn percentiles(x: &[f64]) -> Value {
+    let mut a: Vec<f64> = x.iter().copied().filter(|v| v.is_finite()).collect();
+    if a.is_empty() {
+        return json!({"n": 0, "p50": null, "p99": null, "max": null});
+    }
+    a.sort_by(f64::total_cmp);
+    // Linear interpolation between closest ranks, as numpy's default.
+    let q = |p: f64| {
+        let pos = p * (a.len() - 1) as f64;
+        let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+        a[lo] + (a[hi] - a[lo]) * (pos - lo as f64)
+    };
+    json!({"n": a.len(), "p50": q(0.5), "p99": q(0.99), "max": a[a.len() - 1]})
+}
+
+/// What a session did and how well it kept time (the `taps deploy` report).
+#[derive(Debug, Clone, Default)]
+pub struct Report {
+    /// Exit code.
+    pub exit_code: i32,
+    /// Why it ended.
+    pub reason: String,
+    /// Ticks run.
+    pub ticks: u64,
+    /// ACTIVE ticks.
+    pub active_ticks: u64,
+    /// Ticks without a complete sensor set.
+    pub incomplete_ticks: u64,
+    /// Ticks that sent after their window.
+    pub late_ticks: u64,
+    /// The state before the shutdown.
+    pub final_state: String,
+    /// The fault that latched first.
+    pub fault: String,
+    /// The event lines.
+    pub events: Vec<String>,
+    /// |period − dt| of consecutive controller sends, s.
+    pub jitter: Vec<f64>,
+    /// Last sensor frame → command, s.
+    pub latency: Vec<f64>,
+    /// Inputs taken → command sent, s.
+    pub exec: Vec<f64>,
+    /// Wake-up lateness, s.
+    pub wake: Vec<f64>,
+    /// Agent compute time, s.
+    pub compute: Vec<f64>,
+    /// Limited commands.
+    pub limited: u64,
+    /// Per-input statistics.
+    pub inputs: Value,
+    /// Bus protocol errors survived.
+    pub bus_errors: u64,
+    /// The last HOST_STATUS sent (state, fault code).
+    pub last_status: (String, String),
+}
+
+impl Report {
+    /// The JSON report (the Python report's fields, plus `bus_errors`, `compute_s`, `runtime`).
+    pub fn to_json(&self) -> Value {
+        json!({
+            "exit_code": self.exit_code,
+            "reason": self.reason,
+            "ticks": self.ticks,
+            "active_ticks": self.active_ticks,
+            "incomplete_ticks": self.incomplete_ticks,
+            "late_ticks": self.late_ticks,
+            "final_state": self.final_state,
+            "fault": self.fault,
+            "events": self.events,
+            "jitter_s": percentiles(&self.jitter),
+            "latency_s": percentiles(&self.latency),
+            "exec_s": percentiles(&self.exec),
+            "wake_s": percentiles(&self.wake),
+            "compute_s": percentiles(&self.compute),
+            "limited": self.limited,
+            "inputs": self.inputs,
+            "log": null,
+            "log_messages": 0,
+            "bus_errors": self.bus_errors,
+            "last_status": {"state": self.last_status.0, "fault": self.last_status.1},
+            "runtime": "rust",
+        })
+    }
+}
+
+/// Checks the session's numbers: every one finite and in range.
+pub fn validate(cfg: &RunConfig) -> Result<()> {
+    let r = cfg.rate;
+    if !(r.is_finite() && r > 0.0 && r <= 10_000.0) {
+        return Err(DeployError::invalid(
+            "--rate",
+            r,
+            "a finite number in (0, 10000] Hz",
+        ));
+    }
+    let ranges: [(&str, f64, f64, f64); 4] = [
+        ("--arm-delay", cfg.arm_delay, 0.0, 3600.0),
+        ("--max-wait", cfg.max_wait, 0.0, 86_400.0),
+        ("--fault-exit", cfg.fault_exit, 0.0, 3600.0),
+        ("--spin", cfg.spin, 0.0, 0.01),
+    ];
+    for (name, v, lo, hi) in ranges {
+        if !(v.is_finite() && v >= lo && v <= hi) {
+            return Err(DeployError::invalid(
+                name,
+                v,
+                format!("a finite number in [{lo}, {hi}] s"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+struct Stats {
+    send_times: Vec<f64>,
+    last_control_send: Option<f64>,
+}
+
+/// Runs a session on `bus` until the scenario is done, a latched fault has held
+/// `fault_exit`, `max_wait` passed without ACTIVE, or `stop` is set.
+pub fn run(cfg: &RunConfig, bus: &mut dyn Bus, stop: &AtomicBool) -> Result<Report> {
+    validate(cfg)?;
+    let mut hc = cfg.host.clone();
+    hc.dt = 1.0 / cfg.rate;
+    let mut host = Host::new(&hc)?;
+    let period = hc.dt;
+    let guard = 0.1 * period;
+    let target = 0.2 * period;
+    let max_slew = 0.05 * period;
+    let active_needed = (hc.duration / period).round() as u64;
+    // Reserve every statistics buffer for the longest session, so the tick never grows one.
+    let cap =
+        (((hc.duration + cfg.max_wait + cfg.fault_exit) / period) as usize + 64).min(10_000_000);
+    let mut rep = Report {
+        jitter: Vec::with_capacity(cap),
+        latency: Vec::with_capacity(cap),
+        exec: Vec::with_capacity(cap),
+        wake: Vec::with_capacity(cap),
+        compute: Vec::with_capacity(cap),
+        ..Report::default()
+    };
+    let mut st = Stats {
+        send_times: Vec::with_capacity(cap),
+        last_control_send: None,
+    };
+    let push = |v: &mut Vec<f64>, x: f64| {
+        if v.len() < v.capacity() {
+            v.push(x);
+        }
+    };
+    let clock = || now_s();
+    let start = now_s();
+    let mut window = start;
+    let mut standby_since: Option<f64> = None;
+    let mut fault_since: Option<f64> = None;
+    let mut armed_once = false;
+    let mut clean = false;
+    let mut fatal: Option<DeployError> = None;
+    loop {
+        // The tick boundary: the only place a stop request is honoured.
+        if stop.load(Ordering::SeqCst) {
+            rep.exit_code = exit::INTERRUPTED;
+            rep.reason = "interrupted (signal)".into();
+            break;
+        }
+        let deadline = window + period - guard;
+        push(&mut rep.wake, (now_s() - window).max(0.0));
+        // Receive until complete (then drain what is queued) or the deadline.
+        let mut arrival = now_s();
+        let mut taken = arrival;
+        let mut got_complete = false;
+        for _ in 0..256 {
+            let now = now_s();
+            let timeout = if host.complete() {
+                Duration::ZERO
+            } else {
+                Duration::from_secs_f64((deadline - now).max(0.0))
+            };
+            let frame = match bus.recv(timeout) {
+                Ok(f) => f,
+                Err(e) => {
+                    fatal = Some(e);
+                    break;
+                }
+            };
+            let Some(frame) = frame else {
+                if host.complete() || now_s() >= deadline {
+                    break;
+                }
+                continue;
+            };
+            let t_rx = now_s();
+            let was = host.complete();
+            host.on_frame(&frame, t_rx);
+            if host.complete() && !was {
+                arrival = t_rx;
+                taken = t_rx;
+                got_complete = true;
+            }
+        }
+        if fatal.is_some() {
+            rep.exit_code = exit::FATAL;
+            break;
+        }
+        let complete = got_complete && host.complete();
+        let t_inputs = if complete { arrival } else { now_s() };
+        if !complete {
+            taken = t_inputs;
+        }
+        if now_s() > window + period {
+            host.late_ticks += 1;
+        }
+        let res = host.tick(t_inputs, &clock)?;
+        for f in &res.frames {
+            if let Err(e) = bus.send(f) {
+                fatal = Some(e);
+                break;
+            }
+        }
+        if fatal.is_some() {
+            rep.exit_code = exit::FATAL;
+            break;
+        }
+        let t_sent = now_s();
+        push(&mut st.send_times, t_sent);
+        let state = res.output.state;
+        if matches!(state, State::Standby | State::Active) {
+            if let Some(prev) = st.last_control_send {
+                push(&mut rep.jitter, ((t_sent - prev) - period).abs());
+            }
+            st.last_control_send = Some(t_sent);
+            push(&mut rep.exec, t_sent - taken);
+            push(&mut rep.compute, res.compute_s);
+            if complete {
+                push(&mut rep.latency, t_sent - arrival);
+            }
+        } else {
+            st.last_control_send = None;
+        }
+        rep.incomplete_ticks += u64::from(!complete);
+        rep.ticks += 1;
+        let now = now_s();
+        // Automatic arming (only where allowed): once after arm_delay in STANDBY.
+        if state == State::Standby {
+            let since = *standby_since.get_or_insert(now);
+            if cfg.arm == ArmMode::Auto && !armed_once && now - since >= cfg.arm_delay {
+                armed_once = host.sup.arm(now);
+            }
+        } else {
+            standby_since = None;
+        }
+        if host.active_ticks >= active_needed {
+            rep.reason = format!("scenario done ({} ACTIVE ticks)", host.active_ticks);
+            clean = true;
+            break;
+        }
+        if state.latched() {
+            let since = *fault_since.get_or_insert(now);
+            if now - since >= cfg.fault_exit {
+                rep.exit_code = exit::LATCHED;
+                rep.reason = format!("latched {}: {}", state.name(), host.sup.fault().name());
+                break;
+            }
+        } else {
+            // A reset ends the hold: a later fault holds SAFE for fault_exit again.
+            fault_since = None;
+        }
+        if host.active_ticks == 0 && now - start > cfg.max_wait {
+            rep.exit_code = exit::NOT_ACTIVE;
+            rep.reason = format!(
+                "not ACTIVE after {} s (state {})",
+                cfg.max_wait,
+                state.name()
+            );
+            break;
+        }
+        // The next window, slewed towards the sensor phase.
+        let mut slew = 0.0;
+        if complete {
+            let offset = arrival - window;
+            if !(0.05 * period..=0.6 * period).contains(&offset) {
+                slew = (0.5 * (offset - target)).clamp(-max_slew, max_slew);
+            }
+        }
+        window += period + slew;
+        let now = now_s();
+        if window < now - period {
+            window = now; // far behind (a stall): restart the schedule
+        } else if window > now {
+            sleep_until(window, cfg.spin);
+        }
+    }
+    // Shutdown: the state before it is the report's; the frames carry the real state.
+    rep.final_state = host.sup.state().name().into();
+    rep.fault = host
+        .sup
+        .events()
+        .iter()
+        .find(|e| e.fault != Fault::Interrupted && e.fault != Fault::None && e.new.latched())
+        .map_or("NONE", |e| e.fault.name())
+        .into();
+    let reason = if rep.reason.is_empty() {
+        "stopped".to_string()
+    } else {
+        rep.reason.clone()
+    };
+    if let Some(e) = &fatal {
+        rep.reason = format!("fatal: {e}");
+    }
+    for i in 0..3 {
+        let frames = host.shutdown_frames(now_s(), &format!("shutdown: {reason}"), clean)?;
+        if let Some((s, f)) = host.proto.host_status_of(&frames[1]) {
+            rep.last_status = (
+                State::from_code(s).map_or("?", State::name).into(),
+                Fault::from_code(f).map_or("?", Fault::name).into(),
+            );
+        }
+        let mut sent = true;
+        for f in &frames {
+            if bus.send(f).is_err() {
+                sent = false;
+            }
+        }
+        if !sent {
+            rep.reason.push_str("; SAFE frames not sent (bus error)");
+            break;
+        }
+        if i < 2 {
+            std::thread::sleep(Duration::from_secs_f64(period));
+        }
+    }
+    rep.active_ticks = host.active_ticks;
+    rep.late_ticks = host.late_ticks;
+    rep.limited = host.sup.limited_count();
+    rep.bus_errors = bus.errors();
+    rep.events = host
+        .sup
+        .events()
+        .iter()
+        .map(|e| format!("{:9.4} {}", e.t - start, e.message()))
+        .collect();
+    let now = now_s();
+    rep.inputs = Value::Object(
+        host.sup
+            .input_stats(now)
+            .into_iter()
+            .map(|s| {
+                (
+                    s.name,
+                    json!({"accepted": s.accepted, "rejected": s.rejected, "valid": s.valid}),
+                )
+            })
+            .collect(),
+    );
+    Ok(rep)
+}
+
+/// SCHED_FIFO at `priority` (1..99) for this thread; 0 does nothing. Best effort: a note on failure.
+pub fn realtime(priority: u8, cpu: Option<usize>, mlock: bool, notes: &mut Vec<String>) {
+    if priority > 0 {
+        match thread_priority_fifo(priority) {
+            Ok(()) => {}
+            Err(e) => notes.push(format!("real-time priority {priority} not set: {e}")),
+        }
+    }
+    if let Some(c) = cpu {
+        let ids = core_affinity::get_core_ids().unwrap_or_default();
+        match ids.into_iter().find(|id| id.id == c) {
+            Some(id) => {
+                if !core_affinity::set_for_current(id) {
+                    notes.push(format!("CPU pinning to {c} failed"));
+                }
+            }
+            None => notes.push(format!("CPU {c} not available for pinning")),
+        }
+    }
+    if mlock {
+        use nix::sys::mman::{mlockall, MlockAllFlags};
+        if let Err(e) = mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE) {
+            notes.push(format!("mlockall failed: {e}"));
+        }
+    }
+}
+
+fn thread_priority_fifo(priority: u8) -> std::result::Result<(), String> {
+    use thread_priority::unix::{
+        set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy,
+        ThreadSchedulePolicy,
+    };
+    use thread_priority::{ThreadPriority, ThreadPriorityValue};
+    let value = ThreadPriorityValue::try_from(priority.min(99)).map_err(|e| e.to_string())?;
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| format!("{e:?}"))
+}

@@ -1,1 +1,424 @@
-fn main() {}
+//! `taps-deploy`: the deploy runtime on the vehicle computer (no Python at run time).
+//!
+//! The flags, exit codes and JSON report are those of `taps deploy`:
+//! 0 scenario done, 1 fatal (bus), 2 bad arguments, 3 latched FAULT/ESTOP after
+//! `--fault-exit` of SAFE frames, 4 not ACTIVE within `--max-wait`, 130 SIGINT/SIGTERM.
+
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use clap::Parser;
+use taps_deploy::bus::{Bus, InProcBus, SocketcandBus};
+use taps_deploy::error::{DeployError, Result};
+use taps_deploy::host::{preset_params, HostConfig};
+use taps_deploy::runtime::{self, exit, ArmMode, RunConfig};
+use taps_deploy::simcar::SimCar;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "taps-deploy",
+    about = "Run an agent on the car over CAN: estimate, predict, supervise, send, at a fixed rate"
+)]
+struct Args {
+    /// passive, lqr, mpc, or with options: mpc:horizon=30, lqr:mode=frozen
+    #[arg(long, default_value = "mpc")]
+    agent: String,
+    /// virtual (in-process, with --sim-car), socketcand, socketcan
+    #[arg(long, default_value = "virtual")]
+    interface: String,
+    /// bus channel (socketcan: the interface, e.g. can0)
+    #[arg(long, default_value = "car0")]
+    channel: String,
+    /// bit rate (set on the interface itself for socketcan)
+    #[arg(long, default_value_t = 500_000)]
+    bitrate: u32,
+    /// extra bus argument key=value (socketcand: host=127.0.0.1, port=29536)
+    #[arg(long = "bus-arg")]
+    bus_arg: Vec<String>,
+    /// reference: zero, step, sine (or sums: step+sine)
+    #[arg(long, default_value = "step")]
+    reference: String,
+    /// seconds of ACTIVE control (the scenario's length)
+    #[arg(long, default_value_t = 20.0)]
+    duration: f64,
+    /// loop rate, Hz
+    #[arg(long, default_value_t = 100.0)]
+    rate: f64,
+    /// model parameter preset of the agent and estimator: default, vehicle
+    #[arg(long, default_value = "vehicle")]
+    preset: String,
+    /// supervisor speed limit, m/s (0: the preset's, else 0.3)
+    #[arg(long, default_value_t = 0.0)]
+    v_max: f64,
+    /// supervisor rate limit, m/s² (the command changes ≤ a_max·dt per tick)
+    #[arg(long, default_value_t = 20.0)]
+    a_max: f64,
+    /// sensor timeout in periods
+    #[arg(long, default_value_t = 5.0)]
+    timeout_periods: f64,
+    /// controller output deadline after its inputs, s (0: one period)
+    #[arg(long, default_value_t = 0.0)]
+    deadline: f64,
+    /// CSV road profile for the road preview (not supported by this runtime yet)
+    #[arg(long, default_value = "")]
+    road_profile: String,
+    /// without a profile: hold the estimated road, or zero
+    #[arg(long, default_value = "hold")]
+    road_preview: String,
+    /// arming: auto (once STANDBY for --arm-delay; virtual/socketcand only unless
+    /// --allow-auto-arm) or operator (OPERATOR_CMD ARM). Default: auto on virtual and
+    /// socketcand, operator elsewhere.
+    #[arg(long)]
+    arm: Option<String>,
+    /// the same as --arm operator
+    #[arg(long, default_value_t = false)]
+    no_arm: bool,
+    /// allow --arm auto on a real interface: the car arms without an operator
+    #[arg(long, default_value_t = false)]
+    allow_auto_arm: bool,
+    /// operator dead-man heartbeat, s: ACTIVE needs a valid OPERATOR_CMD at most this old
+    /// (0: none; default 0.5 with --arm operator, none with --arm auto)
+    #[arg(long)]
+    operator_timeout: Option<f64>,
+    /// seconds in STANDBY before the automatic arm
+    #[arg(long, default_value_t = 0.1)]
+    arm_delay: f64,
+    /// give up if not ACTIVE after this many seconds
+    #[arg(long, default_value_t = 10.0)]
+    max_wait: f64,
+    /// after a latched FAULT/ESTOP, send SAFE this long, then exit 3
+    #[arg(long, default_value_t = 0.5)]
+    fault_exit: f64,
+    /// MCAP log of the session (not supported by this runtime yet)
+    #[arg(long, default_value = "")]
+    log: String,
+    /// JSON report of the session
+    #[arg(long, default_value = "")]
+    report: String,
+    /// SCHED_FIFO priority 1..99 (needs the privilege; 0: normal)
+    #[arg(long, default_value_t = 0)]
+    rt_priority: u8,
+    /// pin the loop to this CPU
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// lock the process's memory (mlockall)
+    #[arg(long, default_value_t = false)]
+    mlock: bool,
+    /// spin this long before each window, s
+    #[arg(long, default_value_t = 0.0002)]
+    spin: f64,
+    /// also run the built-in car (linear plant) on this road in this process: flat
+    #[arg(long, default_value = "")]
+    sim_car: String,
+    /// print the report as JSON on stdout instead of the table
+    #[arg(long, default_value_t = false)]
+    json: bool,
+}
+
+fn bus_arg(args: &Args, key: &str) -> Result<Option<String>> {
+    for item in &args.bus_arg {
+        let (k, v) = item.split_once('=').ok_or_else(|| {
+            DeployError::invalid("--bus-arg", item, "key=value, e.g. host=127.0.0.1")
+        })?;
+        if k.trim() == key {
+            return Ok(Some(v.trim().to_string()));
+        }
+    }
+    Ok(None)
+}
+
+fn finite_in(name: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(v)
+    } else {
+        Err(DeployError::invalid(
+            name,
+            v,
+            format!("a finite number in [{lo}, {hi}] {unit}"),
+        ))
+    }
+}
+
+fn config(args: &Args) -> Result<RunConfig> {
+    let virtual_like = matches!(args.interface.as_str(), "virtual" | "socketcand");
+    if !matches!(
+        args.interface.as_str(),
+        "virtual" | "socketcand" | "socketcan"
+    ) {
+        return Err(DeployError::invalid(
+            "--interface",
+            &args.interface,
+            "virtual, socketcand, socketcan",
+        ));
+    }
+    let arm = match (args.arm.as_deref(), args.no_arm) {
+        (Some(_), true) => {
+            return Err(DeployError::invalid(
+                "--no-arm",
+                "with --arm",
+                "one of --arm and --no-arm",
+            ))
+        }
+        (_, true) | (Some("operator"), _) => ArmMode::Operator,
+        (Some("auto"), _) => ArmMode::Auto,
+        (None, _) if virtual_like => ArmMode::Auto,
+        (None, _) => ArmMode::Operator,
+        (Some(other), _) => return Err(DeployError::invalid("--arm", other, "auto, operator")),
+    };
+    if arm == ArmMode::Auto && !virtual_like && !args.allow_auto_arm {
+        return Err(DeployError::invalid(
+            "--arm",
+            format!("auto on {}", args.interface),
+            "auto only on virtual/socketcand, or with --allow-auto-arm (the car then arms \
+             without an operator)",
+        ));
+    }
+    let operator_timeout = match args.operator_timeout {
+        Some(t) => {
+            finite_in("--operator-timeout", t, 0.0, 60.0, "s")?;
+            (t > 0.0).then_some(t)
+        }
+        None => (arm == ArmMode::Operator).then_some(0.5),
+    };
+    if !args.road_profile.is_empty() {
+        return Err(DeployError::invalid(
+            "--road-profile",
+            &args.road_profile,
+            "none: the Rust runtime holds the estimated road; use the Python loop for a profile",
+        ));
+    }
+    if !args.log.is_empty() {
+        return Err(DeployError::invalid(
+            "--log",
+            &args.log,
+            "none: MCAP logging is not in the Rust runtime yet (use the Python loop)",
+        ));
+    }
+    if !args.sim_car.is_empty() && (args.sim_car != "flat" || args.interface != "virtual") {
+        return Err(DeployError::invalid(
+            "--sim-car",
+            &args.sim_car,
+            "flat, with --interface virtual",
+        ));
+    }
+    finite_in("--duration", args.duration, 1e-3, 86_400.0, "s")?;
+    let v_max = finite_in("--v-max", args.v_max, 0.0, 0.5, "m/s")?;
+    finite_in("--a-max", args.a_max, 1e-6, 1e6, "m/s²")?;
+    finite_in(
+        "--timeout-periods",
+        args.timeout_periods,
+        1e-3,
+        1e6,
+        "periods",
+    )?;
+    let deadline = finite_in("--deadline", args.deadline, 0.0, 10.0, "s")?;
+    if args.rt_priority > 99 {
+        return Err(DeployError::invalid(
+            "--rt-priority",
+            args.rt_priority,
+            "0..=99",
+        ));
+    }
+    if args.bitrate == 0 {
+        return Err(DeployError::invalid("--bitrate", 0, "> 0 bit/s"));
+    }
+    preset_params(&args.preset)?;
+    let cfg = RunConfig {
+        host: HostConfig {
+            agent: args.agent.clone(),
+            reference: args.reference.clone(),
+            preset: args.preset.clone(),
+            dt: 0.01,
+            preview_steps: 20,
+            duration: args.duration,
+            road_preview: args.road_preview.clone(),
+            v_max: (v_max > 0.0).then_some(v_max),
+            a_max: args.a_max,
+            timeout_periods: args.timeout_periods,
+            deadline: (deadline > 0.0).then_some(deadline),
+            operator_timeout,
+        },
+        rate: args.rate,
+        arm,
+        arm_delay: args.arm_delay,
+        max_wait: args.max_wait,
+        fault_exit: args.fault_exit,
+        spin: args.spin,
+    };
+    runtime::validate(&cfg)?;
+    Ok(cfg)
+}
+
+fn open_bus(args: &Args) -> Result<Box<dyn Bus>> {
+    match args.interface.as_str() {
+        "socketcand" => {
+            let host = bus_arg(args, "host")?.unwrap_or_else(|| "127.0.0.1".into());
+            let port_s = bus_arg(args, "port")?.unwrap_or_else(|| "29536".into());
+            let port: u16 = port_s
+                .parse()
+                .map_err(|_| DeployError::invalid("--bus-arg port", &port_s, "1..=65535"))?;
+            Ok(Box::new(SocketcandBus::connect(
+                &host,
+                port,
+                &args.channel,
+                Duration::from_secs(5),
+            )?))
+        }
+        #[cfg(feature = "socketcan")]
+        "socketcan" => Ok(Box::new(taps_deploy::bus::SocketCanBus::open(
+            &args.channel,
+        )?)),
+        #[cfg(not(feature = "socketcan"))]
+        "socketcan" => Err(DeployError::invalid(
+            "--interface",
+            "socketcan",
+            "virtual, socketcand (this build lacks the `socketcan` feature)",
+        )),
+        _ => Ok(Box::new(InProcBus::new())),
+    }
+}
+
+fn spawn_car(bus: &InProcBus, cfg: &RunConfig, done: Arc<AtomicBool>) -> Result<()> {
+    let mut end = bus.endpoint();
+    let params = preset_params(&cfg.host.preset)?;
+    let period = 1.0 / cfg.rate;
+    let mut car = SimCar::new(&params, period)?;
+    std::thread::Builder::new()
+        .name("sim-car".into())
+        .spawn(move || {
+            let mut t = runtime::monotonic();
+            while !done.load(Ordering::SeqCst) {
+                let now = runtime::monotonic();
+                while let Ok(Some(f)) = end.recv(Duration::ZERO) {
+                    car.on_frame(&f, now);
+                }
+                let v = car.command_speeds(now);
+                car.step(&v);
+                if let Ok(frames) = car.frames() {
+                    for f in &frames {
+                        let _ = end.send(f);
+                    }
+                }
+                t += period;
+                runtime::sleep_until(t, 0.0);
+            }
+        })?;
+    Ok(())
+}
+
+fn ms(v: &serde_json::Value, key: &str) -> String {
+    v.get(key)
+        .and_then(serde_json::Value::as_f64)
+        .map_or("–".into(), |x| format!("{:.3}", x * 1e3))
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let cfg = match config(&args) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(exit::BAD_ARGS as u8);
+        }
+    };
+    let stop = match runtime::install_signal_flag() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: signal handlers: {e}");
+            return ExitCode::from(exit::FATAL as u8);
+        }
+    };
+    let mut bus = match open_bus(&args) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(exit::FATAL as u8);
+        }
+    };
+    let car_done = Arc::new(AtomicBool::new(false));
+    if args.sim_car == "flat" {
+        // The in-process bus: the car shares the host's hub.
+        let hub = InProcBus::new();
+        if let Err(e) = spawn_car(&hub, &cfg, Arc::clone(&car_done)) {
+            eprintln!("error: sim-car: {e}");
+            return ExitCode::from(exit::FATAL as u8);
+        }
+        bus = Box::new(hub);
+    }
+    let mut notes = Vec::new();
+    runtime::realtime(args.rt_priority, args.cpu, args.mlock, &mut notes);
+    eprintln!(
+        "taps-deploy {} on {}:{} at {} Hz (arm {:?}); Ctrl-C sends SAFE and stops",
+        args.agent, args.interface, args.channel, args.rate, cfg.arm
+    );
+    let rep = match runtime::run(&cfg, bus.as_mut(), &stop) {
+        Ok(r) => r,
+        Err(e) => {
+            car_done.store(true, Ordering::SeqCst);
+            eprintln!("error: {e}");
+            let code = if matches!(e, DeployError::Bus(_) | DeployError::Io(_)) {
+                exit::FATAL
+            } else {
+                exit::BAD_ARGS
+            };
+            return ExitCode::from(code as u8);
+        }
+    };
+    car_done.store(true, Ordering::SeqCst);
+    let mut j = rep.to_json();
+    if let Some(obj) = j.as_object_mut() {
+        let mut ev: Vec<serde_json::Value> = notes.into_iter().map(Into::into).collect();
+        if let Some(serde_json::Value::Array(e)) = obj.get("events") {
+            ev.extend(e.iter().cloned());
+        }
+        obj.insert("events".into(), ev.into());
+    }
+    if !args.report.is_empty() {
+        let text = serde_json::to_string_pretty(&j).unwrap_or_default();
+        if let Err(e) = std::fs::write(&args.report, text) {
+            eprintln!("error: report {}: {e}", args.report);
+        }
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&j).unwrap_or_default());
+    } else {
+        for line in &rep.events {
+            println!("{line}");
+        }
+        println!(
+            "deploy: {} (final {}, fault {})",
+            rep.reason, rep.final_state, rep.fault
+        );
+        println!(
+            "{:>24} {:>7} {:>9} {:>9} {:>9}",
+            "", "n", "p50 [ms]", "p99 [ms]", "max [ms]"
+        );
+        for (name, key) in [
+            ("period jitter", "jitter_s"),
+            ("sensor→command latency", "latency_s"),
+            ("execution", "exec_s"),
+            ("wake-up lateness", "wake_s"),
+        ] {
+            let s = &j[key];
+            println!(
+                "{name:>24} {:>7} {:>9} {:>9} {:>9}",
+                s["n"],
+                ms(s, "p50"),
+                ms(s, "p99"),
+                ms(s, "max")
+            );
+        }
+        println!(
+            "ticks {}, ACTIVE {}, incomplete {}, late {}, limited {}, bus errors {}",
+            rep.ticks,
+            rep.active_ticks,
+            rep.incomplete_ticks,
+            rep.late_ticks,
+            rep.limited,
+            rep.bus_errors
+        );
+    }
+    ExitCode::from(rep.exit_code.clamp(0, 255) as u8)
+}
