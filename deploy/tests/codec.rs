@@ -1,5 +1,7 @@
 //! Codec: golden frames of the Python codec (cantools), round trips, raw-unit ranges, fuzz.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use proptest::prelude::*;
 use taps_deploy::codec::{crc8_autosar, CanFrame, Codec, MAX_SIGNALS};
 use taps_deploy::protocol::Protocol;

@@ -1,6 +1,8 @@
 //! Supervisor: every transition, every fault class → SAFE within a bounded number of
 //! periods, the reset/re-arm fix, the shutdown status, and property tests of the outputs.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use proptest::prelude::*;
 use taps_deploy::codec::{crc8_autosar, CanFrame};
 use taps_deploy::protocol::Protocol;
@@ -75,7 +77,7 @@ impl Rig {
         self.feed(&f)
     }
 
-    fn to_active(&mut self) {
+    fn go_active(&mut self) {
         for _ in 0..3 {
             self.period();
         }
@@ -145,7 +147,7 @@ fn init_standby_active_standby() {
 #[test]
 fn clamp_rate_limit_and_independent_check() {
     let mut r = Rig::new(None);
-    r.to_active();
+    r.go_active();
     let frames = r.good_frames();
     let out = r.period_with(&frames, Some(&[1.0, -1.0, 0.29, 0.0]));
     // From the previous command (0.05, -0.05, 0.02, 0) by at most 0.2 per period, within ±0.3.
@@ -164,7 +166,7 @@ fn bound(name: &str, fault: Fault, max: usize, mut inject: impl FnMut(&mut Rig) 
     let mut r = Rig::new(Some(0.05));
     // The operator heartbeat every period keeps ACTIVE alive.
     r.operator(0, false);
-    r.to_active();
+    r.go_active();
     let n = r.periods_to_safe(max, |r| {
         r.operator(0, false);
         inject(r)
@@ -276,14 +278,14 @@ fn operator_heartbeat_loss_and_bad_operator_frames() {
     // Heartbeat 0.05 s = 5 periods: the dead-man trips once no valid frame is that old.
     let mut r = Rig::new(Some(0.05));
     r.operator(0, false);
-    r.to_active();
+    r.go_active();
     let n = r.periods_to_safe(8, Rig::period);
     assert_eq!(r.sup.fault(), Fault::OperatorTimeout);
     assert!((5..=7).contains(&n), "{n}");
     // A bad-CRC OPERATOR_CMD is not dropped silently: it counts, and 3 of them invalidate.
     let mut r = Rig::new(Some(1.0));
     r.operator(0, false);
-    r.to_active();
+    r.go_active();
     let estop = r.p.operator_frame(0, true).unwrap();
     assert!(!r.feed(&corrupt_crc(&estop)));
     assert_eq!(r.sup.operator_frames_rejected(), 1);
@@ -311,7 +313,7 @@ fn operator_heartbeat_loss_and_bad_operator_frames() {
 #[test]
 fn reset_and_rearm_then_a_second_fault_latches_again() {
     let mut r = Rig::new(None);
-    r.to_active();
+    r.go_active();
     r.operator(0, true); // e-stop level
     assert_eq!(r.sup.state(), State::Estop);
     assert_eq!(r.period().mode, Mode::Safe);
@@ -349,14 +351,14 @@ fn reset_and_rearm_then_a_second_fault_latches_again() {
 #[test]
 fn shutdown_carries_the_real_state() {
     let mut r = Rig::new(None);
-    r.to_active();
+    r.go_active();
     let out = r.sup.shutdown(r.t, "scenario done", true);
     assert_eq!(
         (out.state, out.fault, out.mode),
         (State::Standby, Fault::None, Mode::Safe)
     );
     let mut r = Rig::new(None);
-    r.to_active();
+    r.go_active();
     let fr = r.good_frames();
     r.period_with(&fr, None);
     let out = r.sup.shutdown(r.t, "latched", false);
@@ -365,7 +367,7 @@ fn shutdown_carries_the_real_state() {
         (State::Fault, Fault::ControllerError)
     );
     let mut r = Rig::new(None);
-    r.to_active();
+    r.go_active();
     let out = r.sup.interrupt(r.t, "SIGTERM");
     assert_eq!((out.state, out.fault), (State::Estop, Fault::Interrupted));
 }
