@@ -229,10 +229,28 @@ struct Stats {
 /// Runs a session on `bus` until the scenario is done, a latched fault has held
 /// `fault_exit`, `max_wait` passed without ACTIVE, or `stop` is set.
 pub fn run(cfg: &RunConfig, bus: &mut dyn Bus, stop: &AtomicBool) -> Result<Report> {
+    let host = build_host(cfg)?;
+    run_host(cfg, host, bus, stop)
+}
+
+/// The session's host (validates the config; the host's dt is 1/rate).
+pub fn build_host(cfg: &RunConfig) -> Result<Host> {
     validate(cfg)?;
     let mut hc = cfg.host.clone();
     hc.dt = 1.0 / cfg.rate;
-    let mut host = Host::new(&hc)?;
+    Host::new(&hc)
+}
+
+/// [`run`] with a host built by [`build_host`].
+pub fn run_host(
+    cfg: &RunConfig,
+    mut host: Host,
+    bus: &mut dyn Bus,
+    stop: &AtomicBool,
+) -> Result<Report> {
+    validate(cfg)?;
+    let mut hc = cfg.host.clone();
+    hc.dt = 1.0 / cfg.rate;
     let period = hc.dt;
     let guard = 0.1 * period;
     let target = 0.2 * period;

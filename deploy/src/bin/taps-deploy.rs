@@ -19,6 +19,7 @@ use taps_deploy::simcar::SimCar;
 #[derive(Debug, Parser)]
 #[command(
     name = "taps-deploy",
+    allow_negative_numbers = true,
     about = "Run an agent on the car over CAN: estimate, predict, supervise, send, at a fixed rate"
 )]
 struct Args {
@@ -323,6 +324,13 @@ fn main() -> ExitCode {
             return ExitCode::from(exit::BAD_ARGS as u8);
         }
     };
+    let host = match runtime::build_host(&cfg) {
+        Ok(h) => h,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(exit::BAD_ARGS as u8);
+        }
+    };
     let stop = match runtime::install_signal_flag() {
         Ok(s) => s,
         Err(e) => {
@@ -353,17 +361,12 @@ fn main() -> ExitCode {
         "taps-deploy {} on {}:{} at {} Hz (arm {:?}); Ctrl-C sends SAFE and stops",
         args.agent, args.interface, args.channel, args.rate, cfg.arm
     );
-    let rep = match runtime::run(&cfg, bus.as_mut(), &stop) {
+    let rep = match runtime::run_host(&cfg, host, bus.as_mut(), &stop) {
         Ok(r) => r,
         Err(e) => {
             car_done.store(true, Ordering::SeqCst);
             eprintln!("error: {e}");
-            let code = if matches!(e, DeployError::Bus(_) | DeployError::Io(_)) {
-                exit::FATAL
-            } else {
-                exit::BAD_ARGS
-            };
-            return ExitCode::from(code as u8);
+            return ExitCode::from(exit::FATAL as u8);
         }
     };
     car_done.store(true, Ordering::SeqCst);

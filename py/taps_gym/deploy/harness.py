@@ -63,19 +63,31 @@ def run_closed_loop(
     timeout_periods: float = 10.0,
     deadline: float = 0.1,
     rt_priority: int = 0,
+    runtime: str = "python",
+    deploy_args: Sequence[str] = (),
 ) -> ClosedLoopRun:
     """One closed-loop session; returns both reports (as dicts) and the log paths.
+
+    ``runtime="rust"`` runs the ``taps-deploy`` binary as the host (socketcand transport
+    only; it writes no MCAP log, so ``deploy_log`` is None). ``deploy_args`` are extra
+    arguments of the deploy command.
 
     The defaults of ``timeout_periods`` (10) and ``deadline`` (100 ms) are looser than the deploy
     defaults (5 periods, one period) so that a loaded test machine does not trip them.
     """
     checks = {"timeout_periods": timeout_periods, "deadline": deadline, "rt_priority": rt_priority}
+    if runtime not in ("python", "rust"):
+        raise ValueError(f"unknown runtime {runtime!r} (allowed: python, rust)")
+    if runtime == "rust" and transport != "socketcand":
+        raise ValueError("the Rust runtime runs as its own process: use transport 'socketcand'")
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
     tag = uuid.uuid4().hex[:8]
     dep_log = work / f"deploy-{tag}.mcap" if log else None
     c_log = work / f"car-{tag}.mcap" if car_log else None
     t0 = time.perf_counter()
+    if runtime == "rust":
+        dep_log = None
     if transport == "virtual":
         return _run_virtual(
             tag,
@@ -96,7 +108,7 @@ def run_closed_loop(
     if transport == "socketcand":
         return _run_processes(
             work, tag, agent, reference, road, duration, faults, dep_log, c_log, fault_exit, timeout, rate, noise, t0,
-            checks,
+            checks, runtime, tuple(deploy_args),
         )  # fmt: skip
     raise ValueError(f"unknown transport {transport!r} (allowed: virtual, socketcand)")
 
@@ -176,6 +188,8 @@ def _run_processes(
     noise: float,
     t0: float,
     checks: dict[str, float],
+    runtime: str = "python",
+    deploy_args: tuple[str, ...] = (),
 ) -> ClosedLoopRun:
     from taps_gym.deploy.hub import SocketcandHub
 
@@ -196,13 +210,14 @@ def _run_processes(
             "--noise", str(noise), *(["--log", str(c_log)] if c_log else []), *[a for f in faults for a in ("--fault", f)],
             "--rt-priority", str(int(checks["rt_priority"])),
         )  # fmt: skip
-        dep_cmd = _cli(
-            "deploy", *bus, "--agent", agent, "--reference", reference, "--duration", str(duration),
+        head = [str(_rust_binary()), *bus] if runtime == "rust" else _cli("deploy", *bus)
+        dep_cmd = [
+            *head, "--agent", agent, "--reference", reference, "--duration", str(duration),
             "--rate", str(rate), "--fault-exit", str(fault_exit), "--max-wait", str(min(15.0, timeout)),
             "--report", str(dep_rep), *(["--log", str(dep_log)] if dep_log else []),
             "--timeout-periods", str(checks["timeout_periods"]), "--deadline", str(checks["deadline"]),
-            "--rt-priority", str(int(checks["rt_priority"])),
-        )  # fmt: skip
+            "--rt-priority", str(int(checks["rt_priority"])), *deploy_args,
+        ]  # fmt: skip
         car = subprocess.Popen(car_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
             dep = subprocess.run(dep_cmd, capture_output=True, text=True, timeout=timeout)
@@ -218,6 +233,12 @@ def _run_processes(
         "socketcand", deploy, car_d, dep_log, c_log, time.perf_counter() - t0, (dep.returncode, car.returncode),
         {"deploy": dep.stdout + dep.stderr, "car": car_out},
     )  # fmt: skip
+
+
+def _rust_binary() -> Path:
+    from taps_gym.deploy.rust import find_binary
+
+    return find_binary()
 
 
 def car_attitude_errors(car_log: Path, steps: int, y_d: np.ndarray | None = None) -> np.ndarray:

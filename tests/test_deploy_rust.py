@@ -1,0 +1,167 @@
+"""The Rust deploy runtime (`taps-deploy`) against `taps sim-car` over the socketcand hub.
+
+Bad arguments, the closed loop with explicit-state shutdown frames, faults injected from
+the car side, SIGTERM, and protocol garbage on the hub: never a traceback, always the
+documented exit code.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from taps_gym.deploy.harness import run_closed_loop
+from taps_gym.deploy.hub import SocketcandHub
+from taps_gym.deploy.rust import EXIT_CODES, deploy_command, find_binary
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def binary() -> Path:
+    """The debug build of this checkout (incremental: a no-op after `cargo test`)."""
+    if shutil.which("cargo") is None:
+        pytest.skip("cargo is not installed")
+    run = subprocess.run(
+        ["cargo", "build", "-q", "-p", "taps-deploy"], cwd=ROOT, capture_output=True, text=True, timeout=900
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    path = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "debug" / "taps-deploy"
+    os.environ["TAPS_DEPLOY_BIN"] = str(path)
+    assert find_binary() == path
+    return path
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--rate", "0"],
+        ["--rate", "nan"],
+        ["--max-wait", "nan"],
+        ["--fault-exit", "nan"],
+        ["--fault-exit", "-1"],
+        ["--duration", "inf"],
+        ["--arm-delay", "nan"],
+        ["--v-max", "0.6"],
+        ["--operator-timeout", "nan"],
+        ["--interface", "socketcan", "--arm", "auto"],
+        ["--agent", "nonsense"],
+        ["--rate", "abc"],
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(binary: Path, args: list[str]):
+    run = subprocess.run([str(binary), *args], capture_output=True, text=True, timeout=30)
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert "Traceback" not in run.stderr and "panicked" not in run.stderr
+    if args != ["--rate", "abc"]:  # clap's own usage error has a usage block
+        assert len(run.stderr.strip().splitlines()) == 1, run.stderr
+        assert "invalid value for" in run.stderr
+
+
+def test_deploy_command_line():
+    cmd = deploy_command(
+        "taps-deploy", {"agent": "lqr", "rate": 100.0, "no_arm": True, "log": None}, ["port=1"]
+    )
+    assert cmd == ["taps-deploy", "--agent", "lqr", "--rate", "100.0", "--no-arm", "--bus-arg", "port=1"]
+    assert EXIT_CODES[2] == "bad arguments"
+
+
+def test_closed_loop_against_sim_car_and_the_last_status_is_the_real_state(binary: Path, tmp_path: Path):
+    run = run_closed_loop(
+        "socketcand", tmp_path, agent="lqr", reference="step", road="flat", duration=1.5, runtime="rust",
+        timeout=60, car_log=False,
+    )  # fmt: skip
+    d = run.deploy
+    assert run.returncodes == (0, 0), run.output
+    assert d["exit_code"] == 0 and d["active_ticks"] == 150, d
+    assert d["runtime"] == "rust" and d["fault"] == "NONE"
+    # A clean end: the last HOST_STATUS reads STANDBY with no fault (not ESTOP/INTERRUPTED).
+    assert d["last_status"] == {"state": "STANDBY", "fault": "NONE"}
+    assert run.car["commands"] > 100 and run.car["bad_commands"] == 0
+
+
+@pytest.mark.parametrize(
+    ("fault", "code"),
+    [
+        ("corrupt-crc:BODY_RATES@2.5", "BAD_FRAMES"),
+        ("drop:BODY_ACCEL@2.5", "TIMEOUT"),
+        ("actuator:2@2.5", "ACTUATOR"),
+        ("foreign@2.5", "FOREIGN_SENDER"),
+    ],
+)
+def test_faults_from_the_car_latch_and_exit_3(binary: Path, tmp_path: Path, fault: str, code: str):
+    run = run_closed_loop(
+        "socketcand", tmp_path, agent="lqr", reference="zero", road="flat", duration=30.0, runtime="rust",
+        timeout=60, car_log=False, faults=[fault], fault_exit=0.2,
+    )  # fmt: skip
+    d = run.deploy
+    assert run.returncodes[0] == 3, run.output
+    assert d["fault"] == code, d["events"]
+    # The car's last view keeps the real state and code.
+    assert d["last_status"] == {"state": "FAULT", "fault": code}
+    assert "Traceback" not in run.output["deploy"]
+
+
+def test_sigterm_sends_safe_frames_and_exits_130(binary: Path, tmp_path: Path):
+    report = tmp_path / "report.json"
+    with SocketcandHub(max_lifetime=90, idle_exit=5) as hub:
+        bus = ["--interface", "socketcand", "--channel", "can0", "--bus-arg", "host=127.0.0.1",
+               "--bus-arg", f"port={hub.port}"]  # fmt: skip
+        car = subprocess.Popen(
+            [sys.executable, "-m", "taps_gym.cli", "sim-car", *bus, "--road", "flat", "--idle-exit", "0.5",
+             "--max-time", "60", "--report", str(tmp_path / "car.json")],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        dep = subprocess.Popen(
+            [str(binary), *bus, "--agent", "lqr", "--reference", "zero", "--duration", "60",
+             "--timeout-periods", "10", "--deadline", "0.1", "--report", str(report)],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        try:
+            time.sleep(4.0)
+            dep.send_signal(signal.SIGTERM)
+            out, _ = dep.communicate(timeout=20)
+        finally:
+            if dep.poll() is None:
+                dep.kill()
+            car.communicate(timeout=20)
+    assert dep.returncode == 130, out
+    rep = json.loads(report.read_text())
+    assert rep["reason"] == "interrupted (signal)" and rep["active_ticks"] > 0, rep
+    assert rep["last_status"] == {"state": "ESTOP", "fault": "INTERRUPTED"}
+    car_rep = json.loads((tmp_path / "car.json").read_text())
+    assert car_rep["bad_commands"] == 0, car_rep
+
+
+def test_protocol_garbage_on_the_hub_is_counted_not_fatal(binary: Path, tmp_path: Path):
+    report = tmp_path / "report.json"
+    with SocketcandHub(max_lifetime=60, idle_exit=5) as hub:
+        dep = subprocess.Popen(
+            [str(binary), "--interface", "socketcand", "--channel", "can0", "--bus-arg", "host=127.0.0.1",
+             "--bus-arg", f"port={hub.port}", "--max-wait", "2.0", "--report", str(report)],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        time.sleep(1.0)
+        with socket.create_connection(("127.0.0.1", hub.port), timeout=5) as s:
+            s.recv(64)
+            s.sendall(b"< open can0 >")
+            s.recv(64)
+            s.sendall(b"< rawmode >")
+            s.recv(64)
+            time.sleep(0.3)
+            for _ in range(5):
+                s.sendall(b"< send 1G0 2 01 02 >< send 110 3 01 02 03 >")
+            time.sleep(0.5)
+        out, _ = dep.communicate(timeout=20)
+    assert dep.returncode == 4, out  # no car: not ACTIVE within --max-wait, no crash
+    rep = json.loads(report.read_text())
+    assert rep["bus_errors"] >= 1, rep
+    assert "Traceback" not in out and "panicked" not in out
