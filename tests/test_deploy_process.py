@@ -58,7 +58,7 @@ def _start(
     )  # fmt: skip
     log = tmp / "session.mcap"
     dep = subprocess.Popen(
-        _cli("deploy", *_bus(hub), "--agent", "lqr", "--reference", "zero", "--duration", "30",
+        _cli("deploy", "--runtime", "python", *_bus(hub), "--agent", "lqr", "--reference", "zero", "--duration", "30",
              "--timeout-periods", "10", "--deadline", "0.1", "--log", str(log), "--report", str(tmp / "report.json")),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip

@@ -165,3 +165,21 @@ def test_protocol_garbage_on_the_hub_is_counted_not_fatal(binary: Path, tmp_path
     rep = json.loads(report.read_text())
     assert rep["bus_errors"] >= 1, rep
     assert "Traceback" not in out and "panicked" not in out
+
+
+def test_taps_deploy_runs_the_binary_by_default(binary: Path, tmp_path: Path):
+    """`taps deploy` (auto) runs taps-deploy: bad numbers exit 2 with the binary's one-line message."""
+    run = subprocess.run(
+        [sys.executable, "-m", "taps_gym.cli", "deploy", "--rate", "0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 2 and "invalid value for `--rate`" in run.stderr, run.stdout + run.stderr
+    report = tmp_path / "r.json"
+    run = subprocess.run(
+        [sys.executable, "-m", "taps_gym.cli", "deploy", "--max-wait", "0.3", "--report", str(report)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert run.returncode == 4, run.stdout + run.stderr  # virtual bus, no car: never ACTIVE
+    assert json.loads(report.read_text())["runtime"] == "rust"

@@ -599,9 +599,43 @@ def deploy(
     sim_car: str = typer.Option(
         "", help="also run `taps sim-car` on this road in this process (for the in-process virtual bus)"
     ),
+    runtime: str = typer.Option(
+        "auto",
+        help="rust: the taps-deploy binary; python: the Python loop; auto: rust unless --log, "
+        "--road-profile, --sim-car or an SB3 policy needs the Python loop (or no binary is built)",
+    ),
 ) -> None:
     """Run an agent on the car over CAN: estimate, predict, supervise, send, at a fixed rate."""
+    from taps_gym.deploy import rust as rust_rt
     from taps_gym.deploy.loop import DeployConfig, DeployLoop
+
+    if runtime not in ("auto", "rust", "python"):
+        console.print(
+            f"[red]error:[/red] invalid value for `--runtime`: {runtime!r} (allowed: auto, rust, python)"
+        )
+        raise typer.Exit(2)
+    needs_python = bool(log or road_profile or sim_car or agent.endswith(".zip"))
+    if runtime == "auto":
+        try:
+            rust_rt.find_binary()
+            runtime = "python" if needs_python else "rust"
+        except rust_rt.BinaryNotFound:
+            runtime = "python"
+    if runtime == "rust":
+        opts = {
+            "agent": agent, "interface": interface, "channel": channel, "bitrate": bitrate, "reference": reference,
+            "duration": duration, "rate": rate, "preset": preset, "v_max": v_max, "a_max": a_max,
+            "timeout_periods": timeout_periods, "deadline": deadline, "road_preview": road_preview,
+            "no_arm": not arm, "arm_delay": arm_delay, "max_wait": max_wait, "fault_exit": fault_exit,
+            "report": report or None, "rt_priority": rt_priority, "log": log or None,
+            "road_profile": road_profile or None,
+        }  # fmt: skip
+        try:
+            code = rust_rt.run(opts, bus_arg)
+        except rust_rt.BinaryNotFound as e:
+            console.print(f"[red]error:[/red] {e}")
+            raise typer.Exit(2) from None
+        raise typer.Exit(code)
 
     try:
         cfg = DeployConfig(

@@ -210,7 +210,9 @@ def _run_processes(
             "--noise", str(noise), *(["--log", str(c_log)] if c_log else []), *[a for f in faults for a in ("--fault", f)],
             "--rt-priority", str(int(checks["rt_priority"])),
         )  # fmt: skip
-        head = [str(_rust_binary()), *bus] if runtime == "rust" else _cli("deploy", *bus)
+        head = (
+            [str(_rust_binary()), *bus] if runtime == "rust" else _cli("deploy", "--runtime", "python", *bus)
+        )
         dep_cmd = [
             *head, "--agent", agent, "--reference", reference, "--duration", str(duration),
             "--rate", str(rate), "--fault-exit", str(fault_exit), "--max-wait", str(min(15.0, timeout)),
