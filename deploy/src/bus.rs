@@ -8,6 +8,8 @@ use std::net::TcpStream;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
+use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
+
 use crate::codec::CanFrame;
 use crate::error::{DeployError, Result};
 
@@ -152,6 +154,36 @@ pub fn parse_frame_line(body: &str) -> std::result::Result<Option<CanFrame>, &'s
     Ok(Some(f))
 }
 
+fn wait_fd(stream: &TcpStream, flags: PollFlags, timeout: Duration) {
+    use std::os::fd::AsFd;
+    let ms = (timeout.as_secs_f64() * 1e3).floor().clamp(0.0, 60_000.0) as u16;
+    let mut fds = [PollFd::new(stream.as_fd(), flags)];
+    // EINTR and errors: the caller retries or reports nothing received.
+    let _ = poll(&mut fds, PollTimeout::from(ms));
+}
+
+/// `write_all` on a non-blocking socket: waits (poll) up to 100 ms for room in the send buffer.
+fn write_all_nb(stream: &mut TcpStream, mut data: &[u8]) -> Result<()> {
+    let deadline = Instant::now() + Duration::from_millis(100);
+    while !data.is_empty() {
+        match stream.write(data) {
+            Ok(0) => return Err(DeployError::Bus("socketcand: connection closed".into())),
+            Ok(n) => data = &data[n..],
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::Interrupted) => {
+                let now = Instant::now();
+                if now >= deadline {
+                    return Err(DeployError::Bus(
+                        "socketcand: send buffer full for 100 ms".into(),
+                    ));
+                }
+                wait_fd(stream, PollFlags::POLLOUT, deadline - now);
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(())
+}
+
 /// A socketcand client in raw mode (`< open CH >`, `< rawmode >`, `< send ... >`, `< frame ... >`).
 #[derive(Debug)]
 pub struct SocketcandBus {
@@ -175,6 +207,8 @@ impl SocketcandBus {
             .ok_or_else(|| DeployError::Bus(format!("no address for {addr}")))?;
         let stream = TcpStream::connect_timeout(&sa, timeout)?;
         stream.set_nodelay(true)?;
+        // Non-blocking with poll(2): SO_RCVTIMEO is rounded to the kernel tick (up to 4 ms late).
+        stream.set_nonblocking(true)?;
         let mut bus = Self {
             stream,
             buf: Vec::with_capacity(4096),
@@ -198,8 +232,7 @@ impl SocketcandBus {
     }
 
     fn write_line(&mut self, s: &str) -> Result<()> {
-        self.stream.write_all(s.as_bytes())?;
-        Ok(())
+        write_all_nb(&mut self.stream, s.as_bytes())
     }
 
     fn expect(&mut self, words: &[&str], timeout: Duration) -> Result<()> {
@@ -237,34 +270,39 @@ impl SocketcandBus {
         Some(body)
     }
 
+    /// Reads what is there, waiting at most `timeout` (poll(2), 1 ms resolution; below 1 ms
+    /// it does not wait, and the caller's loop polls until its deadline).
     fn fill(&mut self, timeout: Duration) -> Result<usize> {
-        let t = timeout.max(Duration::from_micros(50));
-        self.stream.set_read_timeout(Some(t))?;
         let mut tmp = [0u8; 4096];
-        match self.stream.read(&mut tmp) {
-            Ok(0) => Err(DeployError::Bus(format!("socketcand {} closed", self.addr))),
-            Ok(n) => {
-                self.buf.extend_from_slice(&tmp[..n]);
-                // A peer that never closes a bracket must not grow the buffer without bound.
-                if self.buf.len() > 65_536 {
-                    self.buf.clear();
-                    self.errors += 1;
-                    self.last_error.clear();
-                    self.last_error
-                        .push_str("over 64 KiB without a complete < > element");
+        for attempt in 0..2 {
+            match self.stream.read(&mut tmp) {
+                Ok(0) => return Err(DeployError::Bus(format!("socketcand {} closed", self.addr))),
+                Ok(n) => {
+                    self.buf.extend_from_slice(&tmp[..n]);
+                    // A peer that never closes a bracket must not grow the buffer without bound.
+                    if self.buf.len() > 65_536 {
+                        self.buf.clear();
+                        self.errors += 1;
+                        self.last_error.clear();
+                        self.last_error
+                            .push_str("over 64 KiB without a complete < > element");
+                    }
+                    return Ok(n);
                 }
-                Ok(n)
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
+                    ) =>
+                {
+                    if attempt == 0 {
+                        wait_fd(&self.stream, PollFlags::POLLIN, timeout);
+                    }
+                }
+                Err(e) => return Err(e.into()),
             }
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
-                ) =>
-            {
-                Ok(0)
-            }
-            Err(e) => Err(e.into()),
         }
+        Ok(0)
     }
 
     fn parse_pending(&mut self) {
@@ -310,8 +348,7 @@ impl Bus for SocketcandBus {
             let _ = write!(self.line, " {b:02X}");
         }
         self.line.push_str(" >");
-        self.stream.write_all(self.line.as_bytes())?;
-        Ok(())
+        write_all_nb(&mut self.stream, self.line.as_bytes())
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>> {

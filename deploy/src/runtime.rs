@@ -162,6 +162,15 @@ pub struct Report {
     pub bus_errors: u64,
     /// The last HOST_STATUS sent (state, fault code).
     pub last_status: (String, String),
+    /// The peak resident memory of the process, KiB (Linux `VmHWM`).
+    pub max_rss_kib: Option<u64>,
+}
+
+/// The peak resident memory of this process in KiB (`VmHWM` of /proc/self/status).
+pub fn max_rss_kib() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_ascii_whitespace().nth(1)?.parse().ok()
 }
 
 impl Report {
@@ -189,6 +198,7 @@ impl Report {
             "bus_errors": self.bus_errors,
             "last_status": {"state": self.last_status.0, "fault": self.last_status.1},
             "runtime": "rust",
+            "max_rss_kib": self.max_rss_kib,
         })
     }
 }
@@ -277,6 +287,9 @@ pub fn run_host(
         }
     };
     let clock = || now_s();
+    // Optional per-tick trace (window, wake, arrival, sent, complete) for timing studies.
+    let trace_path = std::env::var("TAPS_DEPLOY_TRACE").ok();
+    let mut trace: Vec<[f64; 5]> = Vec::with_capacity(if trace_path.is_some() { cap } else { 0 });
     let start = now_s();
     let mut window = start;
     let mut standby_since: Option<f64> = None;
@@ -351,6 +364,15 @@ pub fn run_host(
         }
         let t_sent = now_s();
         push(&mut st.send_times, t_sent);
+        if trace.len() < trace.capacity() {
+            trace.push([
+                window - start,
+                t_inputs - start,
+                arrival - start,
+                t_sent - start,
+                f64::from(u8::from(complete)),
+            ]);
+        }
         let state = res.output.state;
         if matches!(state, State::Standby | State::Active) {
             if let Some(prev) = st.last_control_send {
@@ -461,6 +483,16 @@ pub fn run_host(
     rep.late_ticks = host.late_ticks;
     rep.limited = host.sup.limited_count();
     rep.bus_errors = bus.errors();
+    rep.max_rss_kib = max_rss_kib();
+    if let Some(path) = trace_path {
+        let text: String = trace
+            .iter()
+            .map(|r| format!("{:.6} {:.6} {:.6} {:.6} {}\n", r[0], r[1], r[2], r[3], r[4]))
+            .collect();
+        if std::fs::write(&path, text).is_err() {
+            rep.reason.push_str("; trace not written");
+        }
+    }
     rep.events = host
         .sup
         .events()
