@@ -1,9 +1,10 @@
-//! `taps_gym._core`: thin PyO3 bindings of `taps-env-core` and `taps-agents`.
+//! `taps_gym._core`: thin PyO3 bindings of `taps-env-core`, `taps-agents` and `taps-deploy`.
 //!
 //! This crate only converts types and errors and releases the GIL around batched
 //! work; the user-facing API is the Python package `taps_gym`.
 
 mod agents;
+mod deploy;
 mod errors;
 mod mcap_log;
 mod sim;
@@ -16,6 +17,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<agents::LqrAgent>()?;
     m.add_class::<agents::MpcAgent>()?;
     m.add_class::<mcap_log::McapWriter>()?;
+    m.add_class::<deploy::DeployCodec>()?;
+    m.add_class::<deploy::DeploySupervisor>()?;
+    m.add_function(wrap_pyfunction!(deploy::deploy_crc8_autosar, m)?)?;
     m.add_function(wrap_pyfunction!(agents::solve_dare, m)?)?;
     m.add_function(wrap_pyfunction!(sim::linear_system, m)?)?;
     sim::add_constants(m)?;

@@ -18,6 +18,7 @@ import can
 import cantools
 import numpy as np
 
+from taps_gym import _core
 from taps_gym.deploy.supervisor import Frame, InputSpec, Mode, Output, default_inputs
 
 __all__ = [
@@ -58,25 +59,13 @@ SENSOR_SIGNALS: tuple[tuple[str, str], ...] = (
 )
 
 
-def _crc_table() -> list[int]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-        table.append(crc)
-    return table
-
-
-_CRC_TABLE = _crc_table()
-
-
 def crc8_autosar(data: bytes | bytearray) -> int:
-    """CRC-8/AUTOSAR (SAE-J1850 0x2F variant): poly 0x2F, init 0xFF, no reflection, xorout 0xFF."""
-    crc = 0xFF
-    for b in data:
-        crc = _CRC_TABLE[crc ^ b]
-    return crc ^ 0xFF
+    """CRC-8/AUTOSAR (SAE-J1850 0x2F variant): poly 0x2F, init 0xFF, no reflection, xorout 0xFF.
+
+    The Rust deploy runtime's (``taps_gym._core.deploy_crc8_autosar``, the ``crc`` crate): one
+    implementation for the Python tools and the ``taps-deploy`` binary.
+    """
+    return _core.deploy_crc8_autosar(bytes(data))
 
 
 @dataclass(frozen=True)

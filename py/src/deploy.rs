@@ -1,0 +1,283 @@
+//! Bindings of the Rust deploy runtime (`taps-deploy`): the DBC codec, the CRC and the
+//! safety supervisor on the TAPS message set, so Python (tests, sim-car, replay) can use the
+//! one Rust implementation. Types and errors are converted here; nothing else.
+
+use std::collections::HashMap;
+
+use pyo3::prelude::*;
+use pyo3::types::PyBytes;
+use taps_deploy::codec::{CanFrame, Codec, MAX_SIGNALS};
+use taps_deploy::protocol::Protocol;
+use taps_deploy::supervisor::{Fault, Output, Supervisor};
+use taps_deploy::DeployError;
+
+use crate::errors::raise;
+
+fn deploy_err(e: DeployError) -> PyErr {
+    let class = match e {
+        DeployError::Invalid { .. } | DeployError::Encode { .. } => "ConfigError",
+        DeployError::Unknown { .. } => "UnknownNameError",
+        _ => "TapsError",
+    };
+    Python::attach(|py| raise(py, class, e.to_string()))
+}
+
+/// CRC-8/AUTOSAR (poly 0x2F, init 0xFF, xorout 0xFF) of `data`, through the `crc` crate.
+#[pyfunction]
+pub fn deploy_crc8_autosar(data: &[u8]) -> u8 {
+    taps_deploy::crc8_autosar(data)
+}
+
+/// The shipped DBC's codec (raw integer units, strict encoding).
+#[pyclass(name = "DeployCodec", module = "taps_gym._core")]
+#[derive(Debug)]
+pub struct DeployCodec {
+    inner: Codec,
+}
+
+/// (message name, raw values, physical values, counter, crc_ok, length_ok).
+type DecodedTuple = (
+    String,
+    HashMap<String, i64>,
+    HashMap<String, f64>,
+    Option<u8>,
+    bool,
+    bool,
+);
+
+#[pymethods]
+impl DeployCodec {
+    #[new]
+    fn new() -> PyResult<Self> {
+        Ok(Self {
+            inner: Codec::new().map_err(deploy_err)?,
+        })
+    }
+
+    /// Every message as (name, id).
+    fn messages(&self) -> Vec<(String, u32)> {
+        self.inner
+            .messages()
+            .iter()
+            .map(|m| (m.name.clone(), m.id))
+            .collect()
+    }
+
+    /// The raw range [lo, hi] of a signal.
+    fn raw_range(&self, message: &str, signal: &str) -> PyResult<(i64, i64)> {
+        let msg = self.inner.index(message).map_err(deploy_err)?;
+        let spec = self
+            .inner
+            .spec(msg)
+            .ok_or_else(|| deploy_err(DeployError::invalid("message", message, "a DBC message")))?;
+        let s = &spec.signals[spec.signal(signal).map_err(deploy_err)?];
+        Ok((s.raw_min, s.raw_max))
+    }
+
+    /// The 8 data bytes of `message` with these physical values (others 0) and `counter`.
+    fn encode<'py>(
+        &self,
+        py: Python<'py>,
+        message: &str,
+        values: HashMap<String, f64>,
+        counter: u8,
+    ) -> PyResult<Bound<'py, PyBytes>> {
+        let msg = self.inner.index(message).map_err(deploy_err)?;
+        let spec = self
+            .inner
+            .spec(msg)
+            .ok_or_else(|| deploy_err(DeployError::invalid("message", message, "a DBC message")))?;
+        let mut v = [0.0; MAX_SIGNALS];
+        for (name, value) in &values {
+            v[spec.signal(name).map_err(deploy_err)?] = *value;
+        }
+        let frame = self.inner.encode(msg, &v, counter).map_err(deploy_err)?;
+        Ok(PyBytes::new(py, frame.payload()))
+    }
+
+    /// The decoded frame (None: an id outside the DBC).
+    fn decode(&self, frame_id: u32, data: &[u8]) -> Option<DecodedTuple> {
+        if data.len() > 8 {
+            let spec = self.inner.spec(self.inner.index_of_id(frame_id)?)?;
+            return Some((
+                spec.name.clone(),
+                HashMap::new(),
+                HashMap::new(),
+                None,
+                false,
+                false,
+            ));
+        }
+        let d = self.inner.decode(&CanFrame::new(frame_id, data))?;
+        let spec = self.inner.spec(d.msg)?;
+        let mut raw = HashMap::new();
+        let mut phys = HashMap::new();
+        if d.length_ok {
+            for (i, s) in spec.signals.iter().enumerate() {
+                if i == spec.crc || i == spec.counter {
+                    continue;
+                }
+                raw.insert(s.name.clone(), d.raw[i]);
+                phys.insert(s.name.clone(), s.physical(d.raw[i]));
+            }
+        }
+        Some((
+            spec.name.clone(),
+            raw,
+            phys,
+            d.counter,
+            d.crc_ok,
+            d.length_ok,
+        ))
+    }
+}
+
+/// (mode, speeds, state, fault, limited, rx_valid_mask) of one supervised tick.
+type OutputTuple = (u8, [f64; 4], u8, u8, bool, u32);
+
+fn out_tuple(o: &Output) -> OutputTuple {
+    (
+        o.mode as u8,
+        o.speeds,
+        o.state as u8,
+        o.fault as u8,
+        o.limited,
+        o.rx_valid_mask,
+    )
+}
+
+/// The Rust safety supervisor on the TAPS message set; every method takes the time `now`.
+#[pyclass(name = "DeploySupervisor", module = "taps_gym._core")]
+#[derive(Debug)]
+pub struct DeploySupervisor {
+    proto: Protocol,
+    sup: Supervisor,
+}
+
+#[pymethods]
+impl DeploySupervisor {
+    #[new]
+    #[pyo3(signature = (period=0.01, v_max=0.3, a_max=20.0, operator_timeout=None, timeout_periods=5.0, deadline=None))]
+    fn new(
+        period: f64,
+        v_max: f64,
+        a_max: f64,
+        operator_timeout: Option<f64>,
+        timeout_periods: f64,
+        deadline: Option<f64>,
+    ) -> PyResult<Self> {
+        let proto = Protocol::new().map_err(deploy_err)?;
+        let mut cfg = proto.supervisor_config(period, v_max, a_max, operator_timeout);
+        cfg.timeout_periods = timeout_periods;
+        cfg.deadline = deadline;
+        let sup = Supervisor::new(cfg).map_err(deploy_err)?;
+        Ok(Self { proto, sup })
+    }
+
+    /// Checks one received frame (id, data) at `now`; whether its values may be used.
+    fn on_frame(&mut self, frame_id: u32, data: &[u8], now: f64) -> bool {
+        if data.len() > 8 {
+            return false;
+        }
+        match self.proto.codec.decode(&CanFrame::new(frame_id, data)) {
+            Some(d) => self.sup.on_frame(&d, now),
+            None => false,
+        }
+    }
+
+    /// One tick: the controller's speed command (None: it failed).
+    #[pyo3(signature = (command, inputs_time, now))]
+    fn step(
+        &mut self,
+        command: Option<Vec<f64>>,
+        inputs_time: Option<f64>,
+        now: f64,
+    ) -> OutputTuple {
+        out_tuple(&self.sup.step(command.as_deref(), inputs_time, now))
+    }
+
+    fn arm(&mut self, now: f64) -> bool {
+        self.sup.arm(now)
+    }
+
+    fn disarm(&mut self, now: f64) {
+        self.sup.disarm(now);
+    }
+
+    fn reset(&mut self, now: f64) {
+        self.sup.reset(now);
+    }
+
+    fn estop(&mut self, now: f64, reason: &str) {
+        self.sup.estop(now, reason, Fault::OperatorEstop);
+    }
+
+    /// The SAFE output whose HOST_STATUS carries the real state (clean: a scenario end).
+    fn shutdown(&mut self, now: f64, reason: &str, clean: bool) -> OutputTuple {
+        out_tuple(&self.sup.shutdown(now, reason, clean))
+    }
+
+    /// The state code (0 INIT … 4 ESTOP).
+    #[getter]
+    fn state(&self) -> u8 {
+        self.sup.state() as u8
+    }
+
+    /// The latched fault code.
+    #[getter]
+    fn fault(&self) -> u8 {
+        self.sup.fault() as u8
+    }
+
+    /// Every event as (t, kind, old, new, fault, reason).
+    fn events(&self) -> Vec<(f64, String, u8, u8, u8, String)> {
+        self.sup
+            .events()
+            .iter()
+            .map(|e| {
+                (
+                    e.t,
+                    e.kind.name().to_string(),
+                    e.old as u8,
+                    e.new as u8,
+                    e.fault as u8,
+                    e.reason.clone(),
+                )
+            })
+            .collect()
+    }
+
+    /// SUSP_CMD and HOST_STATUS bytes for a supervised output (next counters).
+    fn command_frames<'py>(
+        &mut self,
+        py: Python<'py>,
+        output: OutputTuple,
+        exec_time: f64,
+        late_ticks: u64,
+    ) -> PyResult<Vec<(u32, Bound<'py, PyBytes>)>> {
+        let state = taps_deploy::State::from_code(output.2)
+            .ok_or_else(|| deploy_err(DeployError::invalid("state", output.2, "0..=4")))?;
+        let fault = Fault::from_code(output.3)
+            .ok_or_else(|| deploy_err(DeployError::invalid("fault", output.3, "0..=15")))?;
+        let out = Output {
+            mode: if output.0 == 1 {
+                taps_deploy::Mode::Active
+            } else {
+                taps_deploy::Mode::Safe
+            },
+            speeds: output.1,
+            state,
+            fault,
+            limited: output.4,
+            rx_valid_mask: output.5,
+        };
+        let frames = self
+            .proto
+            .command_frames(&out, exec_time, late_ticks)
+            .map_err(deploy_err)?;
+        Ok(frames
+            .iter()
+            .map(|f| (f.id, PyBytes::new(py, f.payload())))
+            .collect())
+    }
+}
