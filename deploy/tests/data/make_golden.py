@@ -1,12 +1,11 @@
 """Generates golden_frames.json with the Python codec (cantools); run once, committed.
 
-    python deploy/tests/data/make_golden.py > deploy/tests/data/golden_frames.json
+python deploy/tests/data/make_golden.py > deploy/tests/data/golden_frames.json
 """
 
 import json
 
 import numpy as np
-
 from taps_gym.deploy.codec import Codec
 
 codec = Codec()
