@@ -80,7 +80,7 @@ def _edge_frames(k: int) -> list:
     return PY.sensor_frames(s, clip=True)
 
 
-def test_rust_supervisor_accepts_the_dbc_edges_that_trip_the_python_one():
+def test_both_supervisors_accept_the_dbc_edges():
     """HEAVE and ACT_POS at exactly ±0.3 m (the sensor's own saturation clip)."""
     rust = _core.DeploySupervisor(0.01, 0.3, 20.0)
     t = [0.0]
@@ -93,10 +93,8 @@ def test_rust_supervisor_accepts_the_dbc_edges_that_trip_the_python_one():
         python.step(np.zeros(4), t[0])
         t[0] += 0.01
     assert State(rust.state) == State.STANDBY and Fault(out[3]) == Fault.NONE
-    # The Python loop's float comparison trips RANGE on the same frames (the defect; the
-    # Rust runtime is what `taps deploy` runs).
-    assert python.fault == Fault.NONE and python.state == State.INIT
-    assert any(e.fault == Fault.RANGE for e in python.events)
+    # The Python loop's checks (ranges widened by half a step) agree: no RANGE.
+    assert python.state == State.STANDBY and not any(e.fault == Fault.RANGE for e in python.events)
 
 
 def test_rust_supervisor_arm_fault_reset_and_shutdown_status():
@@ -133,3 +131,25 @@ def _msg(frame_id: int, data: bytes):
 def test_sensor_messages_are_in_the_rust_dbc():
     names = {n for n, _ in RS.messages()}
     assert set(SENSOR_MESSAGES) <= names and {"SUSP_CMD", "HOST_STATUS", "OPERATOR_CMD"} <= names
+
+
+def test_python_ranges_refuse_one_raw_step_beyond_the_edge():
+    t = [0.0]
+    sup = Supervisor(SupervisorConfig(inputs=PY.supervisor_inputs(0.01)), lambda: t[0])
+    frame = PY.decode(_edge_frames(0)[0], 0.0)
+    beyond = type(frame)(frame.name, 0.0, {**frame.signals, "HEAVE": 0.30001}, (frame.counter + 1) % 16)
+    assert sup.on_frame(frame) is True
+    assert sup.on_frame(beyond) is False
+    assert any(e.fault == Fault.RANGE for e in sup.events)
+
+
+@pytest.mark.parametrize("field", ["rate", "max_wait", "fault_exit", "arm_delay"])
+@pytest.mark.parametrize("value", [0.0, float("nan"), float("inf"), -1.0])
+def test_python_loop_config_refuses_non_finite_and_out_of_range(field: str, value: float):
+    from taps_gym.deploy.loop import DeployConfig
+
+    if value == 0.0 and field != "rate":
+        DeployConfig(**{field: value})  # 0 is allowed for the delays
+        return
+    with pytest.raises(ConfigError, match=field):
+        DeployConfig(**{field: value})

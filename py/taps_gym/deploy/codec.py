@@ -127,8 +127,18 @@ class Codec:
         return float(self._by_name[name].message.get_signal_by_name(signal).scale)
 
     def supervisor_inputs(self, period: float) -> tuple[InputSpec, ...]:
-        """The supervisor's receive checks with this DBC's signal ranges."""
-        ranges = {n: self.signal_ranges(n) for n in SENSOR_MESSAGES}
+        """The supervisor's receive checks with this DBC's signal ranges.
+
+        Each range is widened by half the signal's scale, so the comparison of decoded floats
+        equals the raw-unit comparison of the Rust supervisor: a legal ±0.3 m that decodes to
+        0.30000000000000004 passes, one raw step beyond the edge does not.
+        """
+        ranges = {}
+        for n in SENSOR_MESSAGES:
+            ranges[n] = {
+                sig: (lo - 0.5 * self.signal_scale(n, sig), hi + 0.5 * self.signal_scale(n, sig))
+                for sig, (lo, hi) in self.signal_ranges(n).items()
+            }
         for i in range(1, 5):
             ranges[f"ACT_STATUS_{i}"].pop(f"ACT_FAULTS_{i}", None)
         return default_inputs(period, ranges)

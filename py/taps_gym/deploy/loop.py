@@ -79,6 +79,26 @@ class DeployConfig(HostConfig):
     rt_priority: int = 0
 
     def __post_init__(self) -> None:
+        from taps_gym.errors import ConfigError
+
+        limits = {
+            "rate": (self.rate, 0.0, 10_000.0, False),
+            "arm_delay": (self.arm_delay, 0.0, 3600.0, True),
+            "max_wait": (self.max_wait, 0.0, 86_400.0, True),
+            "fault_exit": (self.fault_exit, 0.0, 3600.0, True),
+        }
+        for name, (v, lo, hi, closed) in limits.items():
+            ok = (
+                isinstance(v, int | float)
+                and math.isfinite(v)
+                and (lo <= v if closed else lo < v)
+                and v <= hi
+            )
+            if not ok:
+                low = "[" if closed else "("
+                raise ConfigError(
+                    f"invalid value for `{name}`: {v!r} (allowed: a finite number in {low}{lo}, {hi}])"
+                )
         self.dt = 1.0 / float(self.rate)
 
 
@@ -316,6 +336,8 @@ class DeployLoop:
                         rep.exit_code = 3
                         rep.reason = f"latched {state.name}: {host.sup.fault.name}"
                         break
+                else:
+                    fault_since = None  # after a reset and re-arm, a second fault holds SAFE again
                 if host.active_ticks == 0 and now - start > cfg.max_wait:
                     rep.exit_code = 4
                     rep.reason = f"not ACTIVE after {cfg.max_wait} s (state {state.name})"
