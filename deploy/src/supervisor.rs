@@ -899,7 +899,8 @@ impl Supervisor {
     /// Operator arm: STANDBY → ACTIVE when every receive check (and the operator input) is valid.
     pub fn arm(&mut self, now: f64) -> bool {
         if self.state == State::Standby && self.inputs_valid(now) && self.operator_valid(now) {
-            self.prev = [0.0; N_OUT];
+            // `prev` stays the last sent command: zero after any SAFE tick, and after a disarm
+            // and re-arm within one tick the rate limit still holds from what the car last got.
             self.log(
                 now,
                 EventKind::Transition,

@@ -145,6 +145,24 @@ fn init_standby_active_standby() {
 }
 
 #[test]
+fn disarm_and_rearm_within_one_tick_keeps_the_rate_limit() {
+    // Found by the proptest below: arm used to restart the limiter from zero, so the car saw
+    // 0.2 then -0.159 m/s in consecutive ACTIVE frames.
+    let mut r = Rig::new(None);
+    r.go_active();
+    let fr = r.good_frames();
+    let out = r.period_with(&fr, Some(&[0.3, 0.0, 0.0, 0.0]));
+    assert_eq!(out.speeds[0], 0.25);
+    r.operator(2, false);
+    r.operator(1, false);
+    assert_eq!(r.sup.state(), State::Active);
+    let fr = r.good_frames();
+    let out = r.period_with(&fr, Some(&[-0.3, 0.0, 0.0, 0.0]));
+    assert!((out.speeds[0] - 0.05).abs() < 1e-12, "{:?}", out.speeds);
+    assert!(check_outputs(&r.outs, 0.3, 0.2).is_empty());
+}
+
+#[test]
 fn clamp_rate_limit_and_independent_check() {
     let mut r = Rig::new(None);
     r.go_active();

@@ -420,7 +420,8 @@ class Supervisor:
     def arm(self) -> bool:
         """Operator arm: STANDBY → ACTIVE when every receive check is valid."""
         if self.state == State.STANDBY and self.inputs_valid():
-            self._prev = np.zeros(self.config.n_outputs)
+            # _prev stays the last sent command (zero after any SAFE tick), so a disarm and
+            # re-arm within one tick cannot step the command past the rate limit.
             self._log("transition", State.ACTIVE, Fault.NONE, "operator arm")
             return True
         self._log("operator", self.state, Fault.NONE, f"arm refused in {self.state.name}")
