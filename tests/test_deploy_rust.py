@@ -54,6 +54,8 @@ def binary() -> Path:
         ["--operator-timeout", "nan"],
         ["--interface", "socketcan", "--arm", "auto"],
         ["--agent", "nonsense"],
+        ["--bus-arg", "port=abc"],
+        ["--bus-arg", "nokey"],
         ["--rate", "abc"],
     ],
 )
@@ -64,6 +66,18 @@ def test_bad_arguments_exit_2_with_one_line(binary: Path, args: list[str]):
     if args != ["--rate", "abc"]:  # clap's own usage error has a usage block
         assert len(run.stderr.strip().splitlines()) == 1, run.stderr
         assert "invalid value for" in run.stderr
+
+
+def test_no_hub_is_a_fatal_bus_error_exit_1(binary: Path):
+    with socket.socket() as s:  # a free port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    run = subprocess.run(
+        [str(binary), "--interface", "socketcand", "--bus-arg", f"port={port}"],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert run.returncode == 1, run.stderr
+    assert run.stderr.strip().splitlines()[-1].startswith("error: ") and "panicked" not in run.stderr
 
 
 def test_deploy_command_line():

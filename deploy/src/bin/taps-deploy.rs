@@ -226,6 +226,26 @@ fn config(args: &Args) -> Result<RunConfig> {
         return Err(DeployError::invalid("--bitrate", 0, "> 0 bit/s"));
     }
     preset_params(&args.preset)?;
+    for item in &args.bus_arg {
+        let (k, v) = item.split_once('=').ok_or_else(|| {
+            DeployError::invalid("--bus-arg", item, "key=value, e.g. host=127.0.0.1")
+        })?;
+        match k.trim() {
+            "host" => {}
+            "port" => {
+                v.trim().parse::<u16>().map_err(|_| {
+                    DeployError::invalid("--bus-arg port", v, "an integer 1..=65535")
+                })?;
+            }
+            other => {
+                return Err(DeployError::invalid(
+                    "--bus-arg",
+                    other,
+                    "host, port (socketcand)",
+                ))
+            }
+        }
+    }
     let cfg = RunConfig {
         host: HostConfig {
             agent: args.agent.clone(),
