@@ -197,3 +197,31 @@ def test_taps_deploy_runs_the_binary_by_default(binary: Path, tmp_path: Path):
     )  # fmt: skip
     assert run.returncode == 4, run.stdout + run.stderr  # virtual bus, no car: never ACTIVE
     assert json.loads(report.read_text())["runtime"] == "rust"
+
+
+def test_operator_arming_and_heartbeat_loss_over_the_hub(binary: Path, tmp_path: Path):
+    """Explicit arming from an operator panel (the car's `operator` fault kind sends OPERATOR_CMD
+    every 50 ms for 4 s, ARM while STANDBY); when the panel falls silent the dead-man heartbeat
+    (0.3 s) latches FAULT OPERATOR_TIMEOUT."""
+    run = run_closed_loop(
+        "socketcand", tmp_path, agent="lqr", reference="zero", road="flat", duration=60.0, runtime="rust",
+        timeout=60, car_log=False, faults=["operator=0.05@0-4"], fault_exit=0.2,
+        deploy_args=["--arm", "operator", "--operator-timeout", "0.3"],
+    )  # fmt: skip
+    d = run.deploy
+    assert run.returncodes[0] == 3, run.output
+    assert d["active_ticks"] > 50, d["events"]
+    assert any("operator arm" in e for e in d["events"]), d["events"]
+    assert d["fault"] == "OPERATOR_TIMEOUT" and d["last_status"] == {
+        "state": "FAULT",
+        "fault": "OPERATOR_TIMEOUT",
+    }
+
+
+def test_no_operator_no_arming_on_explicit_arm(binary: Path, tmp_path: Path):
+    run = run_closed_loop(
+        "socketcand", tmp_path, agent="lqr", reference="zero", road="flat", duration=5.0, runtime="rust",
+        timeout=60, car_log=False, deploy_args=["--arm", "operator", "--max-wait", "2.5"],
+    )  # fmt: skip
+    assert run.returncodes[0] == 4, run.output
+    assert run.deploy["active_ticks"] == 0

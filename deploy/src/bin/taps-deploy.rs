@@ -20,6 +20,7 @@ use taps_deploy::simcar::SimCar;
 #[command(
     name = "taps-deploy",
     allow_negative_numbers = true,
+    args_override_self = true,
     about = "Run an agent on the car over CAN: estimate, predict, supervise, send, at a fixed rate"
 )]
 struct Args {

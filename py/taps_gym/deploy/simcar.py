@@ -53,7 +53,7 @@ JITTER_STREAM = 0x7A
 
 FAULT_KINDS = (
     "drop", "slow", "delay", "jitter", "corrupt-crc", "repeat-counter", "freeze", "range", "actuator", "foreign", "noise",
-    "bus-load",
+    "bus-load", "operator",
 )  # fmt: skip
 
 
@@ -105,6 +105,8 @@ def parse_fault(text: str) -> FaultSpec:
         raise ConfigError(f"fault {text!r} needs =VALUE")
     if kind == "jitter" and val is not None and not 0.0 <= val <= 1.0:
         raise ConfigError(f"fault {text!r}: the jitter must be 0..1 s")
+    if kind == "operator" and not (val is not None and 0.0 < val <= 10.0):
+        raise ConfigError(f"fault {text!r}: the operator panel's heartbeat period must be 0 < VALUE <= 10 s")
     return FaultSpec(kind, target, val, t0, t1)
 
 
@@ -175,6 +177,7 @@ class SimCar:
         self._held: list[tuple[float, str, can.Message]] = []
         self._jitter_rng = np.random.default_rng([cfg.seed, JITTER_STREAM])
         self._bus_load = 0.0
+        self._operator_last = -math.inf
         self._frozen: dict[str, dict[str, float]] = {}
         self._last_sent: dict[str, int] = {}
         self._counter_stuck: dict[str, int] = {}
@@ -236,6 +239,20 @@ class SimCar:
             if spread > 0.0:
                 self.report.jittered += 1
         self._release(self.clock())
+
+    def _operator_panel(self, t_wall: float) -> None:
+        """``operator=PERIOD@T0-T1``: an operator panel that sends OPERATOR_CMD every PERIOD
+        seconds of wall time in [T0, T1) (a dead-man heartbeat), with REQUEST ARM while the
+        host reports STANDBY, else NONE. Outside the window it is silent (heartbeat lost)."""
+        panels = [f for f in self.cfg.faults if f.kind == "operator" and f.active(t_wall)]
+        if not panels:
+            return
+        period = min(float(f.value or 1.0) for f in panels)
+        if t_wall - self._operator_last < period:
+            return
+        self._operator_last = t_wall
+        request = 1 if self.model.cmd.host_state == 1 else 0
+        self._send(self.model.codec.encode("OPERATOR_CMD", {"REQUEST": request, "ESTOP": 0}))
 
     def _ns(self, t: float) -> int:
         return int((self._t0_wall + (t - self._t0)) * 1e9)
@@ -341,6 +358,7 @@ class SimCar:
                     m.step(m.command_speeds(self.clock()))
                     self._ys.append(m.y[[0, 2, 4]].copy())
                 t_s = m.k * dt
+                self._operator_panel(self.clock() - start)
                 frames = self._publish(tick, t_s)
                 self._bus_load = sum(float(f.value or 0.0) for f in self._faults("bus-load", t_s))
                 self._dispatch(frames, t_s)
