@@ -11,15 +11,18 @@ use taps_deploy::protocol::Protocol;
 use taps_deploy::supervisor::{Fault, Output, Supervisor};
 use taps_deploy::DeployError;
 
-use crate::errors::raise;
+use crate::errors::{env_error_class, Class};
 
 fn deploy_err(e: DeployError) -> PyErr {
-    let class = match e {
-        DeployError::Invalid { .. } | DeployError::Encode { .. } => "ConfigError",
-        DeployError::Unknown { .. } => "UnknownNameError",
-        _ => "TapsError",
+    let class = match &e {
+        DeployError::Invalid { .. } | DeployError::Encode { .. } => Class::Config,
+        DeployError::Unknown { .. } => Class::UnknownName,
+        DeployError::Agent(_) => Class::Agent,
+        DeployError::Env(inner) => env_error_class(inner),
+        DeployError::Numerical(_) => Class::Numerical,
+        DeployError::Dbc(_) | DeployError::Bus(_) | DeployError::Io(_) => Class::Taps,
     };
-    Python::attach(|py| raise(py, class, e.to_string()))
+    class.err(e.to_string())
 }
 
 /// CRC-8/AUTOSAR (poly 0x2F, init 0xFF, xorout 0xFF) of `data`, through the `crc` crate.

@@ -67,6 +67,12 @@ SIGNALS: dict[str, tuple[str, int, str]] = {
     "pitch": ("A_P", 2, "rad"),
 }
 AGENTS = ("passive", "lqr", "mpc")
+#: The paper's controllers: eq. 9's road held over each sample, the box on u only. The
+#: registry's ``lqr``/``mpc`` follow the plant's road hold instead (stronger baselines).
+PAPER_AGENT_OPTIONS: dict[str, dict[str, object]] = {
+    "lqr": {"road_model": "zoh"},
+    "mpc": {"road_model": "zoh", "speed_constraints": False, "travel_state_constraints": False},
+}
 AGENT_LABELS = {"passive": "Passive", "lqr": "LQR", "mpc": "MPC"}
 MPC_HORIZON = 20
 # The sine and single-side roads: λ = 0.75 m at 1 m/s, a 0.75 s period (ω = 8.377 rad/s).
@@ -336,9 +342,9 @@ def make_policy(agent: str, spec: ScenarioSpec, horizon: int = MPC_HORIZON):
     if agent == "passive":
         return None
     if agent == "lqr":
-        return LQR.from_spec(spec.name, **kw)
+        return LQR.from_spec(spec.name, PAPER_AGENT_OPTIONS["lqr"], **kw)
     if agent == "mpc":
-        return MPC.from_spec(spec.name, {"horizon": horizon}, **kw)
+        return MPC.from_spec(spec.name, {"horizon": horizon, **PAPER_AGENT_OPTIONS["mpc"]}, **kw)
     raise ValueError(f"unknown agent {agent!r} (allowed: {', '.join(AGENTS)})")
 
 
@@ -964,7 +970,7 @@ def _differences(
             "the paper's LQR leaves 12% and 73% of it (87.6% and 27.4% reductions)"
         )
     out.append(
-        "**Weights.** Our LQR and MPC use one cost, Bryson's rule (DESIGN §6): "
+        "**Weights.** Our LQR and MPC use one cost, Bryson's rule (docs/design.md §6): "
         f"Q = diag({', '.join(f'{v:g}' for v in q)}) on [z, z̈, θ, θ̈, φ, φ̈] and R = {rr[0]:g}·I. The "
         "paper's weights (its ρ) are not given. Our weights penalize 5 mm or 5 mrad as much as 0.1 m of "
         "actuator, which evidently gives a much stiffer LQR than the paper's: "
@@ -1008,8 +1014,10 @@ def _differences(
             "**Phase of the sine references (Tables 3, 5, 8, 10).** Each row of these tables prints one π, "
             "which belongs to the ω column (the references are sin(πt)); so we read φ in plain radians. "
             "(docs/model.md reads φ as a multiple of π instead, i.e. lags of 33–76 ms; that reading multiplies "
-            "every paper φ here by π.) Our frozen LQR treats the reference as constant over the future and lags "
-            f"it by {lag['lqr']:.1f} ms in heave (φ = {c.get('lqr', 'heave', 'phase'):.4f} rad). Our MPC sees "
+            "every paper φ here by π.) Our frozen LQR treats the reference as constant over the future from "
+            "y_d(k+1) on, as eq. 22's b(k+1) does, and lags it by "
+            f"{lag['lqr']:.1f} ms in heave (φ = {c.get('lqr', 'heave', 'phase'):.4f} rad); holding y_d(k) "
+            "instead, as an earlier version did, costs one more sample (10 ms: 55.8 ms of heave lag). Our MPC sees "
             f"the reference {MPC_HORIZON} steps ahead and tracks it with a lag of {lag['mpc']:.2f} ms (none), so it "
             "does not show the paper's 'MPC lags more than LQR'. The paper's MPC lags by a nearly constant "
             "−0.0757 rad in heave and −0.0726 rad in pitch in every case, which suggests that its MPC did not "
@@ -1067,7 +1075,7 @@ def _differences(
             "follows the long wavelengths, so passive heave RMS is close to the road's own RMS over the window "
             f"({road:.4f} m, below the class-C σ of 0.019 m because a 55 m window holds little of the road's "
             "long-wave variance). The paper does not give its road's length, seed or generator scaling; its "
-            "level implies a rougher realization. We kept the class-C road of DESIGN §3 and did not tune it. "
+            "level implies a rougher realization. We kept the class-C road of docs/design.md §3 and did not tune it. "
             f"The reductions are stronger in ours (MPC heave {mh:.1f}% vs 98%), for the weights' reason above."
         )
     sat = {n: results[n].saturated for n in results if any(v > 0 for v in results[n].saturated.values())}
@@ -1090,7 +1098,7 @@ def _differences(
         trip = lambda hd, a: "/".join(f"{r[hd][a][sig]:.1f}" for sig in SIGNALS if sig in r[hd][a])  # noqa: E731
         out.append(
             "**Plant road hold, and what limits our reductions.** Our plant integrates the road with "
-            "first-order hold (exact for a piecewise-linear road; DESIGN §2), while the controllers' internal "
+            "first-order hold (exact for a piecewise-linear road; docs/design.md §2), while the controllers' internal "
             "model holds it constant over each sample (eq. 9), as the paper's controllers do; the paper's "
             "Simulink plant sees a continuous road, which FOH matches. That half-sample (5 ms) disagreement "
             "about the road's timing is what limits our controllers on the periodic roads. With a ZOH plant "
@@ -1100,12 +1108,12 @@ def _differences(
             f"the LQR (table above). Under FOH our MPC's roll and pitch reductions sit within {gap:.1f} points "
             "of the paper's 80.3% and 81.2%, consistent with a continuous plant driven by eq. 9 controllers, "
             "as in the paper. On the sine road the paper's MPC pitch reduction (92.5%) lies between our FOH and "
-            "ZOH values; the text gives nothing more to tell why. We keep FOH (DESIGN §2) and show ZOH only as this diagnosis; nothing was tuned."
+            "ZOH values; the text gives nothing more to tell why. We keep FOH (docs/design.md §2) and show ZOH only as this diagnosis; nothing was tuned."
         )
     else:
         out.append(
             "**Plant road hold.** Our plant integrates the road with first-order hold (exact for a piecewise-"
-            "linear road; DESIGN §2), while the controllers' internal model holds it constant over each sample "
+            "linear road; docs/design.md §2), while the controllers' internal model holds it constant over each sample "
             "(eq. 9), as the paper's controllers do. The paper's Simulink plant sees a continuous road, which "
             "FOH matches."
         )
@@ -1114,7 +1122,10 @@ def _differences(
         "§12): C_q and C_e carry the same factor 2 (taken literally, eq. 30 doubles the control), M holds the "
         "powers of A_d and N a zero first block row (eq. 28), and the reference term is E(k+i) (eq. 26). "
         f"Horizon N = {MPC_HORIZON} ({MPC_HORIZON / 100:.2f} s at 10 ms) with the road and reference previews "
-        "from the observation; box constraints on the actuator travel."
+        "from the observation; box constraints on the actuator travel. The LQR's frozen mode takes eq. 22's "
+        "b(k+1) from y_d(k+1) and w(k+1). **These tables use the paper-literal controllers** "
+        "(`lqr:road_model=zoh`, `mpc:road_model=zoh`); the leaderboard's default `lqr` and `mpc` model the "
+        "road as the plant integrates it (FOH) and are stronger on the periodic roads."
     )
     out.append(
         "**Not reproduced here.** §4.1.5 (Simscape, Table 11) runs on the nonlinear plant in its own section "
@@ -1172,7 +1183,9 @@ def table11(seeds: int = 1, duration: float = 15.0, fit_start: float = 5.0) -> l
                 from taps_gym import agents as agent_classes
 
                 cls = agent_classes.LQR if agent == "lqr" else agent_classes.MPC
-                policy = cls.from_env(spec.make_vec(num_envs=seeds, plant="nonlinear"))
+                policy = cls.from_env(
+                    spec.make_vec(num_envs=seeds, plant="nonlinear"), **PAPER_AGENT_OPTIONS[agent]
+                )
             traj = rollout(spec, policy, list(range(seeds)), plant="nonlinear")
             mask = traj.t >= fit_start
             roll = traj.y[mask, :, 4]
@@ -1284,7 +1297,7 @@ def render_markdown(
     L.append("")
     L.append(
         "Generated by `taps paper` (`taps_gym.paper`); do not edit by hand. It runs the paper's simulated "
-        "cases from the `paper` suite (`benchmarks/suites/paper.toml`) with the passive car, our LQR (frozen "
+        "cases from the `paper` suite (`suites/paper.toml` of the package data) with the passive car, our LQR (frozen "
         f"y_d and w, the default) and our MPC (horizon {MPC_HORIZON}), and sets our numbers next to the ones "
         "published in Jia et al., Tables 2–10. Paper symbols: D_V is heave z, A_R roll φ, A_P pitch θ."
     )

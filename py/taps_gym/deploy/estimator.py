@@ -6,7 +6,7 @@
   positions and speeds) and the applied demand. The road is unknown: it enters
   as process noise through Dd. The gain comes from the dual DARE, solved by
   :func:`taps_gym.agents.solve_dare`.
-- :class:`ActuatorLpf`: the actuator low-pass filter (DESIGN §2, eq. 6) per corner.
+- :class:`ActuatorLpf`: the actuator low-pass filter (docs/design.md §2, eq. 6) per corner.
   The agent's action is the extension demand u; the car's servo takes a speed. The
   host sends the speed the LPF reaches at the end of the period under u, and maps
   a (supervised) speed back to the demand that produces it.
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from taps_gym.config import ObsLayout, build_sim, layout_of
+from taps_gym.config import ACTUATOR, ACTUATOR_SPEED, NU, NX, ObsLayout, build_sim, layout_of
 from taps_gym.model import LinearSystem, linear_system
 
 __all__ = [
@@ -37,7 +37,6 @@ __all__ = [
     "sensor_matrix",
 ]
 
-NX, NU = 22, 4
 #: State indices of the sensor entries that pick out a state (the rest are accelerations).
 _PICK = {
     0: 0,
@@ -46,8 +45,8 @@ _PICK = {
     3: 1,
     4: 3,
     5: 5,
-    **{9 + i: 14 + i for i in range(4)},
-    **{13 + i: 18 + i for i in range(4)},
+    **{9 + i: ACTUATOR.start + i for i in range(NU)},
+    **{13 + i: ACTUATOR_SPEED.start + i for i in range(NU)},
 }
 #: Output rows of C for the accelerations z̈, θ̈, φ̈ (sensor entries 6, 7, 8).
 _ACCEL_ROWS = {6: 1, 7: 3, 8: 5}
@@ -308,7 +307,7 @@ def evaluate_estimator(
     over seeds; the RMS is of the tracking error y_d − y over the whole episode.
     """
     from taps_gym.envs import FullCarEnv
-    from taps_gym.leaderboard import resolve_agent
+    from taps_gym.registry import resolve_agent
 
     opts = dict(env_options or {})
     if duration is not None:
