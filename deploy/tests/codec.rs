@@ -165,8 +165,15 @@ proptest! {
                     i == spec.crc || i == spec.counter || s.in_range(d.raw[i])
                 });
                 if d.crc_ok && in_range {
+                    // Equal on every bit a signal covers (OPERATOR_CMD has unused bits, and a
+                    // random frame's CRC matches by chance one time in 256).
+                    let mut covered = 0u64;
+                    for s in &spec.signals {
+                        covered |= ((1u64 << s.size) - 1) << s.start;
+                    }
                     let back = codec.encode_raw(d.msg, &d.raw, d.counter.unwrap()).unwrap();
-                    prop_assert_eq!(back.payload(), frame.payload());
+                    let word = |f: &CanFrame| u64::from_le_bytes(f.data) & !0xFF & covered;
+                    prop_assert_eq!(word(&back), word(&frame));
                 }
             }
         }
