@@ -186,3 +186,61 @@ class OnnxAgent:
     def action_dim(self) -> int: ...
     @property
     def path(self) -> str: ...
+
+# -- the Rust deploy runtime (crate taps-deploy) ---------------------------------------------------
+
+def deploy_crc8_autosar(data: bytes) -> int:
+    """CRC-8/AUTOSAR (poly 0x2F, init 0xFF, xorout 0xFF) through the ``crc`` crate."""
+
+@final
+class DeployCodec:
+    """The shipped DBC's codec in Rust: raw integer units, strict encoding."""
+
+    def __new__(cls) -> DeployCodec: ...
+    def messages(self) -> list[tuple[str, int]]: ...
+    def raw_range(self, message: str, signal: str) -> tuple[int, int]: ...
+    def encode(self, message: str, values: dict[str, float], counter: int) -> bytes: ...
+    def decode(
+        self, frame_id: int, data: bytes
+    ) -> tuple[str, dict[str, int], dict[str, float], int | None, bool, bool] | None:
+        """(name, raw values, physical values, counter, crc_ok, length_ok); None outside the DBC."""
+
+@final
+class DeploySupervisor:
+    """The Rust safety supervisor on the TAPS message set; every method takes the time ``now``.
+
+    Outputs are ``(mode, speeds, state, fault, limited, rx_valid_mask)`` with the codes of
+    ``taps_gym.deploy.supervisor.Mode``/``State``/``Fault``.
+    """
+
+    def __new__(
+        cls,
+        period: float = 0.01,
+        v_max: float = 0.3,
+        a_max: float = 20.0,
+        operator_timeout: float | None = None,
+        timeout_periods: float = 5.0,
+        deadline: float | None = None,
+    ) -> DeploySupervisor: ...
+    def on_frame(self, frame_id: int, data: bytes, now: float) -> bool: ...
+    def step(
+        self, command: list[float] | None, inputs_time: float | None, now: float
+    ) -> tuple[int, list[float], int, int, bool, int]: ...
+    def arm(self, now: float) -> bool: ...
+    def disarm(self, now: float) -> None: ...
+    def reset(self, now: float) -> None: ...
+    def estop(self, now: float, reason: str) -> None: ...
+    def shutdown(
+        self, now: float, reason: str, clean: bool
+    ) -> tuple[int, list[float], int, int, bool, int]: ...
+    @property
+    def state(self) -> int: ...
+    @property
+    def fault(self) -> int: ...
+    def events(self) -> list[tuple[float, str, int, int, int, str]]: ...
+    def command_frames(
+        self,
+        output: tuple[int, list[float], int, int, bool, int],
+        exec_time: float,
+        late_ticks: int,
+    ) -> list[tuple[int, bytes]]: ...

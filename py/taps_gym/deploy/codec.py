@@ -18,6 +18,7 @@ import can
 import cantools
 import numpy as np
 
+from taps_gym import _core
 from taps_gym.deploy.supervisor import Frame, InputSpec, Mode, Output, default_inputs
 
 __all__ = [
@@ -58,25 +59,13 @@ SENSOR_SIGNALS: tuple[tuple[str, str], ...] = (
 )
 
 
-def _crc_table() -> list[int]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-        table.append(crc)
-    return table
-
-
-_CRC_TABLE = _crc_table()
-
-
 def crc8_autosar(data: bytes | bytearray) -> int:
-    """CRC-8/AUTOSAR (SAE-J1850 0x2F variant): poly 0x2F, init 0xFF, no reflection, xorout 0xFF."""
-    crc = 0xFF
-    for b in data:
-        crc = _CRC_TABLE[crc ^ b]
-    return crc ^ 0xFF
+    """CRC-8/AUTOSAR (SAE-J1850 0x2F variant): poly 0x2F, init 0xFF, no reflection, xorout 0xFF.
+
+    The Rust deploy runtime's (``taps_gym._core.deploy_crc8_autosar``, the ``crc`` crate): one
+    implementation for the Python tools and the ``taps-deploy`` binary.
+    """
+    return _core.deploy_crc8_autosar(bytes(data))
 
 
 @dataclass(frozen=True)
@@ -138,8 +127,18 @@ class Codec:
         return float(self._by_name[name].message.get_signal_by_name(signal).scale)
 
     def supervisor_inputs(self, period: float) -> tuple[InputSpec, ...]:
-        """The supervisor's receive checks with this DBC's signal ranges."""
-        ranges = {n: self.signal_ranges(n) for n in SENSOR_MESSAGES}
+        """The supervisor's receive checks with this DBC's signal ranges.
+
+        Each range is widened by half the signal's scale, so the comparison of decoded floats
+        equals the raw-unit comparison of the Rust supervisor: a legal ±0.3 m that decodes to
+        0.30000000000000004 passes, one raw step beyond the edge does not.
+        """
+        ranges = {}
+        for n in SENSOR_MESSAGES:
+            ranges[n] = {
+                sig: (lo - 0.5 * self.signal_scale(n, sig), hi + 0.5 * self.signal_scale(n, sig))
+                for sig, (lo, hi) in self.signal_ranges(n).items()
+            }
         for i in range(1, 5):
             ranges[f"ACT_STATUS_{i}"].pop(f"ACT_FAULTS_{i}", None)
         return default_inputs(period, ranges)
