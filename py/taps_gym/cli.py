@@ -218,6 +218,7 @@ def train(
     randomize: str = typer.Option(
         "", help="a suite whose plant and per-car randomization the training cars take (e.g. robustness)"
     ),
+    init: str = typer.Option("", help="start from a saved policy's weights (e.g. a `taps distill` run)"),
     ray: str = typer.Option(None, "--ray", help="Ray address (or 'local'): run a sweep as Ray Tune trials"),
     sweep_seeds: str = typer.Option("", help="with --ray: comma-separated seeds, one trial each"),
     sweep: list[str] = typer.Option(  # noqa: B008
@@ -266,6 +267,7 @@ def train(
             eval_seeds=eval_seeds or None,
             checkpoint_every=checkpoint_every or None,
             log=None if quiet else lambda line: console.print(line, markup=False, highlight=False),
+            init=init or None,
         )
     except TapsError as e:
         console.print(f"[red]error:[/red] {e}")
@@ -321,6 +323,55 @@ def _train_sweep(
             r["run"]["out"], f"{r.get('cost_ratio_vs_mpc', float('nan')):.4g}", str(r.get("error", ""))
         )
     console.print(table)
+
+
+# --- taps distill (helper E: MPC-distilled policies; keep this block self-contained) ---
+@app.command()
+def distill(
+    suite: str = typer.Option("paper", help="training suite: name or TOML path"),
+    seed: int = typer.Option(0, help="seeds torch, the DAgger mixture and the training roads"),
+    out: str = typer.Option("", help="run directory (default runs/ppo-mpc-{seed})"),
+    config: str = typer.Option("", help="YAML with the PPO and `distill` sections (default benchmarks/rl/ppo-mpc.yml)"),
+    option: list[str] = typer.Option(  # noqa: B008
+        [], "--option", "-o", help="override a `distill` key: -o rounds=2 (repeatable)"
+    ),
+    hyperparams: list[str] = typer.Option(  # noqa: B008
+        [], "--hyperparams", "-p", help="override a PPO key: -p n_envs=44 (repeatable)"
+    ),
+    n_envs: int = typer.Option(0, "--n-envs", help="cars in all (0: the YAML's n_envs)"),
+    eval_seeds: int = typer.Option(2, help="held-out seeds (10000+) per scenario in each evaluation"),
+    randomize: str = typer.Option(
+        "", help="a suite whose plant and per-car randomization the training cars take (e.g. robustness)"
+    ),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress lines"),
+) -> None:
+    """Distill the default MPC into a PPO policy: behaviour cloning, then DAgger rounds."""
+    from taps_gym.distill import distill as run_distill
+
+    try:
+        target = load_suite(suite)
+        if randomize:
+            from taps_gym.scenarios import with_randomization
+
+            target = with_randomization(target, load_suite(randomize))
+        path = run_distill(
+            target,
+            seed,
+            out or None,
+            config=config or None,
+            overrides=_parse_hyperparams(option),
+            hyperparams=_parse_hyperparams(hyperparams),
+            n_envs=n_envs or None,
+            eval_seeds=eval_seeds,
+            log=None if quiet else lambda line: console.print(line, markup=False, highlight=False),
+        )
+    except TapsError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    console.print(f"model: {path / 'model.zip'}", markup=False, highlight=False)
+
+
+# --- end of taps distill ---
 
 
 def _eval_agent(name: str, threads: int):

@@ -81,6 +81,7 @@ __all__ = [
     "ALGOS",
     "EVAL_SEED_BASE",
     "REWARD_SCALE",
+    "SCENARIO_SCALES",
     "TRAIN_DURATION",
     "MpcEvalCallback",
     "SuiteVecEnv",
@@ -94,6 +95,8 @@ __all__ = [
 ]
 
 REWARD_SCALE = 1e-3
+SCENARIO_SCALES = ("passive", "mpc")
+"""``reward_scale`` names of the per-scenario scales: 1 / that agent's mean stage cost on the scenario."""
 """Factor on the reward SB3 learns from (see the module doc); the leaderboard scores the unscaled J."""
 TRAIN_DURATION = 5.0
 """Length of a training episode in seconds (None in :class:`SuiteVecEnv` keeps each scenario's)."""
@@ -148,8 +151,9 @@ class SuiteVecEnv(VecEnv):
         n_envs: cars in all, at least one per scenario.
         seed: seeds the roads and noise (see :meth:`seed`); None draws fresh entropy.
         reward_scale: factor on the reward returned to SB3 (default :data:`REWARD_SCALE`;
-            the module doc says why), or ``"passive"``: per scenario, 1 / the passive car's
-            mean stage cost. ``info["cost"]`` keeps the unscaled stage cost.
+            the module doc says why), or a per-scenario scale: ``"passive"``, 1 / the passive
+            car's mean stage cost on the scenario, or ``"mpc"``, 1 / the default MPC's (see
+            :data:`SCENARIO_SCALES`). ``info["cost"]`` keeps the unscaled stage cost.
         duration: episode length in seconds (default :data:`TRAIN_DURATION`), capped at each
             scenario's own duration; None keeps each scenario's duration.
         scenarios: names (or labels) of the suite's scenarios to use (None: all).
@@ -184,14 +188,14 @@ class SuiteVecEnv(VecEnv):
                 f"invalid value for `n_envs`: {n_envs!r} (allowed: an integer >= {k}, "
                 f"one car per scenario of suite {self.suite.name!r})"
             )
-        if reward_scale != "passive":
+        if reward_scale not in SCENARIO_SCALES:
             try:
                 reward_scale = float(reward_scale)
             except (TypeError, ValueError):
                 reward_scale = float("nan")
             if not (np.isfinite(reward_scale) and reward_scale > 0):
                 raise ConfigError(
-                    f"invalid value for `reward_scale`: {reward_scale!r} (allowed: a number > 0 or 'passive')"
+                    f"invalid value for `reward_scale`: {reward_scale!r} (allowed: a number > 0, 'passive' or 'mpc')"
                 )
         self.reward_scale: float | str = reward_scale
         self.duration = None if duration is None else float(duration)
@@ -333,16 +337,24 @@ class SuiteVecEnv(VecEnv):
         return [None for _ in range(self.num_envs)]
 
     def _scales(self, seed: int | None) -> dict[str, float]:
-        """Reward factor per scenario: ``reward_scale``, or 1 / (passive mean stage cost) for "passive"."""
-        if self.reward_scale != "passive":
+        """Reward factor per scenario: ``reward_scale``, or 1 / (the passive or MPC mean stage cost).
+
+        The mean is over 4 episodes of the training length on seeds derived from ``seed``
+        (``SeedSequence([seed, j, 1])``), never the evaluation seeds.
+        """
+        if self.reward_scale not in SCENARIO_SCALES:
             return {spec.name: float(self.reward_scale) for spec in self.specs}
+        from taps_gym.agents import MPC
         from taps_gym.rollout import rollout
 
         out = {}
         for j, (spec, sub) in enumerate(zip(self.specs, self.subs, strict=True)):
             seeds = [_derive_seed(0 if seed is None else seed, j, 1) + i for i in range(4)]
             kw = {"duration": sub.max_episode_steps * sub.dt, **self.env_options, "threads": 1}
-            traj = rollout(spec, None, seeds, **kw)
+            agent = None
+            if self.reward_scale == "mpc":
+                agent = MPC.from_env(sub, horizon=min(20, self.env_options["preview_steps"]), threads=1)
+            traj = rollout(spec, agent, seeds, **kw)
             mean = float((traj.cost_tracking + traj.cost_control).mean())
             out[spec.name] = 1.0 / max(mean, 1e-12)
         return out
@@ -863,6 +875,7 @@ def train(
     device: str = "cpu",
     torch_threads: int = 1,
     log: Callable[[str], None] | None = print,
+    init: str | Path | None = None,
 ) -> Path:
     """Train PPO, SAC or TD3 on a suite and save the run in ``out``; returns ``out``.
 
@@ -884,6 +897,8 @@ def train(
         checkpoint_every: env steps between checkpoints (None: a tenth of the run).
         torch_threads: ``torch.set_num_threads`` for the run (1 on a shared machine).
         log: where progress lines go (None: silent).
+        init: start a new run from the weights (and observation statistics) of a saved policy of
+            the same algorithm and network, e.g. a ``taps distill`` run (fine-tuning).
 
     Saves ``out/model.zip``, ``out/vecnormalize.pkl`` (with ``normalize``), ``out/config.json``,
     TensorBoard logs in ``out/tb``, checkpoints in ``out/checkpoints`` and the best model of the
@@ -957,6 +972,10 @@ def train(
             if parts["normalize"] is not None:
                 venv = VecNormalize(venv, **parts["normalize"])
             model = make_model(parts, venv, seed=seed, device=device, tensorboard_log=str(out / "tb"))
+            if init is not None:
+                _init_from(model, venv, init, algo)
+                if log:
+                    log(f"[{algo}] initialized from {init}")
         out.mkdir(parents=True, exist_ok=True)
         eval_specs = [suite_obj[s] for s in eval_scenarios] if eval_scenarios else list(base.specs)
         overrides = {**env_options, "threads": 1}
@@ -994,6 +1013,7 @@ def train(
                     "history": (previous.get("eval", {}).get("history", []) if resume else []) + evals,
                 },
                 "resumed_from": resumed_from,
+                "init": None if init is None else str(init),
                 "wall_time_s": round(wall, 1),
                 "versions": _versions(),
                 "command": " ".join(sys.argv),
@@ -1057,6 +1077,23 @@ def train(
     finally:
         torch.set_num_threads(threads_before)
     return out
+
+
+def _init_from(model: Any, venv: Any, init: str | Path, algo: str) -> None:
+    """Copy a saved policy's weights and observation statistics into a new model (``--init``)."""
+    src = load_policy(init)
+    if src.algo != algo:
+        raise ConfigError(f"--init {init}: the policy is {src.algo.upper()}, the run is {algo.upper()}")
+    try:
+        model.policy.load_state_dict(src.model.policy.state_dict())
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()[-1].strip()
+        raise ConfigError(
+            f"--init {init}: its network does not match the run's `policy_kwargs` ({first})"
+        ) from None
+    vn = model.get_vec_normalize_env()
+    if src.vec_normalize is not None and vn is not None:
+        vn.obs_rms = src.vec_normalize.obs_rms.copy()
 
 
 def copy_run(run: str | Path, dest: str | Path) -> Path:

@@ -1,0 +1,169 @@
+"""MPC distillation (issue 11): BC reduces the imitation loss, DAgger labels the states the student
+visited, the distilled run loads like any `taps train` run and drives close to the expert, and the
+per-scenario reward scales are applied exactly per scenario."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from taps_gym import ConfigError
+from taps_gym.agents import MPC
+from taps_gym.distill import (
+    DISTILL_DEFAULTS,
+    bc_fit,
+    collect,
+    distill,
+    experts_for,
+    imitation_loss,
+    load_distill_config,
+    scenario_weights,
+)
+from taps_gym.rollout import rollout
+from taps_gym.scenarios import load_suite
+from taps_gym.train import SuiteVecEnv, _derive_seed, load_policy
+
+pytestmark = pytest.mark.filterwarnings("ignore:The `render_mode` attribute is not defined:UserWarning")
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _student_policy(venv, seed=0):
+    from stable_baselines3 import PPO
+
+    model = PPO(
+        "MlpPolicy", venv, seed=seed, device="cpu", n_steps=16, batch_size=16,
+        policy_kwargs={"net_arch": {"pi": [64, 64], "vf": [16]}, "activation_fn": torch.nn.Tanh},
+    )  # fmt: skip
+    return model
+
+
+def test_expert_labels_are_the_mpc_actions_and_bc_reduces_the_imitation_loss():
+    venv = SuiteVecEnv("smoke", n_envs=3, seed=1, duration=1.0)
+    experts = experts_for(venv)
+    obs, act, scen, by_student, _ = collect(venv, experts, 60)
+    assert obs.shape == (180, 232) and act.shape == (180, 4) and not by_student.any()
+    np.testing.assert_array_equal(scen[:3], [0, 1, 2])  # rows step by step, cars in scenario order
+    # Each label is what a fresh MPC of that scenario says for that observation (no state leaks
+    # between scenarios; a fresh warm start changes iterations, not the answer).
+    suite = load_suite("smoke")
+    for j, spec in enumerate(suite):
+        fresh = MPC.from_spec(spec.name, duration=1.0, scaled=True, preview_steps=20, dt=spec.dt)
+        rows = np.flatnonzero(scen == j)
+        np.testing.assert_allclose(fresh.predict(obs[rows])[0], act[rows], atol=1e-6)
+    assert np.abs(act).max() > 1e-3  # the expert acts
+    model = _student_policy(venv)
+    mean, std = obs.mean(0), obs.std(0) + 1e-8
+    x = (obs - mean) / std
+    w = scenario_weights(act, scen, 3)
+    before = imitation_loss(model.policy, x, act, w)
+    losses, _ = bc_fit(model.policy, x, act, weights=w, epochs=40, batch_size=64, learning_rate=1e-3)
+    after = imitation_loss(model.policy, x, act, w)
+    assert losses[-1] < 0.5 * losses[0]
+    assert after < 0.2 * before, (before, after)
+
+
+def test_scenario_weights_make_every_scenario_weigh_the_same():
+    act = np.array([[1.0, 1, 1, 1], [1.0, 1, 1, 1], [0.1, 0.1, 0.1, 0.1]], np.float32)
+    scen = np.array([0, 0, 1])
+    w = scenario_weights(act, scen, 2)
+    # Weighted mean squared action per scenario is equal: 1 * w0 == 0.01 * w1.
+    assert w[0] == w[1] and w[2] == pytest.approx(100 * w[0])
+    assert w.mean() == pytest.approx(1.0)
+
+
+def test_dagger_adds_the_states_the_student_visited():
+    # A student that always outputs a constant action, run with beta = 0: the collected states
+    # are exactly those of that policy driving the same cars, labelled by the expert.
+    const = np.array([0.3, -0.2, 0.1, 0.0], np.float32)
+
+    def student(o):
+        return np.tile(const, (o.shape[0], 1))
+
+    venv = SuiteVecEnv("smoke", n_envs=3, seed=5, duration=1.0)
+    experts = experts_for(venv)
+    obs, act, scen, by_student, _ = collect(venv, experts, 30, student=student, beta=0.0)
+    assert by_student.all()
+    ref = SuiteVecEnv("smoke", n_envs=3, seed=5, duration=1.0)
+    o = ref.reset()
+    visited = []
+    for _ in range(30):
+        visited.append(o)
+        o, *_ = ref.step(np.tile(const, (3, 1)))
+    np.testing.assert_array_equal(obs, np.concatenate(visited))
+    # The labels are the expert's, not the student's.
+    ref_experts = experts_for(ref)
+    labels = np.concatenate([
+        np.concatenate([e.predict(v[sl])[0] for e, sl in zip(ref_experts, ref._slices, strict=True)])
+        for v in visited
+    ])  # fmt: skip
+    np.testing.assert_allclose(act, labels, atol=1e-6)
+    assert not np.allclose(act, const)
+    # The mixture: beta = 1 never asks the student, 0.5 asks it about half of the time.
+    _, _, _, mixed, _ = collect(venv, experts, 40, student=student, beta=0.5, rng=np.random.default_rng(0))
+    assert 0.3 < mixed.mean() < 0.7
+    with pytest.raises(ConfigError, match="beta"):
+        collect(venv, experts, 1, beta=0.5)
+
+
+def test_distilled_run_loads_and_drives_within_a_factor_of_the_expert(tmp_path):
+    out = distill(
+        "smoke", 0, tmp_path / "run", n_envs=6, eval_seeds=1, log=None,
+        overrides={"expert_steps": 200, "rounds": 1, "round_steps": 100, "epochs": 15, "round_epochs": 8},
+        hyperparams={"policy_kwargs": "dict(net_arch=dict(pi=[64, 64], vf=[16]), activation_fn=nn.Tanh)"},
+    )  # fmt: skip
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["algo"] == "ppo" and cfg["method"] == "distill"
+    assert [h["stage"] for h in cfg["history"]] == ["bc", "dagger1"]
+    assert cfg["history"][1]["samples"] == 6 * 300 and cfg["history"][1]["student_rows"] > 0
+    assert (out / "vecnormalize.pkl").is_file()
+    policy = load_policy(out)
+    assert policy.algo == "ppo" and policy.vec_normalize is not None
+    # On a held-out seed of the smoke suite's single-side/zero: the student within 3x the MPC.
+    spec = load_suite("smoke")["single-side/zero"]
+    seeds = [20_000]
+    j_student = float(rollout(spec, policy, seeds, **policy.env_options).cost.mean())
+    env = spec.make_vec(1, **policy.env_options)
+    j_mpc = float(rollout(spec, MPC.from_env(env), seeds, **policy.env_options).cost.mean())
+    j_passive = float(rollout(spec, None, seeds, **policy.env_options).cost.mean())
+    assert j_student < 3.0 * j_mpc, (j_student, j_mpc, j_passive)
+    with pytest.raises(ConfigError, match="already holds a run"):
+        distill("smoke", 0, out, n_envs=3, log=None)
+
+
+def test_distill_config_names_unknown_keys():
+    _, cfg, _ = load_distill_config()
+    assert set(cfg) == set(DISTILL_DEFAULTS)
+    with pytest.raises(ConfigError, match="`distill` key `round`"):
+        load_distill_config(overrides={"round": 2})
+
+
+@pytest.mark.parametrize("kind", ["passive", "mpc"])
+def test_per_scenario_reward_scale_is_applied_per_scenario(kind):
+    venv = SuiteVecEnv("smoke", n_envs=4, seed=3, duration=1.0, reward_scale=kind)
+    scales = venv.scenario_reward_scale
+    # The scale is 1 / the agent's mean stage cost on 4 training-length episodes of the
+    # documented seeds, recomputed here independently.
+    for j, spec in enumerate(venv.specs):
+        seeds = [_derive_seed(3, j, 1) + i for i in range(4)]
+        kw = {"duration": 1.0, "scaled": True, "preview_steps": 20, "obs_mode": "full"}
+        agent = MPC.from_env(spec.make_vec(4, **kw)) if kind == "mpc" else None
+        traj = rollout(spec, agent, seeds, **kw)
+        assert scales[spec.name] == pytest.approx(1.0 / (traj.cost_tracking + traj.cost_control).mean(), rel=1e-9)
+    assert len(set(scales.values())) == 3  # one scale per scenario, not one for all
+    venv.reset()
+    rng = np.random.default_rng(0)
+    factor = np.array([scales[n] for n in venv.scenario_of_env], np.float32)
+    for _ in range(5):
+        _, rewards, _, infos = venv.step(rng.uniform(-1, 1, (4, 4)).astype(np.float32))
+        cost = np.array([i["cost"] for i in infos])
+        # Exactly the float32 reward times the float32 factor of the car's own scenario.
+        np.testing.assert_array_equal(rewards, (-cost).astype(np.float32) * factor)
