@@ -90,7 +90,7 @@ def test_dagger_adds_the_states_the_student_visited():
 
     venv = SuiteVecEnv("smoke", n_envs=3, seed=5, duration=1.0)
     experts = experts_for(venv)
-    obs, act, scen, by_student, _ = collect(venv, experts, 30, student=student, beta=0.0)
+    obs, act, _, by_student, _ = collect(venv, experts, 30, student=student, beta=0.0)
     assert by_student.all()
     ref = SuiteVecEnv("smoke", n_envs=3, seed=5, duration=1.0)
     o = ref.reset()
@@ -114,12 +114,21 @@ def test_dagger_adds_the_states_the_student_visited():
         collect(venv, experts, 1, beta=0.5)
 
 
-def test_distilled_run_loads_and_drives_within_a_factor_of_the_expert(tmp_path):
-    out = distill(
-        "smoke", 0, tmp_path / "run", n_envs=6, eval_seeds=1, log=None,
+SMALL_NET = "dict(net_arch=dict(pi=[64, 64], vf=[16]), activation_fn=nn.Tanh)"
+
+
+@pytest.fixture(scope="module")
+def distilled(tmp_path_factory):
+    torch.set_num_threads(1)
+    return distill(
+        "smoke", 0, tmp_path_factory.mktemp("distill") / "run", n_envs=6, eval_seeds=1, log=None,
         overrides={"expert_steps": 200, "rounds": 1, "round_steps": 100, "epochs": 15, "round_epochs": 8},
-        hyperparams={"policy_kwargs": "dict(net_arch=dict(pi=[64, 64], vf=[16]), activation_fn=nn.Tanh)"},
+        hyperparams={"policy_kwargs": SMALL_NET},
     )  # fmt: skip
+
+
+def test_distilled_run_loads_and_drives_within_a_factor_of_the_expert(distilled):
+    out = distilled
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["algo"] == "ppo" and cfg["method"] == "distill"
     assert [h["stage"] for h in cfg["history"]] == ["bc", "dagger1"]
@@ -127,14 +136,18 @@ def test_distilled_run_loads_and_drives_within_a_factor_of_the_expert(tmp_path):
     assert (out / "vecnormalize.pkl").is_file()
     policy = load_policy(out)
     assert policy.algo == "ppo" and policy.vec_normalize is not None
-    # On a held-out seed of the smoke suite's single-side/zero: the student within 3x the MPC.
-    spec = load_suite("smoke")["single-side/zero"]
-    seeds = [20_000]
-    j_student = float(rollout(spec, policy, seeds, **policy.env_options).cost.mean())
-    env = spec.make_vec(1, **policy.env_options)
-    j_mpc = float(rollout(spec, MPC.from_env(env), seeds, **policy.env_options).cost.mean())
-    j_passive = float(rollout(spec, None, seeds, **policy.env_options).cost.mean())
-    assert j_student < 3.0 * j_mpc, (j_student, j_mpc, j_passive)
+    # On a held-out seed of the smoke suite, after 18 s of distillation on 1 800 samples: the
+    # student within 1.5x the MPC on flat/step and within 3x on single-side/zero (about 1.1x and
+    # 1.9x here), where passive costs 60x and 200x the MPC.
+    for name, factor in (("flat/step", 1.5), ("single-side/zero", 3.0)):
+        spec = load_suite("smoke")[name]
+        seeds = [20_000]
+        j_student = float(rollout(spec, policy, seeds, **policy.env_options).cost.mean())
+        env = spec.make_vec(1, **policy.env_options)
+        j_mpc = float(rollout(spec, MPC.from_env(env), seeds, **policy.env_options).cost.mean())
+        j_passive = float(rollout(spec, None, seeds, **policy.env_options).cost.mean())
+        assert j_student < factor * j_mpc, (name, j_student, j_mpc, j_passive)
+        assert j_passive > 20 * j_mpc
     with pytest.raises(ConfigError, match="already holds a run"):
         distill("smoke", 0, out, n_envs=3, log=None)
 
@@ -157,7 +170,9 @@ def test_per_scenario_reward_scale_is_applied_per_scenario(kind):
         kw = {"duration": 1.0, "scaled": True, "preview_steps": 20, "obs_mode": "full"}
         agent = MPC.from_env(spec.make_vec(4, **kw)) if kind == "mpc" else None
         traj = rollout(spec, agent, seeds, **kw)
-        assert scales[spec.name] == pytest.approx(1.0 / (traj.cost_tracking + traj.cost_control).mean(), rel=1e-9)
+        assert scales[spec.name] == pytest.approx(
+            1.0 / (traj.cost_tracking + traj.cost_control).mean(), rel=1e-9
+        )
     assert len(set(scales.values())) == 3  # one scale per scenario, not one for all
     venv.reset()
     rng = np.random.default_rng(0)
@@ -167,3 +182,27 @@ def test_per_scenario_reward_scale_is_applied_per_scenario(kind):
         cost = np.array([i["cost"] for i in infos])
         # Exactly the float32 reward times the float32 factor of the car's own scenario.
         np.testing.assert_array_equal(rewards, (-cost).astype(np.float32) * factor)
+
+
+def test_init_copies_the_distilled_weights_and_names_a_mismatch(distilled):
+    from stable_baselines3.common.vec_env import VecNormalize
+    from taps_gym.train import _init_from, load_hyperparams, make_model, split_hyperparams
+
+    hp, path = load_hyperparams(
+        "ppo", overrides={"policy_kwargs": SMALL_NET, "n_steps": 16, "batch_size": 16}
+    )
+    parts = split_hyperparams("ppo", hp, str(path))
+    venv = VecNormalize(SuiteVecEnv("smoke", n_envs=3, seed=0, duration=1.0))
+    model = make_model(parts, venv, seed=1)
+    _init_from(model, venv, distilled, "ppo")
+    src = load_policy(distilled)
+    for key, value in src.model.policy.state_dict().items():
+        torch.testing.assert_close(model.policy.state_dict()[key], value, rtol=0, atol=0)
+    np.testing.assert_array_equal(venv.obs_rms.mean, src.vec_normalize.obs_rms.mean)
+    big = split_hyperparams(
+        "ppo", {**hp, "policy_kwargs": "dict(net_arch=dict(pi=[32], vf=[16]))"}, str(path)
+    )
+    with pytest.raises(ConfigError, match="policy_kwargs"):
+        _init_from(make_model(big, venv, seed=1), venv, distilled, "ppo")
+    with pytest.raises(ConfigError, match="SAC"):
+        _init_from(model, venv, distilled, "sac")

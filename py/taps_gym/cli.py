@@ -331,7 +331,9 @@ def distill(
     suite: str = typer.Option("paper", help="training suite: name or TOML path"),
     seed: int = typer.Option(0, help="seeds torch, the DAgger mixture and the training roads"),
     out: str = typer.Option("", help="run directory (default runs/ppo-mpc-{seed})"),
-    config: str = typer.Option("", help="YAML with the PPO and `distill` sections (default benchmarks/rl/ppo-mpc.yml)"),
+    config: str = typer.Option(
+        "", help="YAML with the PPO and `distill` sections (default benchmarks/rl/ppo-mpc.yml)"
+    ),
     option: list[str] = typer.Option(  # noqa: B008
         [], "--option", "-o", help="override a `distill` key: -o rounds=2 (repeatable)"
     ),

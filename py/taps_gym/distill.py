@@ -28,9 +28,10 @@ The loop (:func:`distill`):
    held-out seeds ``EVAL_SEED_BASE + i`` (as in ``taps train``); the round with the lowest mean
    J/J_MPC is saved as the run (``model.zip``, ``config.json``, ``vecnormalize.pkl``).
 
-The ``imitation`` library is not used: its releases pin ``stable-baselines3~=2.2`` (and
-gymnasium ~0.29), older than this project's SB3 2.x and gymnasium 1.x, so installing it would
-downgrade both. The BC/DAgger loop here is about a hundred lines on SB3's own policy class.
+The ``imitation`` library is not used: ``pip install --dry-run imitation`` (1.0.1) in the
+project's venv would downgrade stable-baselines3 2.9.2 to 2.2.1 and gymnasium 1.4.0 to 0.29.1
+(its pins) and add about 45 packages (sacred, datasets, optuna, pandas, pyarrow, ...). The
+BC/DAgger loop here is about a hundred lines on SB3's own policy class.
 """
 
 from __future__ import annotations
@@ -178,7 +179,9 @@ def bc_fit(
     import torch
 
     if obs.shape[0] != act.shape[0] or obs.shape[0] == 0:
-        raise ConfigError(f"bc_fit: {obs.shape[0]} observations and {act.shape[0]} actions (allowed: equal, > 0)")
+        raise ConfigError(
+            f"bc_fit: {obs.shape[0]} observations and {act.shape[0]} actions (allowed: equal, > 0)"
+        )
     params = [
         *policy.mlp_extractor.policy_net.parameters(),
         *policy.action_net.parameters(),
@@ -187,9 +190,9 @@ def bc_fit(
     opt = optimizer or torch.optim.Adam(params, lr=learning_rate)
     o = torch.as_tensor(obs, dtype=torch.float32)
     a = torch.as_tensor(act, dtype=torch.float32)
-    w = torch.as_tensor(
-        np.ones(obs.shape[0]) if weights is None else weights, dtype=torch.float32
-    ).reshape(-1, 1)
+    w = torch.as_tensor(np.ones(obs.shape[0]) if weights is None else weights, dtype=torch.float32).reshape(
+        -1, 1
+    )
     gen = torch.Generator().manual_seed(int(seed))
     n = o.shape[0]
     losses = []

@@ -34,7 +34,7 @@ from taps_gym.rollout import Trajectory, rollout
 from taps_gym.scenarios import ScenarioSpec, Suite
 
 BUILTIN_AGENTS = ("passive", "lqr", "mpc")
-SHIPPED_POLICIES = ("ppo", "sac", "sac-robust", "td3")
+SHIPPED_POLICIES = ("ppo", "sac", "sac-robust", "td3", "ppo-mpc")
 AXES = (("heave", 0, "m"), ("pitch", 2, "rad"), ("roll", 4, "rad"))
 ROAD_WAVELENGTH = {"sine": 0.75, "single-side": 0.75}
 
