@@ -32,11 +32,18 @@ and, at an episode's end, the unscaled episode cost J in
 ``info["episode_cost"]`` (logged as ``rollout/ep_cost_mean``). Evaluations, the
 eval callback and the leaderboard always score the unscaled J.
 
-``reward_scale="passive"`` instead divides each scenario's reward by the passive
-car's mean stage cost on it, so every scenario weighs the same. This weights up the
-small-cost iso-c/zero case, where the linear scale leaves RL far behind MPC. In a 1 M-step
-PPO trial on the paper suite it learned much more slowly overall (held-out J/J_MPC 47
-against 4.5), so it is not the default.
+Per-scenario scales (:data:`SCENARIO_SCALES`): ``reward_scale="passive"`` divides each
+scenario's reward by the passive car's mean stage cost on it, so every scenario weighs the
+same at the passive level; ``reward_scale="mpc"`` divides it by the default MPC's, so the
+summed return is the training-length analogue of the mean J/J_MPC that the evaluations
+report. Both weight up the small-cost iso-c/zero case, where the linear scale leaves RL far
+behind MPC. Measured on the paper suite (PPO, ``benchmarks/rl/ppo.yml``, seed 0, 300 k steps,
+the same for all three; held-out seeds 10000-10001, 5 s episodes; benchmarks/policies/README.md
+has the per-scenario table), the linear scale learned fastest: geometric mean J/J_MPC 15.2
+against 77 (``"mpc"``) and 101 (``"passive"``), and it was also best on iso-c/zero itself
+(111 against 457 and 282). An earlier 1 M-step trial of ``"passive"`` agrees (47 against 4.5).
+So the linear :data:`REWARD_SCALE` stays the default; the MPC-distilled policy
+(:mod:`taps_gym.distill`) is how iso-c/zero gets close to MPC (1.7x on the leaderboard).
 
 Training episodes
 -----------------
