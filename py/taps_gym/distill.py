@@ -37,6 +37,7 @@ BC/DAgger loop here is about a hundred lines on SB3's own policy class.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -416,6 +417,7 @@ def distill(
                 "history": history + ([entry] if entry is not None and entry not in history else []),
                 "wall_time_s": round(time.perf_counter() - t0, 1),
                 "versions": _versions(),
+                "command": " ".join(sys.argv),
             }  # fmt: skip
             (out / "config.json").write_text(json.dumps(_jsonable(rec), indent=2) + "\n")
 
