@@ -206,3 +206,25 @@ def test_init_copies_the_distilled_weights_and_names_a_mismatch(distilled):
         _init_from(make_model(big, venv, seed=1), venv, distilled, "ppo")
     with pytest.raises(ConfigError, match="SAC"):
         _init_from(model, venv, distilled, "sac")
+
+
+def test_taps_distill_cli_writes_a_run_without_evaluations(tmp_path):
+    from taps_gym.cli import app
+    from typer.testing import CliRunner
+
+    out = tmp_path / "cli"
+    args = [
+        "distill", "--suite", "smoke", "--n-envs", "3", "--eval-seeds", "0", "--quiet", "--out", str(out),
+        "-o", "expert_steps=20", "-o", "rounds=1", "-o", "round_steps=10", "-o", "epochs=1",
+        "-o", "round_epochs=1", "-p", f"policy_kwargs={SMALL_NET}", "-p", "n_steps=64", "-p", "batch_size=64",
+    ]  # fmt: skip
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["status"] == "done" and [h["stage"] for h in cfg["history"]] == ["bc", "dagger1"]
+    assert cfg["history"][-1]["samples"] == 3 * 30 and "cost_ratio_vs_mpc" not in cfg["history"][-1]
+    assert cfg["distill"]["rounds"] == 1 and cfg["distill"]["scenario_weight"] is True
+    policy = load_policy(out)
+    assert policy.predict(np.zeros((2, 232), np.float32))[0].shape == (2, 4)
+    res = CliRunner().invoke(app, [*args, "-o", "round=2"])
+    assert res.exit_code == 2 and "round" in res.output

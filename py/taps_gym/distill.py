@@ -307,9 +307,9 @@ def distill(
 
     t0 = time.perf_counter()
     out = Path(out) if out is not None else Path("runs") / f"ppo-mpc-{seed}"
+    hp, cfg, hp_path = load_distill_config(config, overrides)
     if (out / "model.zip").exists():
         raise ConfigError(f"{out} already holds a run: choose another out")
-    hp, cfg, hp_path = load_distill_config(config, overrides)
     hp.update(hyperparams or {})
     if n_envs:
         hp["n_envs"] = int(n_envs)
