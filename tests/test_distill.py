@@ -157,6 +157,12 @@ def test_distill_config_names_unknown_keys():
     assert set(cfg) == set(DISTILL_DEFAULTS)
     with pytest.raises(ConfigError, match="`distill` key `round`"):
         load_distill_config(overrides={"round": 2})
+    with pytest.raises(ConfigError, match=r"`distill.beta`: 1.5 \(allowed: a number in \[0.0, 1.0\]\)"):
+        load_distill_config(overrides={"beta": 1.5})
+    with pytest.raises(ConfigError, match=r"`distill.rounds`: 2.5 \(allowed: an integer"):
+        load_distill_config(overrides={"rounds": 2.5})
+    with pytest.raises(ConfigError, match=r"distill\.scenario_weight"):
+        load_distill_config(overrides={"scenario_weight": "yes"})
 
 
 @pytest.mark.parametrize("kind", ["passive", "mpc"])

@@ -255,7 +255,36 @@ def load_distill_config(
         raise ConfigError(
             f"{path}: unknown `distill` key `{unknown[0]}` (allowed: {', '.join(DISTILL_DEFAULTS)})"
         )
-    return hp, {**DISTILL_DEFAULTS, **section}, path
+    cfg = {**DISTILL_DEFAULTS, **section}
+    for key, (low, high, kind) in _RANGES.items():
+        value = cfg[key]
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        ok = ok and (kind is float or float(value).is_integer()) and low <= value <= high
+        if not ok:
+            raise ConfigError(
+                f"{path}: invalid value for `distill.{key}`: {value!r} "
+                f"(allowed: {'an integer' if kind is int else 'a number'} in [{low}, {high}])"
+            )
+        cfg[key] = kind(value)
+    if not isinstance(cfg["scenario_weight"], bool):
+        raise ConfigError(
+            f"{path}: invalid value for `distill.scenario_weight`: {cfg['scenario_weight']!r} (allowed: true, false)"
+        )
+    return hp, cfg, path
+
+
+_RANGES: dict[str, tuple[float, float, type]] = {
+    "expert_steps": (1, 10**7, int),
+    "expert_noise": (0.0, 1.0, float),
+    "rounds": (0, 1000, int),
+    "round_steps": (1, 10**7, int),
+    "beta": (0.0, 1.0, float),
+    "beta_decay": (0.0, 1.0, float),
+    "epochs": (1, 10**5, int),
+    "round_epochs": (1, 10**5, int),
+    "batch_size": (1, 10**7, int),
+    "learning_rate": (1e-12, 1.0, float),
+}
 
 
 def distill(
