@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from taps_gym import metrics
-from taps_gym.errors import TapsError
+from taps_gym import extras, metrics
+from taps_gym.errors import MissingExtraError, TapsError
+from taps_gym.registry import BUILTIN_AGENTS
 from taps_gym.rollout import rollout
 from taps_gym.scenarios import load_suite
 
@@ -28,6 +30,18 @@ def _root() -> None:
     """taps-gym: TAPS full-car attitude control."""
 
 
+def _print_error(e: Exception | str) -> None:
+    """``error: MESSAGE`` in one line (the message is not read as rich markup: `taps-gym[rl]` stays)."""
+    console.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
+
+
+def _need(extra: str, what: str) -> None:
+    """Exit 2 with the one-line error naming the extra when ``extra`` is not installed."""
+    if not extras.available(extra):
+        _print_error(MissingExtraError(what, extra))
+        raise typer.Exit(2)
+
+
 def progress_bar() -> Progress:
     return Progress(
         TextColumn("[bold]{task.description:<22}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
@@ -44,7 +58,7 @@ def demo(
     try:
         s = load_suite(suite)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     table = Table(title=f"Passive TAPS car on suite '{s.name}' (window = fit window of each scenario)")
     table.add_column("scenario")
@@ -96,9 +110,9 @@ def leaderboard(
 
     try:
         s = load_suite(suite)
-        from taps_gym.leaderboard import available_agents
+        from taps_gym.registry import available_agents, split_agents
 
-        names = [a.strip() for a in agents.split(",") if a.strip()]
+        names = split_agents(agents)
         if names == ["all"]:
             names = available_agents()
         with progress_bar() as bar:
@@ -114,7 +128,7 @@ def leaderboard(
         console.print(f"[yellow]interrupted:[/yellow] finished scenarios are in {out}/")
         raise typer.Exit(130) from None
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     console.print(board.markdown())
     console.print(f"wrote {out}/leaderboard.csv, leaderboard.json, leaderboard.md, index.html and plots/")
@@ -143,7 +157,7 @@ def paper(
 
             rep = repro.reproduce(out, quick=quick, suite=suite, on_step=step)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     for comp in rep.comparisons:
         console.print(repro.rich_table(comp))
@@ -176,8 +190,6 @@ def paper(
 # --------------------------------------------------------------------------- RL: train and eval
 # (self-contained: imports live inside the commands so `taps demo` does not load torch)
 
-BUILTIN_AGENTS = ("passive", "lqr", "mpc")
-
 
 def _parse_hyperparams(items: list[str]) -> dict:
     """``key=value`` pairs; each value is read as YAML (numbers, booleans, strings)."""
@@ -205,7 +217,7 @@ def train(
     out: str = typer.Option("", help="run directory (default runs/{algo}-{seed})"),
     resume: bool = typer.Option(False, "--resume", help="continue from the newest checkpoint in OUT"),
     n_envs: int = typer.Option(0, "--n-envs", help="cars in all (0: the YAML's n_envs)"),
-    config: str = typer.Option("", help="hyperparameter YAML (default benchmarks/rl/{algo}.yml)"),
+    config: str = typer.Option("", help="hyperparameter YAML (default: the package's rl/{algo}.yml)"),
     hyperparams: list[str] = typer.Option(  # noqa: B008
         [], "--hyperparams", "-p", help="override a YAML key: -p learning_rate=1e-3 (repeatable)"
     ),
@@ -226,6 +238,7 @@ def train(
     ),
 ) -> None:
     """Train PPO, SAC or TD3 on a suite (TensorBoard in OUT/tb, checkpoints, eval against MPC)."""
+    _need("rl", "`taps train`")
     from taps_gym import train as rl
 
     if randomize:
@@ -234,7 +247,7 @@ def train(
         try:
             suite = with_randomization(load_suite(suite), load_suite(randomize))
         except TapsError as e:
-            console.print(f"[red]error:[/red] {e}")
+            _print_error(e)
             raise typer.Exit(2) from None
     if ray is not None:
         _train_sweep(
@@ -270,7 +283,7 @@ def train(
             init=init or None,
         )
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     console.print(f"model: {path / 'model.zip'}", markup=False, highlight=False)
 
@@ -313,7 +326,7 @@ def _train_sweep(
     try:
         results = sweep_on_ray(ray, runs)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     table = Table(title=f"sweep of {len(runs)} {algo} runs on Ray")
     for col in ("run", "best J/J_mpc", "error"):
@@ -332,7 +345,7 @@ def distill(
     seed: int = typer.Option(0, help="seeds torch, the DAgger mixture and the training roads"),
     out: str = typer.Option("", help="run directory (default runs/ppo-mpc-{seed})"),
     config: str = typer.Option(
-        "", help="YAML with the PPO and `distill` sections (default benchmarks/rl/ppo-mpc.yml)"
+        "", help="YAML with the PPO and `distill` sections (default py/taps_gym/data/rl/ppo-mpc.yml)"
     ),
     option: list[str] = typer.Option(  # noqa: B008
         [], "--option", "-o", help="override a `distill` key: -o rounds=2 (repeatable)"
@@ -348,6 +361,7 @@ def distill(
     quiet: bool = typer.Option(False, "--quiet", help="no progress lines"),
 ) -> None:
     """Distill the default MPC into a PPO policy: behaviour cloning, then DAgger rounds."""
+    _need("rl", "`taps distill`")
     from taps_gym.distill import distill as run_distill
 
     try:
@@ -368,7 +382,7 @@ def distill(
             log=None if quiet else lambda line: console.print(line, markup=False, highlight=False),
         )
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     console.print(f"model: {path / 'model.zip'}", markup=False, highlight=False)
 
@@ -377,38 +391,26 @@ def distill(
 
 
 def _eval_agent(name: str, threads: int):
-    """``(label, make(spec) -> (policy, env_overrides))`` for a built-in agent name or a saved policy."""
-    from taps_gym import agents
-    from taps_gym import train as rl
+    """``(label, make(spec, duration) -> (policy, env_overrides))`` for any registry name or saved policy."""
+    from taps_gym.registry import resolve_agent
 
-    key = name.lower()
-    if key in BUILTIN_AGENTS:
-        cls = {"passive": agents.Passive, "lqr": agents.LQR, "mpc": agents.MPC}[key]
-        kwargs = {"threads": threads} if key == "mpc" else {}
+    factory = resolve_agent(name, threads=threads)
 
-        def make(spec, duration):
-            ov = {"threads": threads, **({"duration": duration} if duration else {})}
-            env = spec.make_vec(1, **ov)
-            agent = None if key == "passive" else cls.from_env(env, **kwargs)
-            env.close()
-            return agent, ov
-
-        return key, make
-    policy = rl.load_policy(name)
-
-    def make_rl(spec, duration):
-        ov = {**policy.env_options, "threads": threads, **({"duration": duration} if duration else {})}
+    def make(spec, duration):
+        ov = {**factory.env_options, "threads": threads, **({"duration": duration} if duration else {})}
         env = spec.make_vec(1, **ov)
-        policy.check_env(env)
+        agent = factory.build(env)
         env.close()
-        return policy, ov
+        return agent, ov
 
-    return f"{policy.name} ({policy.algo.upper()})", make_rl
+    return factory.label, make
 
 
 @app.command("eval")
 def eval_(
-    agents: list[str] = typer.Argument(..., help="saved policies (run dir or .zip) and/or passive, lqr, mpc"),  # noqa: B008
+    agents: list[str] = typer.Argument(  # noqa: B008
+        ..., help="agents as for the leaderboard: passive, lqr, mpc:horizon=50, ppo, sac, a run dir or .zip"
+    ),
     suite: str = typer.Option("paper", help="suite name or TOML path"),
     seeds: int = typer.Option(0, help="seeds 0..N-1 per scenario (0: the suite's own)"),
     duration: float = typer.Option(0.0, help="episode length override in s (0: the suite's)"),
@@ -440,7 +442,7 @@ def eval_(
                 for arg, (label, make) in zip(agents, made, strict=True)
             ]
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     results: dict[str, dict[str, dict[str, float]]] = {}
     with progress_bar() as bar:
@@ -456,7 +458,7 @@ def eval_(
                 try:
                     policy, overrides = make(spec, duration)
                 except TapsError as e:
-                    console.print(f"[red]error:[/red] {e}")
+                    _print_error(e)
                     raise typer.Exit(2) from None
                 j = rollout(spec, policy, seed_list, **overrides).cost
                 row[label] = float(j.mean())
@@ -513,7 +515,7 @@ def _record(agent: str, suite: str, out: str, seeds: int, duration: float = 0.0)
     try:
         s = record_suite(agent, suite, out, seeds=seeds, duration=duration or None)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     costs = ", ".join(f"{k}: J={v:.4g}" for k, v in s.cost.items())
     console.print(
@@ -522,7 +524,7 @@ def _record(agent: str, suite: str, out: str, seeds: int, duration: float = 0.0)
     )
 
 
-# --------------------------------------------------------------------------- deploy path (DESIGN §9)
+# --------------------------------------------------------------------------- deploy path (docs/design.md §9)
 # (self-contained: imports live inside the commands)
 
 
@@ -586,6 +588,7 @@ def sim_car(
     ),
 ) -> None:
     """Play the car's ECUs on a CAN bus with the env-core plant (hardware-in-the-loop)."""
+    _need("deploy", "`taps sim-car`")
     from taps_gym.deploy.simcar import SimCar, SimCarConfig, parse_fault
     from taps_gym.errors import ConfigError
 
@@ -608,7 +611,7 @@ def sim_car(
         )  # fmt: skip
         car = SimCar(cfg)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     console.print(f"sim-car on {interface}:{channel}, road {road}; Ctrl-C to stop", highlight=False)
     rep = car.run()
@@ -654,6 +657,7 @@ def deploy(
     ),
 ) -> None:
     """Run an agent on the car over CAN: estimate, predict, supervise, send, at a fixed rate."""
+    _need("deploy", "`taps deploy`")
     from taps_gym.deploy.loop import DeployConfig, DeployLoop
 
     try:
@@ -667,7 +671,7 @@ def deploy(
         )  # fmt: skip
         loop = DeployLoop(cfg)
     except TapsError as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     console.print(
         f"deploy {agent} on {interface}:{channel} at {rate:g} Hz; Ctrl-C sends SAFE and stops",
@@ -718,6 +722,7 @@ def replay(
     json_out: str = typer.Option("", "--json", help="write the report as JSON"),
 ) -> None:
     """Re-run an agent and the supervisor on a logged sensor stream; report differences and violations."""
+    _need("deploy", "`taps replay`")
     import json as _json
 
     from taps_gym.deploy.replay import replay as run_replay
@@ -725,7 +730,7 @@ def replay(
     try:
         rep = run_replay(log, agent, sim_input=sim_input)
     except (TapsError, OSError) as e:
-        console.print(f"[red]error:[/red] {e}")
+        _print_error(e)
         raise typer.Exit(2) from None
     table = Table(
         title=f"replay of {log} ({rep.kind}, logged agent {rep.logged_agent}) with {agent}",
@@ -792,8 +797,13 @@ def can_hub(
     )
 
 
-def main() -> None:  # pragma: no cover
-    app()
+def main() -> None:
+    """The ``taps`` script: the app, with a missing extra reported in one line (exit 2), never a traceback."""
+    try:
+        app()
+    except MissingExtraError as e:
+        _print_error(e)
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -4,7 +4,7 @@ The expert is the default ``mpc`` (:class:`taps_gym.agents.MPC`, the plant-consi
 constrained controller), one per scenario batch of a :class:`~taps_gym.train.SuiteVecEnv`,
 run with ``predict`` on the whole batch. The student is the actor of an SB3 PPO
 ``ActorCriticPolicy`` (``MlpPolicy``), built from the same zoo-style YAML as ``taps train``
-(``benchmarks/rl/ppo-mpc.yml``), so the result is an ordinary PPO run that ``load_policy``,
+(``py/taps_gym/data/rl/ppo-mpc.yml``), so the result is an ordinary PPO run that ``load_policy``,
 ``taps eval``, the leaderboard and ``taps train --init`` read.
 
 The loop (:func:`distill`):
@@ -37,7 +37,6 @@ BC/DAgger loop here is about a hundred lines on SB3's own policy class.
 from __future__ import annotations
 
 import json
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -45,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from taps_gym import registry
 from taps_gym.errors import ConfigError
 from taps_gym.scenarios import Suite, load_suite
 
@@ -240,7 +240,7 @@ def scenario_weights(act: np.ndarray, scen: np.ndarray, k: int) -> np.ndarray:
 def load_distill_config(
     config: str | Path | None = None, overrides: dict[str, Any] | None = None
 ) -> tuple[dict[str, Any], dict[str, Any], Path]:
-    """The PPO section and the ``distill`` section of ``benchmarks/rl/ppo-mpc.yml`` (or ``config``)."""
+    """The PPO section and the ``distill`` section of ``py/taps_gym/data/rl/ppo-mpc.yml`` (or ``config``)."""
     import yaml
 
     from taps_gym.train import load_hyperparams, rl_dir
@@ -307,7 +307,7 @@ def distill(
             ``with_randomization`` for the robustness track).
         seed: seeds torch, the mixture draws and the training roads (``SeedSequence([seed, j])``).
         out: the run directory (default ``runs/ppo-mpc-{seed}``); must not hold a run.
-        config: the YAML (default ``benchmarks/rl/ppo-mpc.yml``): its ``taps_gym/FullCar-v0``
+        config: the YAML (default ``py/taps_gym/data/rl/ppo-mpc.yml``): its ``taps_gym/FullCar-v0``
             section builds the PPO model and env as in ``taps train``; its ``distill`` section
             sets :data:`DISTILL_DEFAULTS`.
         overrides: keys of the ``distill`` section, e.g. ``{"rounds": 1}``.
@@ -428,12 +428,12 @@ def distill(
                 "method": "distill",
                 "expert": f"mpc (horizon={experts[0].horizon}, road_model={experts[0].road_model})",
                 "suite": suite_obj.name,
-                "suite_path": str(suite_obj.path) if suite_obj.path else suite_obj.name,
+                "suite_path": registry.portable_path(suite_obj.path) or suite_obj.name,
                 "scenarios": [sp.name for sp in base.specs],
                 "seed": int(seed),
                 "status": "best" if entry is not None else "done",
                 "stage": None if entry is None else entry["stage"],
-                "hyperparameter_file": str(hp_path),
+                "hyperparameter_file": registry.portable_path(hp_path),
                 "hyperparameters": _jsonable(hp),
                 "distill": _jsonable(cfg),
                 "n_envs": base.num_envs,
@@ -446,7 +446,7 @@ def distill(
                 "history": history + ([entry] if entry is not None and entry not in history else []),
                 "wall_time_s": round(time.perf_counter() - t0, 1),
                 "versions": _versions(),
-                "command": " ".join(sys.argv),
+                "command": registry.command_line(),
             }  # fmt: skip
             (out / "config.json").write_text(json.dumps(_jsonable(rec), indent=2) + "\n")
 

@@ -1,6 +1,6 @@
 # MPC-distilled PPO policy (`taps distill`; read by taps_gym.distill). The taps_gym/FullCar-v0
 # section builds the PPO model and the suite VecEnv as in `taps train --algo ppo` (and is what
-# `taps train --algo ppo --config benchmarks/rl/ppo-mpc.yml --init DIR` fine-tunes with);
+# `taps train --algo ppo --config py/taps_gym/data/rl/ppo-mpc.yml --init DIR` fine-tunes with);
 # the `distill` section drives BC + DAgger (keys and meaning: taps_gym.distill.DISTILL_DEFAULTS).
 taps_gym/FullCar-v0:
   n_envs: 22                     # 2 cars per scenario of the 11-case paper suite
