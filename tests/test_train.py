@@ -345,9 +345,8 @@ def test_ppo_and_sac_are_shipped():
         # `sac-robust` is a SAC run on the paper suite with the robustness track's randomization.
         assert cfg["algo"] == name.split("-")[0] and cfg["suite"].startswith("paper")
         assert cfg["status"] in ("done", "best")
-        assert ("taps train" in cfg["command"] or "taps distill" in cfg["command"]) and cfg["env_options"][
-            "scaled"
-        ] is True
+        assert "taps train" in cfg["command"] or "taps distill" in cfg["command"]
+        assert cfg["env_options"]["scaled"] is True
 
 
 @pytest.mark.parametrize("name", sorted(shipped_policies()))
