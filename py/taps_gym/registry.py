@@ -57,7 +57,7 @@ __all__ = [
 
 BUILTIN_AGENTS = ("passive", "lqr", "mpc")
 """The controllers built into the extension, with their registry names."""
-SHIPPED_POLICIES = ("ppo", "sac", "sac-robust", "td3")
+SHIPPED_POLICIES = ("ppo", "sac", "sac-robust", "td3", "ppo-mpc")
 """Names of shipped RL policies; a name is available when ``data/policies/<name>/`` exists
 (:func:`shipped_policies` lists the directories)."""
 
