@@ -13,7 +13,7 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 PY="$ROOT/.venv/bin/python"
 # Agents of the core-install leaderboard; add ppo once the shipped policies carry policy.onnx.
-CORE_AGENTS="passive,lqr,mpc"
+CORE_AGENTS="passive,lqr,mpc,ppo"  # ppo runs through its ONNX export (no torch)
 TMP="$(mktemp -d "${TMPDIR:-/tmp}/taps-wheel.XXXXXX")"
 trap 'rm -rf "$TMP"' EXIT
 step() { printf '\n== %s\n' "$*"; }
