@@ -194,6 +194,35 @@ pub struct MpcStats {
     pub clarabel_iterations: u64,
 }
 
+impl std::ops::AddAssign for MpcStats {
+    fn add_assign(&mut self, o: Self) {
+        self.steps += o.steps;
+        self.unconstrained += o.unconstrained;
+        self.solved += o.solved;
+        self.clarabel_fallbacks += o.clarabel_fallbacks;
+        self.relaxed += o.relaxed;
+        self.fallbacks += o.fallbacks;
+        self.iterations += o.iterations;
+        self.clarabel_iterations += o.clarabel_iterations;
+    }
+}
+
+impl MpcStats {
+    /// The counters by name, in declaration order.
+    pub fn fields(&self) -> [(&'static str, u64); 8] {
+        [
+            ("steps", self.steps),
+            ("unconstrained", self.unconstrained),
+            ("solved", self.solved),
+            ("clarabel_fallbacks", self.clarabel_fallbacks),
+            ("relaxed", self.relaxed),
+            ("fallbacks", self.fallbacks),
+            ("iterations", self.iterations),
+            ("clarabel_iterations", self.clarabel_iterations),
+        ]
+    }
+}
+
 /// Read-only data shared by every instance of one MPC design.
 struct Kernel {
     cm: ControlModel,

@@ -1,6 +1,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-//! `OnnxPolicy` on the shipped exports (`benchmarks/policies/*/policy.onnx`): metadata, batch
+//! `OnnxPolicy` on the shipped exports (`py/taps_gym/data/policies/*/policy.onnx`): metadata, batch
 //! consistency, the agent trait, and the named errors for bad files and bad observations.
 //! That its actions equal onnxruntime's and SB3's is checked from Python (tests/test_onnx.py).
 
@@ -14,7 +14,7 @@ use tract_onnx::pb::ModelProto;
 fn shipped(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("..")
-        .join("benchmarks/policies")
+        .join("py/taps_gym/data/policies")
         .join(name)
         .join("policy.onnx")
 }

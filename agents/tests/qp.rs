@@ -77,7 +77,6 @@ fn kkt(
 fn solve_dense(
     h: &DMatrix<f64>,
     q: &DVector<f64>,
-    a: &DMatrix<f64>,
     b: (&[f64], &[f64], &[f64], &[f64]),
     qp: &mut ActiveSetQp,
     data: &QpData,
@@ -91,7 +90,6 @@ fn solve_dense(
         bl: b.2,
         bu: b.3,
     };
-    let _ = a;
     let out = qp.solve(data, xu.as_slice(), bounds, settings, x.as_mut_slice());
     (out, x)
 }
@@ -109,7 +107,7 @@ proptest! {
         let bu: Vec<f64> = (0..m).map(|r| 0.3 + 0.05 * (r as f64)).collect();
         let data = QpData::new(&h, &a).unwrap();
         let mut qp = ActiveSetQp::new(&data);
-        let (out, x) = solve_dense(&h, &q, &a, (&lb, &ub, &bl, &bu), &mut qp, &data, &QpSettings::default());
+        let (out, x) = solve_dense(&h, &q, (&lb, &ub, &bl, &bu), &mut qp, &data, &QpSettings::default());
         // x = 0 is feasible, so the QP is.
         prop_assert_eq!(out.status, QpStatus::Optimal);
         let (viol, resid, wrong) = kkt(&h, &q, &a, (&lb, &ub, &bl, &bu), &x);
@@ -142,8 +140,8 @@ fn warm_starts_change_the_iterations_not_the_answer() {
             *v += 0.05 * common::rand_pm1(&mut st);
         }
         let b = (&lb[..], &ub[..], &bl[..], &bu[..]);
-        let (ow, xw) = solve_dense(&h, &q, &a, b, &mut warm, &data, &QpSettings::default());
-        let (oc, xc) = solve_dense(&h, &q, &a, b, &mut cold, &data, &cold_settings);
+        let (ow, xw) = solve_dense(&h, &q, b, &mut warm, &data, &QpSettings::default());
+        let (oc, xc) = solve_dense(&h, &q, b, &mut cold, &data, &cold_settings);
         assert_eq!(ow.status, QpStatus::Optimal);
         assert_eq!(oc.status, QpStatus::Optimal);
         assert!((&xw - &xc).amax() < 1e-10, "{}", (&xw - &xc).amax());
@@ -180,7 +178,6 @@ fn duplicate_rows_take_the_dependent_row_path() {
     let (out, x) = solve_dense(
         &h,
         &q,
-        &a,
         (&lb, &ub, &bl, &bu),
         &mut qp,
         &data,
@@ -259,15 +256,7 @@ fn infeasible_sets_are_reported_and_never_give_nan() {
     let nb: Vec<f64> = b.iter().map(|v| -v).collect();
     let g = vec![0.1; 30];
     let ng: Vec<f64> = g.iter().map(|v| -v).collect();
-    let (out, _) = solve_dense(
-        &h,
-        &(q * 10.0),
-        &a,
-        (&nb, &b, &ng, &g),
-        &mut qp,
-        &data,
-        &capped,
-    );
+    let (out, _) = solve_dense(&h, &(q * 10.0), (&nb, &b, &ng, &g), &mut qp, &data, &capped);
     assert_eq!(out.status, QpStatus::IterationLimit);
 }
 

@@ -241,25 +241,12 @@ impl MpcAgent {
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let mut t = MpcStats::default();
         for a in &self.agents {
-            let s = a.stats();
-            t.steps += s.steps;
-            t.unconstrained += s.unconstrained;
-            t.solved += s.solved;
-            t.clarabel_fallbacks += s.clarabel_fallbacks;
-            t.relaxed += s.relaxed;
-            t.fallbacks += s.fallbacks;
-            t.iterations += s.iterations;
-            t.clarabel_iterations += s.clarabel_iterations;
+            t += a.stats();
         }
         let d = PyDict::new(py);
-        d.set_item("steps", t.steps)?;
-        d.set_item("unconstrained", t.unconstrained)?;
-        d.set_item("solved", t.solved)?;
-        d.set_item("clarabel_fallbacks", t.clarabel_fallbacks)?;
-        d.set_item("relaxed", t.relaxed)?;
-        d.set_item("fallbacks", t.fallbacks)?;
-        d.set_item("iterations", t.iterations)?;
-        d.set_item("clarabel_iterations", t.clarabel_iterations)?;
+        for (name, value) in t.fields() {
+            d.set_item(name, value)?;
+        }
         Ok(d)
     }
 
