@@ -12,6 +12,7 @@ import warnings
 
 import numpy as np
 import pytest
+from taps_gym import extras
 from taps_gym import leaderboard as lb
 from taps_gym.agents import OnnxPolicy
 from taps_gym.errors import ConfigError, ObservationError
@@ -158,7 +159,7 @@ def test_registry_runs_onnx_files_and_shipped_policies_without_torch(exports, mo
     with pytest.raises(ConfigError, match="no such ONNX file"):
         lb.resolve_agent("onnx:/nonexistent/policy.onnx")
     # Without torch the shipped policy runs through its policy.onnx.
-    monkeypatch.setattr(lb, "torch_available", lambda: False)
+    monkeypatch.setattr(extras, "available", lambda name: name != "rl")
     f = lb.resolve_agent("ppo")
     assert isinstance(f.build(env), OnnxPolicy)
     assert f.env_options == {"scaled": True, "preview_steps": 20, "obs_mode": "full"}
@@ -173,7 +174,7 @@ def test_agents_all_takes_only_policies_of_the_suite():
 
 
 def test_undeclared_suite_warns(monkeypatch):
-    monkeypatch.setattr(lb, "torch_available", lambda: False)  # the ONNX path: fast, no torch load
+    monkeypatch.setattr(extras, "available", lambda name: name != "rl")  # the ONNX path: no torch load
     suite = load_suite("smoke")
     suite = dataclasses.replace(suite, scenarios=suite.scenarios[:1])
     with pytest.warns(UserWarning, match="made for suite\\(s\\) robustness, not 'smoke'"):
