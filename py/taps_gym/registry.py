@@ -133,17 +133,11 @@ def _onnx_file(directory: Path) -> Path | None:
     return p if p.is_file() else None
 
 
-def _onnx_ready() -> bool:
-    from taps_gym import agents
-
-    return hasattr(agents, "OnnxPolicy")  # a build without the ONNX runtime
-
-
 def _usable(name: str, directory: Path) -> bool:
     """A shipped policy runs here: through SB3 (the rl extra) or through its ONNX export."""
     if (directory / "model.zip").is_file() and extras.available("rl"):
         return True
-    return _onnx_file(directory) is not None and _onnx_ready()
+    return _onnx_file(directory) is not None
 
 
 # --------------------------------------------------------------------------- portable paths
@@ -324,7 +318,7 @@ def resolve_agent(name: str, **defaults: Any) -> AgentFactory:
     keyword the controller does not take is left out.
 
     A shipped policy runs through SB3 when the ``rl`` extra is installed, else through its
-    ``policy.onnx`` (when :class:`taps_gym.agents.OnnxPolicy` exists); with neither it is a
+    ``policy.onnx`` (through :class:`taps_gym.agents.OnnxPolicy`); with neither it is a
     :class:`~taps_gym.errors.MissingExtraError` naming the ``rl`` extra.
     """
     import inspect
@@ -345,7 +339,7 @@ def resolve_agent(name: str, **defaults: Any) -> AgentFactory:
     if shipped is not None:
         if (shipped / "model.zip").is_file() and extras.available("rl"):
             factory = _sb3_factory(name, shipped)
-        elif (onnx := _onnx_file(shipped)) is not None and _onnx_ready():
+        elif (onnx := _onnx_file(shipped)) is not None:
             factory = _onnx_factory(name, onnx)
         else:
             raise MissingExtraError(f"the shipped policy {kind!r}", "rl")
@@ -355,7 +349,7 @@ def resolve_agent(name: str, **defaults: Any) -> AgentFactory:
     if kind.endswith(".zip") or path.is_file() or (path.is_dir() and (path / "model.zip").is_file()):
         if not path.exists():
             raise ConfigError(f"agent {name!r}: no such file {str(path)!r}")
-        if path.suffix == ".onnx" and _onnx_ready():
+        if path.suffix == ".onnx":
             return _onnx_factory(name, path)
         return _sb3_factory(name, path)
     raise UnknownNameError(
