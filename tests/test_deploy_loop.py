@@ -32,7 +32,8 @@ def _summary(run) -> str:
     d = run.deploy
     return (
         f"{run.transport}: exit {d.get('exit_code')} {d.get('reason')}; ticks {d.get('ticks')}, "
-        f"incomplete {d.get('incomplete_ticks')}, car stale {run.car.get('stale_ticks')}; "
+        f"incomplete {d.get('incomplete_ticks')}, car stale {run.car.get('stale_ticks')}, "
+        f"car commands {run.car.get('commands')} (bad {run.car.get('bad_commands')}, {run.car.get('reason')}); "
         f"jitter p99 {d.get('jitter_s', {}).get('p99', float('nan')) * 1e3:.2f} ms, "
         f"latency p99 {d.get('latency_s', {}).get('p99', float('nan')) * 1e3:.2f} ms; {run.wall_s:.1f} s"
     )

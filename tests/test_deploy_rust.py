@@ -157,7 +157,7 @@ def test_sigterm_sends_safe_frames_and_exits_130(binary: Path, tmp_path: Path):
 
 def test_protocol_garbage_on_the_hub_is_counted_not_fatal(binary: Path, tmp_path: Path):
     report = tmp_path / "report.json"
-    with SocketcandHub(max_lifetime=60, idle_exit=5) as hub:
+    with SocketcandHub(max_lifetime=60, idle_exit=5, check_ids=False) as hub:
         dep = subprocess.Popen(
             [str(binary), "--interface", "socketcand", "--channel", "can0", "--bus-arg", "host=127.0.0.1",
              "--bus-arg", f"port={hub.port}", "--max-wait", "2.0", "--report", str(report)],

@@ -28,6 +28,8 @@ __all__ = ["SocketcandHub"]
 
 # New clients get frames only after this long in raw mode: python-can's client reads the
 # handshake replies with single recv() calls, which a frame right behind "< ok >" would break.
+# A client's own frames are not forwarded during that time either, so that nobody answers a
+# node that cannot hear the answer yet (the car's first commands would otherwise be lost).
 _GRACE_S = 0.2
 
 
@@ -40,11 +42,17 @@ class _Client:
     raw_since: float | None = None
     frames_in: int = 0
     frames_out: int = 0
+    #: Frames sent during the client's grace period (not forwarded).
+    frames_early: int = 0
     out: bytearray = field(default_factory=bytearray)
 
 
 class SocketcandHub:
-    """The hub; ``start()`` runs it in a daemon thread, ``stop()`` ends it."""
+    """The hub; ``start()`` runs it in a daemon thread, ``stop()`` ends it.
+
+    ``check_ids=False`` forwards ``send`` commands whose id is not hex (a misbehaving daemon),
+    to test that clients survive them; a real socketcand, and the default, answer an error.
+    """
 
     def __init__(
         self,
@@ -53,6 +61,7 @@ class SocketcandHub:
         *,
         max_lifetime: float = 120.0,
         idle_exit: float = 10.0,
+        check_ids: bool = True,
     ):
         if host not in ("127.0.0.1", "localhost", "::1"):
             raise ValueError("the test hub serves loopback only (host 127.0.0.1)")
@@ -65,6 +74,7 @@ class SocketcandHub:
         self.port: int = self._server.getsockname()[1]
         self.max_lifetime = max_lifetime
         self.idle_exit = idle_exit
+        self.check_ids = check_ids
         self._sel = selectors.DefaultSelector()
         self._sel.register(self._server, selectors.EVENT_READ, None)
         self._clients: dict[int, _Client] = {}
@@ -212,6 +222,8 @@ class SocketcandHub:
         elif op == "send" and c.raw_since is not None and len(words) >= 3:
             try:
                 can_id = words[1].upper()
+                if self.check_ids:
+                    int(can_id, 16)  # a real socketcand rejects ids that are not hex
                 length = int(words[2], 16)
                 payload = bytes(int(b, 16) for b in words[3 : 3 + length])
             except ValueError:
@@ -222,8 +234,11 @@ class SocketcandHub:
                 return
             c.frames_in += 1
             self.frames += 1
-            line = f"< frame {can_id} {time.time():.6f} {payload.hex().upper()} >".encode()
             now = time.monotonic()
+            if now - c.raw_since < _GRACE_S:
+                c.frames_early += 1
+                return
+            line = f"< frame {can_id} {time.time():.6f} {payload.hex().upper()} >".encode()
             for other in list(self._clients.values()):
                 if (
                     other is not c
