@@ -1,5 +1,5 @@
-"""The Rust deploy codec and supervisor through ``taps_gym._core``, cross-checked against the
-Python codec (cantools) frame by frame, and the edge-value defect the Rust supervisor fixes."""
+"""The Rust deploy codec and supervisor through ``taps_gym._core``: the codec cross-checked against
+the cantools encoder frame by frame, and the edge-value defect the supervisor's raw-unit ranges fix."""
 
 from __future__ import annotations
 
@@ -80,11 +80,12 @@ def _edge_frames(k: int) -> list:
     return PY.sensor_frames(s, clip=True)
 
 
-def test_both_supervisors_accept_the_dbc_edges():
-    """HEAVE and ACT_POS at exactly ±0.3 m (the sensor's own saturation clip)."""
+def test_the_supervisor_accepts_the_dbc_edges_from_bytes_and_from_decoded_frames():
+    """HEAVE and ACT_POS at exactly ±0.3 m (the sensor's own saturation clip), fed as bytes to the
+    binding and as decoded frames to the Python face of the same supervisor."""
     rust = _core.DeploySupervisor(0.01, 0.3, 20.0)
     t = [0.0]
-    python = Supervisor(SupervisorConfig(inputs=PY.supervisor_inputs(0.01)), lambda: t[0])
+    python = Supervisor(SupervisorConfig(), lambda: t[0])
     for k in range(20):
         for msg in _edge_frames(k):
             rust.on_frame(msg.arbitration_id, bytes(msg.data), t[0])
@@ -93,7 +94,6 @@ def test_both_supervisors_accept_the_dbc_edges():
         python.step(np.zeros(4), t[0])
         t[0] += 0.01
     assert State(rust.state) == State.STANDBY and Fault(out[3]) == Fault.NONE
-    # The Python loop's checks (ranges widened by half a step) agree: no RANGE.
     assert python.state == State.STANDBY and not any(e.fault == Fault.RANGE for e in python.events)
 
 
@@ -133,9 +133,9 @@ def test_sensor_messages_are_in_the_rust_dbc():
     assert set(SENSOR_MESSAGES) <= names and {"SUSP_CMD", "HOST_STATUS", "OPERATOR_CMD"} <= names
 
 
-def test_python_ranges_refuse_one_raw_step_beyond_the_edge():
+def test_a_hand_built_frame_one_raw_step_beyond_the_edge_is_refused():
     t = [0.0]
-    sup = Supervisor(SupervisorConfig(inputs=PY.supervisor_inputs(0.01)), lambda: t[0])
+    sup = Supervisor(SupervisorConfig(), lambda: t[0])
     frame = PY.decode(_edge_frames(0)[0], 0.0)
     beyond = type(frame)(frame.name, 0.0, {**frame.signals, "HEAVE": 0.30001}, (frame.counter + 1) % 16)
     assert sup.on_frame(frame) is True

@@ -23,15 +23,12 @@ from taps_gym.deploy.supervisor import (
     Event,
     Fault,
     Frame,
-    InputSpec,
     Mode,
     Output,
     State,
     Supervisor,
     SupervisorConfig,
     check_outputs,
-    default_inputs,
-    limit_command,
 )
 from taps_gym.errors import ConfigError
 
@@ -57,9 +54,7 @@ class FakeClock:
 def make(**kw) -> tuple[Supervisor, FakeClock, list[Event]]:
     clock = FakeClock()
     events: list[Event] = []
-    cfg = SupervisorConfig(
-        inputs=kw.pop("inputs", CODEC.supervisor_inputs(DT)), period=DT, v_max=V_MAX, a_max=A_MAX, **kw
-    )
+    cfg = SupervisorConfig(period=DT, v_max=V_MAX, a_max=A_MAX, **kw)
     return Supervisor(cfg, clock, events.append), clock, events
 
 
@@ -78,7 +73,8 @@ class Car:
         if name == "BODY_RATES":
             return {"HEAVE_RATE": d, "PITCH_RATE": d, "ROLL_RATE": -d}
         if name == "BODY_ACCEL":
-            return {"HEAVE_ACCEL": d, "PITCH_ACCEL": d, "ROLL_ACCEL": -d}
+            a = 100 * d  # the accelerations' DBC step is 1e-2: a visible change in raw units
+            return {"HEAVE_ACCEL": a, "PITCH_ACCEL": a, "ROLL_ACCEL": -a}
         i = name[-1]
         return {f"ACT_FAULTS_{i}": 0.0, f"ACT_POS_{i}": d, f"ACT_SPEED_{i}": d}
 
@@ -419,9 +415,14 @@ def test_one_note_per_fault_kind_while_latched():
     assert len([e for e in events if e.kind == "note"]) == 1
 
 
+_OPERATOR_COUNTER = itertools.count()
+
+
 def _operator(sup: Supervisor, clock: FakeClock, request: int, estop: int = 0, crc_ok: bool = True) -> bool:
+    """One OPERATOR_CMD frame (running counter: a repeated one is rejected like any bad frame)."""
+    counter = next(_OPERATOR_COUNTER) % 16
     return sup.on_frame(
-        Frame("OPERATOR_CMD", clock(), {"REQUEST": float(request), "ESTOP": float(estop)}, 0, crc_ok)
+        Frame("OPERATOR_CMD", clock(), {"REQUEST": float(request), "ESTOP": float(estop)}, counter, crc_ok)
     )
 
 
@@ -452,29 +453,22 @@ def test_unknown_frames_are_ignored():
     assert sup.state == State.INIT and not events
 
 
-def test_independent_check_catches_a_broken_limiter():
-    for broken in (
-        lambda v, prev, vmax, step: v * 10,  # no clamp
-        lambda v, prev, vmax, step: prev + 1.25 * step + 0 * v,  # rate limit broken, within v_max
-        lambda v, prev, vmax, step: np.zeros(3),  # wrong length
-        lambda v, prev, vmax, step: np.full(4, np.nan),  # non-finite
-    ):
-        sup, clock, _ = make()
-        car = Car(sup, clock)
-        to_active(sup, car)
-        sup._limit = broken
-        out = car.tick(np.full(4, 0.05))
-        assert out.state == State.FAULT and out.fault == Fault.LIMIT_CHECK and not out.speeds.any()
-
-
-def test_limit_command():
-    prev = np.zeros(4)
-    np.testing.assert_allclose(
-        limit_command(np.array([1.0, -1.0, 0.1, 0.0]), prev, 0.3, 0.2), [0.2, -0.2, 0.1, 0.0]
-    )
-    np.testing.assert_allclose(
-        limit_command(np.array([1.0, -1.0, 0.1, 0.0]), np.full(4, 0.25), 0.3, 0.2), [0.3, 0.05, 0.1, 0.05]
-    )
+def test_the_limiter_clamps_then_rate_limits():
+    """±v_max first, then at most a_max·dt from the previous command, per actuator."""
+    sup, clock, _ = make()
+    car = Car(sup, clock)
+    to_active(sup, car)
+    out = car.tick(np.array([1.0, -1.0, 0.1, 0.0]))
+    np.testing.assert_allclose(out.speeds, [STEP, -STEP, 0.1, 0.0])
+    assert out.limited
+    out = car.tick(np.array([1.0, -1.0, 0.1, 0.0]))
+    np.testing.assert_allclose(out.speeds, [V_MAX, -V_MAX, 0.1, 0.0])
+    out = car.tick(np.array([-1.0, 0.25, 0.1, 0.05]))
+    np.testing.assert_allclose(out.speeds, [V_MAX - STEP, -V_MAX + STEP, 0.1, 0.05])
+    assert out.limited and sup.limited_count == 3
+    out = car.tick(np.array([0.1, -0.1, 0.1, 0.05]))  # reachable: sent as asked
+    np.testing.assert_allclose(out.speeds, [0.1, -0.1, 0.1, 0.05])
+    assert not out.limited and sup.limited_count == 3
 
 
 def test_interrupt_latches_estop_and_returns_safe():
@@ -520,13 +514,16 @@ def test_queries():
         {"period": 0.0},
         {"v_max": -1.0},
         {"a_max": math.inf},
-        {"n_outputs": 0},
         {"timeout_periods": 0},
         {"bad_frames_limit": 0},
         {"recover_frames": 0},
         {"frozen_frames": 1},
         {"max_counter_delta": 16},
         {"deadline": -1.0},
+        {"bad_frames_limit": 2.5},
+        {"recover_frames": True},
+        {"max_counter_delta": 300},
+        {"frozen_frames": -1},
     ],
 )
 def test_config_validation(kw):
@@ -534,13 +531,26 @@ def test_config_validation(kw):
         SupervisorConfig(**kw)
 
 
-def test_default_inputs_and_max_step():
-    specs = default_inputs(0.02)
-    assert [s.name for s in specs] == list(SENSOR_MESSAGES)
-    assert specs[0].ranges == {"QUALITY": (1.0, 15.0)} and specs[0].frozen_signals
-    assert specs[3].zero_signals == ("ACT_FAULTS_1",) and not specs[3].frozen_signals
+def test_timeouts_are_flagged_without_a_tick_and_shutdown_reports_the_real_state():
+    sup, clock, events = make()
+    car = Car(sup, clock)
+    to_active(sup, car)
+    clock.advance(5 * DT + 1e-6)
+    sup.check_timeouts()
+    assert sup.state == State.FAULT and sup.fault == Fault.TIMEOUT and "no valid frame" in events[-1].reason
+    out = sup.shutdown("end", clean=True)  # a latched fault stays what the car is told
+    assert (out.mode, out.state, out.fault) == (Mode.SAFE, State.FAULT, Fault.TIMEOUT)
+    sup2, clock2, _ = make()
+    car2 = Car(sup2, clock2)
+    to_active(sup2, car2)
+    out = sup2.shutdown("scenario done", clean=True)
+    assert (out.mode, out.state, out.fault) == (Mode.SAFE, State.STANDBY, Fault.NONE) and not out.speeds.any()
+    out = sup2.shutdown("signal", clean=False)
+    assert (out.state, out.fault) == (State.ESTOP, Fault.INTERRUPTED)
+
+
+def test_max_step():
     assert SupervisorConfig(period=0.02, a_max=10.0).max_step == pytest.approx(0.2)
-    assert InputSpec("X").period == 0.01
 
 
 def test_check_outputs_finds_every_kind_of_violation():

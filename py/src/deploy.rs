@@ -150,6 +150,9 @@ fn out_tuple(o: &Output) -> OutputTuple {
 }
 
 /// The Rust safety supervisor on the TAPS message set; every method takes the time `now`.
+///
+/// `taps_gym.deploy.supervisor.Supervisor` wraps it (the one implementation of the
+/// receive checks, the limiter and the state machine for the binary and for Python).
 #[pyclass(name = "DeploySupervisor", module = "taps_gym._core")]
 #[derive(Debug)]
 pub struct DeploySupervisor {
@@ -157,10 +160,39 @@ pub struct DeploySupervisor {
     sup: Supervisor,
 }
 
+/// (t, kind, old, new, fault, reason) of one event.
+type EventTuple = (f64, String, u8, u8, u8, String);
+
+fn event_tuple(e: &taps_deploy::supervisor::Event) -> EventTuple {
+    (
+        e.t,
+        e.kind.name().to_string(),
+        e.old as u8,
+        e.new as u8,
+        e.fault as u8,
+        e.reason.clone(),
+    )
+}
+
+/// A physical value in raw units (non-finite: below every range, so the range check fails).
+fn raw_of_physical(s: &taps_deploy::codec::SignalSpec, value: f64) -> i64 {
+    let raw = s.raw_of(value);
+    if raw.is_finite() {
+        // `as` saturates; values beyond i64 are out of every DBC range anyway.
+        raw as i64
+    } else {
+        i64::MIN
+    }
+}
+
 #[pymethods]
 impl DeploySupervisor {
     #[new]
-    #[pyo3(signature = (period=0.01, v_max=0.3, a_max=20.0, operator_timeout=None, timeout_periods=5.0, deadline=None))]
+    #[pyo3(signature = (
+        period=0.01, v_max=0.3, a_max=20.0, operator_timeout=None, timeout_periods=5.0, deadline=None,
+        bad_frames_limit=3, recover_frames=5, frozen_frames=10, max_counter_delta=2,
+    ))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         period: f64,
         v_max: f64,
@@ -168,11 +200,19 @@ impl DeploySupervisor {
         operator_timeout: Option<f64>,
         timeout_periods: f64,
         deadline: Option<f64>,
+        bad_frames_limit: u32,
+        recover_frames: u32,
+        frozen_frames: u32,
+        max_counter_delta: u8,
     ) -> PyResult<Self> {
         let proto = Protocol::new().map_err(deploy_err)?;
         let mut cfg = proto.supervisor_config(period, v_max, a_max, operator_timeout);
         cfg.timeout_periods = timeout_periods;
         cfg.deadline = deadline;
+        cfg.bad_frames_limit = bad_frames_limit;
+        cfg.recover_frames = recover_frames;
+        cfg.frozen_frames = frozen_frames;
+        cfg.max_counter_delta = max_counter_delta;
         let sup = Supervisor::new(cfg).map_err(deploy_err)?;
         Ok(Self { proto, sup })
     }
@@ -188,6 +228,52 @@ impl DeploySupervisor {
         }
     }
 
+    /// Checks one already decoded frame of `message` at `now`. `signals` are raw integers
+    /// when `raw`, else physical values (rounded to raw; missing or non-finite ones fail
+    /// their range check). Returns whether its values may be used.
+    #[pyo3(signature = (message, signals, counter, crc_ok, length_ok, now, raw=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn on_decoded(
+        &mut self,
+        message: &str,
+        signals: HashMap<String, f64>,
+        counter: Option<u8>,
+        crc_ok: bool,
+        length_ok: bool,
+        now: f64,
+        raw: bool,
+    ) -> bool {
+        // A message outside the DBC is not ours to check (as an unknown id on the bus).
+        let Ok(msg) = self.proto.codec.index(message) else {
+            return false;
+        };
+        let Some(spec) = self.proto.codec.spec(msg) else {
+            return false;
+        };
+        let mut values = [i64::MIN; MAX_SIGNALS];
+        for (i, s) in spec.signals.iter().enumerate().take(MAX_SIGNALS) {
+            values[i] = match signals.get(&s.name) {
+                Some(&v) if raw => {
+                    if v.is_finite() && v.fract() == 0.0 {
+                        v as i64
+                    } else {
+                        i64::MIN
+                    }
+                }
+                Some(&v) => raw_of_physical(s, v),
+                None => i64::MIN,
+            };
+        }
+        let d = taps_deploy::Decoded {
+            msg,
+            raw: values,
+            counter,
+            crc_ok,
+            length_ok,
+        };
+        self.sup.on_frame(&d, now)
+    }
+
     /// One tick: the controller's speed command (None: it failed).
     #[pyo3(signature = (command, inputs_time, now))]
     fn step(
@@ -197,6 +283,11 @@ impl DeploySupervisor {
         now: f64,
     ) -> OutputTuple {
         out_tuple(&self.sup.step(command.as_deref(), inputs_time, now))
+    }
+
+    /// Flags the inputs (and the operator heartbeat) that timed out by `now`.
+    fn check_timeouts(&mut self, now: f64) {
+        self.sup.check_timeouts(now);
     }
 
     fn arm(&mut self, now: f64) -> bool {
@@ -211,13 +302,23 @@ impl DeploySupervisor {
         self.sup.reset(now);
     }
 
-    fn estop(&mut self, now: f64, reason: &str) {
-        self.sup.estop(now, reason, Fault::OperatorEstop);
+    /// E-stop with this fault code (default OPERATOR_ESTOP), latched until a reset.
+    #[pyo3(signature = (now, reason, fault=Fault::OperatorEstop as u8))]
+    fn estop(&mut self, now: f64, reason: &str, fault: u8) -> PyResult<()> {
+        let fault = Fault::from_code(fault)
+            .ok_or_else(|| deploy_err(DeployError::invalid("fault", fault, "0..=15")))?;
+        self.sup.estop(now, reason, fault);
+        Ok(())
     }
 
     /// The SAFE output whose HOST_STATUS carries the real state (clean: a scenario end).
     fn shutdown(&mut self, now: f64, reason: &str, clean: bool) -> OutputTuple {
         out_tuple(&self.sup.shutdown(now, reason, clean))
+    }
+
+    /// Ctrl-C or a fatal error: latch ESTOP INTERRUPTED (unless latched) and return SAFE.
+    fn interrupt(&mut self, now: f64, reason: &str) -> OutputTuple {
+        out_tuple(&self.sup.interrupt(now, reason))
     }
 
     /// The state code (0 INIT … 4 ESTOP).
@@ -232,22 +333,51 @@ impl DeploySupervisor {
         self.sup.fault() as u8
     }
 
-    /// Every event as (t, kind, old, new, fault, reason).
-    fn events(&self) -> Vec<(f64, String, u8, u8, u8, String)> {
+    /// ACTIVE ticks whose command the limiter changed.
+    #[getter]
+    fn limited_count(&self) -> u64 {
+        self.sup.limited_count()
+    }
+
+    /// Frames that carried one of this host's own ids.
+    #[getter]
+    fn foreign_frames(&self) -> u64 {
+        self.sup.foreign_frames()
+    }
+
+    /// The largest speed change between consecutive ACTIVE commands, a_max·dt.
+    #[getter]
+    fn max_step(&self) -> f64 {
+        self.sup.config().max_step()
+    }
+
+    /// Whether every receive check passes at `now`.
+    fn inputs_valid(&self, now: f64) -> bool {
+        self.sup.inputs_valid(now)
+    }
+
+    /// Bit i set: sensor input i valid at `now`.
+    fn rx_valid_mask(&self, now: f64) -> u32 {
+        self.sup.rx_valid_mask(now)
+    }
+
+    /// Per input: (name, accepted, rejected, valid at `now`).
+    fn input_stats(&self, now: f64) -> Vec<(String, u64, u64, bool)> {
         self.sup
-            .events()
-            .iter()
-            .map(|e| {
-                (
-                    e.t,
-                    e.kind.name().to_string(),
-                    e.old as u8,
-                    e.new as u8,
-                    e.fault as u8,
-                    e.reason.clone(),
-                )
-            })
+            .input_stats(now)
+            .into_iter()
+            .map(|s| (s.name, s.accepted, s.rejected, s.valid))
             .collect()
+    }
+
+    /// Every event as (t, kind, old, new, fault, reason).
+    fn events(&self) -> Vec<EventTuple> {
+        self.sup.events().iter().map(event_tuple).collect()
+    }
+
+    /// The events since the last drain, removed from the supervisor.
+    fn drain_events(&mut self) -> Vec<EventTuple> {
+        self.sup.drain_events().iter().map(event_tuple).collect()
     }
 
     /// SUSP_CMD and HOST_STATUS bytes for a supervised output (next counters).

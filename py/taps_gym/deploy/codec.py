@@ -1,10 +1,14 @@
-"""The TAPS CAN message set (``taps.dbc``): encoding and decoding through cantools, with E2E protection.
+"""The TAPS CAN message set (``taps.dbc``): encoding through cantools, decoding through the Rust runtime.
 
 Every frame has an 11-bit id, 8 bytes, a 4-bit counter and a CRC-8/AUTOSAR
 (poly 0x2F, init 0xFF, xorout 0xFF). The CRC is computed over the encoded
 payload with the CRC signal zero and then set through cantools; nothing here
 packs bytes by hand. Encoding is strict, so a value outside the DBC's signal
 range raises instead of wrapping.
+
+Received frames are decoded by the codec of ``taps-deploy`` (``_core.DeployCodec``), the
+receive side the supervisor checks: one implementation of it for the binary and for Python.
+The encoder stays cantools, written apart from it, so every sim-car frame cross-checks it.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import cantools
 import numpy as np
 
 from taps_gym import _core
-from taps_gym.deploy.supervisor import Frame, InputSpec, Mode, Output, default_inputs
+from taps_gym.deploy.supervisor import Frame, Mode, Output
 
 __all__ = [
     "DBC_PATH",
@@ -75,28 +79,23 @@ class _Spec:
     length: int
     crc: str
     counter: str
-    crc_mask: bytes
     message: Any
 
 
 class Codec:
     """Encodes and decodes the message set; keeps one transmit counter per message."""
 
-    def __init__(self, dbc_path: str | Path = DBC_PATH):
-        self.db = cantools.database.load_file(str(dbc_path))
+    def __init__(self) -> None:
+        self.db = cantools.database.load_file(str(DBC_PATH))
         self._by_name: dict[str, _Spec] = {}
         self._by_id: dict[int, _Spec] = {}
         for m in self.db.messages:
-            crc, counter = f"{m.name}_CRC", f"{m.name}_COUNTER"
-            sig = m.get_signal_by_name(crc)
-            # The bits of the CRC signal, so the check zeroes exactly what the encoder zeroed.
-            mask = bytearray(m.length)
-            for bit in range(sig.start, sig.start + sig.length):
-                mask[bit // 8] |= 1 << (bit % 8)
-            spec = _Spec(m.name, m.frame_id, m.length, crc, counter, bytes(mask), m)
+            spec = _Spec(m.name, m.frame_id, m.length, f"{m.name}_CRC", f"{m.name}_COUNTER", m)
             self._by_name[m.name] = spec
             self._by_id[m.frame_id] = spec
         self._tx_counter = {name: 0 for name in self._by_name}
+        # The receive side is the Rust runtime's codec (it embeds this same DBC file).
+        self._rx = _core.DeployCodec()
 
     # -- metadata ----------------------------------------------------------------------------
     def frame_id(self, name: str) -> int:
@@ -125,23 +124,6 @@ class Codec:
 
     def signal_scale(self, name: str, signal: str) -> float:
         return float(self._by_name[name].message.get_signal_by_name(signal).scale)
-
-    def supervisor_inputs(self, period: float) -> tuple[InputSpec, ...]:
-        """The supervisor's receive checks with this DBC's signal ranges.
-
-        Each range is widened by half the signal's scale, so the comparison of decoded floats
-        equals the raw-unit comparison of the Rust supervisor: a legal ±0.3 m that decodes to
-        0.30000000000000004 passes, one raw step beyond the edge does not.
-        """
-        ranges = {}
-        for n in SENSOR_MESSAGES:
-            ranges[n] = {
-                sig: (lo - 0.5 * self.signal_scale(n, sig), hi + 0.5 * self.signal_scale(n, sig))
-                for sig, (lo, hi) in self.signal_ranges(n).items()
-            }
-        for i in range(1, 5):
-            ranges[f"ACT_STATUS_{i}"].pop(f"ACT_FAULTS_{i}", None)
-        return default_inputs(period, ranges)
 
     # -- encode ------------------------------------------------------------------------------
     def payload(
@@ -215,30 +197,21 @@ class Codec:
         return float(s.minimum), float(s.maximum)
 
     # -- decode ------------------------------------------------------------------------------
-    def check_crc(self, frame_id: int, data: bytes | bytearray, crc: int | None = None) -> bool:
-        """Whether the CRC signal matches the CRC of the payload with that signal zeroed."""
-        spec = self._by_id[frame_id]
-        if len(data) != spec.length:
-            return False
-        if crc is None:
-            crc = int(spec.message.decode(bytes(data), decode_choices=False, scaling=False)[spec.crc])
-        zeroed = bytes(b & ~m & 0xFF for b, m in zip(data, spec.crc_mask, strict=True))
-        return crc8_autosar(zeroed) == crc
-
     def decode(self, msg: can.Message, t: float) -> Frame | None:
-        """The supervisor's view of a received frame (``None``: an id outside the DBC)."""
+        """The supervisor's view of a received frame (``None``: an id outside the DBC).
+
+        Decoded by the Rust codec of the deploy runtime (length, counter and CRC checks in one
+        implementation for the binary and for Python); the frame carries the raw integers too.
+        """
         if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
             return None
-        spec = self._by_id.get(msg.arbitration_id)
-        if spec is None:
+        d = self._rx.decode(int(msg.arbitration_id), bytes(msg.data))
+        if d is None:
             return None
-        data = bytes(msg.data)
-        if len(data) != spec.length:
-            return Frame(spec.name, t, {}, None, False, False)
-        raw = spec.message.decode(data, decode_choices=False, scaling=True)
-        signals = {k: float(v) for k, v in raw.items() if k not in (spec.crc, spec.counter)}
-        crc_ok = self.check_crc(spec.frame_id, data, int(raw[spec.crc]))
-        return Frame(spec.name, t, signals, int(raw[spec.counter]), crc_ok, True)
+        name, raw, signals, counter, crc_ok, length_ok = d
+        if not length_ok:
+            return Frame(name, t, {}, None, False, False)
+        return Frame(name, t, signals, counter, crc_ok, True, raw)
 
     def sensors_from(self, values: Mapping[str, Mapping[str, float]]) -> np.ndarray:
         """The 17-entry sensor vector from the latest signal values of each sensor message."""

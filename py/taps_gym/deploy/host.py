@@ -153,7 +153,6 @@ class HostPipeline:
                 f"invalid value for `v_max`: {v_max} (allowed: 0 < v_max <= {DBC_V_MAX} m/s, the DBC range)"
             )
         self.sup_config = SupervisorConfig(
-            inputs=self.codec.supervisor_inputs(self.dt),
             period=self.dt,
             v_max=float(v_max),
             a_max=float(cfg.a_max),
@@ -260,9 +259,11 @@ class HostPipeline:
             index,
         )
 
-    def safe_frames(self, reason: str) -> list[can.Message]:
-        """Latch ESTOP (shutdown) and return SAFE frames."""
-        out = self.sup.interrupt(reason)
+    def safe_frames(self, reason: str, clean: bool = False) -> list[can.Message]:
+        """The SAFE frames of a shutdown: a clean end (``clean``) disarms to STANDBY, anything else
+        latches ESTOP INTERRUPTED; a latched FAULT or ESTOP keeps its state, so the car's last
+        HOST_STATUS is the real one."""
+        out = self.sup.shutdown(reason, clean)
         return self.codec.command_frames(out, late_ticks=self.late_ticks)
 
 

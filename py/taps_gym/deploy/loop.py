@@ -374,7 +374,7 @@ class DeployLoop:
         reason = rep.reason or "stopped"
         try:
             for i in range(3):
-                self._send(host.safe_frames(f"shutdown: {reason}"))
+                self._send(host.safe_frames(f"shutdown: {reason}", clean=rep.exit_code == 0))
                 if i < 2:
                     time.sleep(host.dt)
         except Exception as e:  # the bus may be what failed; the car's own timeout then acts

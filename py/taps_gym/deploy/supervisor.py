@@ -1,5 +1,9 @@
 """The safety supervisor of the deploy path (docs/design.md §9): a pure state machine on an injected clock.
 
+This module is a thin Python face of the Rust supervisor (``deploy/src/supervisor.rs``,
+through ``taps_gym._core.DeploySupervisor``): the ``taps-deploy`` binary and every Python
+tool (the Python loop, replay, tests) run the same receive checks, limiter and state machine.
+
 No I/O happens here. The deploy loop hands the supervisor every decoded frame
 (:meth:`Supervisor.on_frame`) and, once per tick, the controller's actuator speed
 command (:meth:`Supervisor.step`); the supervisor answers with the command to send.
@@ -18,7 +22,8 @@ States::
 - ACTIVE only on an operator arm, and only while every receive check is valid.
 - Receive checks per input: timeout (default 5 of its periods), CRC, counter
   (a repeated counter or a jump over ``max_counter_delta`` rejects the frame), frame
-  length, plausible range, fault bits, frozen value. A rejected frame is not used;
+  length, plausible range (the DBC's, compared in raw integer units), fault bits,
+  frozen value (IMU messages). A rejected frame is not used;
   ``bad_frames_limit`` bad frames make the input invalid, ``recover_frames``
   consecutive good frames make it valid again. A range, fault-bit or frozen-value
   violation invalidates the input at once.
@@ -29,36 +34,35 @@ States::
 - The command is clamped to ±v_max and rate-limited to a_max·dt; then an
   independent check verifies the limited command. A failure → FAULT.
 - Outside ACTIVE the output is exactly zero with mode SAFE.
-- A frame carrying one of our own ids (``own_messages``) → FAULT.
+- A frame carrying one of our own ids (SUSP_CMD, HOST_STATUS) → FAULT.
+- OPERATOR_CMD frames arm, disarm, reset and e-stop; with ``operator_timeout`` they are
+  a dead-man heartbeat while ACTIVE (``Fault.OPERATOR_TIMEOUT``).
 - Every transition is logged as an :class:`Event` with its reason.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, fields
 from enum import IntEnum
 from typing import Any
 
 import numpy as np
 
+from taps_gym import _core
+from taps_gym.errors import ConfigError
+
 __all__ = [
     "Event",
     "Fault",
     "Frame",
-    "InputSpec",
     "Mode",
     "Output",
     "State",
     "Supervisor",
     "SupervisorConfig",
-    "limit_command",
+    "check_outputs",
 ]
-
-
-#: Slack on time comparisons, so a gap of exactly the timeout is not a timeout in floating point.
-_EPS_T = 1e-9
 
 
 class State(IntEnum):
@@ -95,11 +99,17 @@ class Fault(IntEnum):
     LIMIT_CHECK = 11
     OPERATOR_ESTOP = 12
     INTERRUPTED = 13
+    OPERATOR_TIMEOUT = 14
+    OPERATOR_BAD_FRAMES = 15
 
 
 @dataclass(frozen=True)
 class Frame:
-    """One decoded CAN frame as the supervisor sees it (the codec builds these)."""
+    """One decoded CAN frame as the supervisor sees it (the codec builds these).
+
+    ``signals`` are physical values; ``raw`` the raw integers when the frame came off the
+    bus (the supervisor then checks those; frames built by hand are rounded to raw units).
+    """
 
     name: str
     t: float
@@ -107,67 +117,48 @@ class Frame:
     counter: int | None = None
     crc_ok: bool = True
     length_ok: bool = True
-
-
-@dataclass(frozen=True)
-class InputSpec:
-    """A received message the supervisor checks.
-
-    Args:
-        name: the DBC message name.
-        period: its nominal period, s (the timeout is ``timeout_periods`` of these).
-        ranges: plausible [lo, hi] per signal; a value outside (or non-finite) invalidates the input.
-        zero_signals: fault-bit signals that must read 0 (else ``Fault.ACTUATOR``).
-        frozen_signals: signals whose bit-identical repetition over ``frozen_frames`` frames
-            means a frozen sensor (empty: no frozen check).
-    """
-
-    name: str
-    period: float = 0.01
-    ranges: Mapping[str, tuple[float, float]] = field(default_factory=dict)
-    zero_signals: tuple[str, ...] = ()
-    frozen_signals: tuple[str, ...] = ()
+    raw: Mapping[str, int] | None = None
 
 
 @dataclass(frozen=True)
 class SupervisorConfig:
-    """Limits and check parameters. ``deadline`` defaults to one period."""
+    """Limits and check parameters (validated by the Rust supervisor). ``deadline`` defaults to one period.
 
-    inputs: tuple[InputSpec, ...] = ()
+    Args:
+        period: the control period, s.
+        v_max: the speed command limit, m/s (at most the DBC's 0.3).
+        a_max: the command's rate limit, m/s² (a step of at most ``a_max·period``).
+        timeout_periods: an input times out after this many of its periods.
+        bad_frames_limit: bad frames (CRC, length, counter) that make an input invalid.
+        recover_frames: consecutive good frames that make it valid again.
+        frozen_frames: bit-identical IMU frames that mean a frozen sensor.
+        max_counter_delta: the largest counter jump accepted (1..15).
+        deadline: the latest controller output after its inputs, s (None: one period).
+        operator_timeout: the OPERATOR_CMD heartbeat timeout while ACTIVE, s (None: no heartbeat).
+    """
+
     period: float = 0.01
     v_max: float = 0.3
     a_max: float = 20.0
-    n_outputs: int = 4
     timeout_periods: float = 5.0
     bad_frames_limit: int = 3
     recover_frames: int = 5
     frozen_frames: int = 10
     max_counter_delta: int = 2
-    counter_modulo: int = 16
     deadline: float | None = None
-    own_messages: tuple[str, ...] = ("SUSP_CMD", "HOST_STATUS")
-    operator_message: str = "OPERATOR_CMD"
+    operator_timeout: float | None = None
 
     def __post_init__(self) -> None:
-        checks = [
-            ("period", self.period > 0 and math.isfinite(self.period), "> 0"),
-            ("v_max", self.v_max > 0 and math.isfinite(self.v_max), "> 0"),
-            ("a_max", self.a_max > 0 and math.isfinite(self.a_max), "> 0"),
-            ("n_outputs", self.n_outputs >= 1, ">= 1"),
-            ("timeout_periods", self.timeout_periods > 0, "> 0"),
-            ("bad_frames_limit", self.bad_frames_limit >= 1, ">= 1"),
-            ("recover_frames", self.recover_frames >= 1, ">= 1"),
-            ("frozen_frames", self.frozen_frames >= 2, ">= 2"),
-            ("max_counter_delta", 1 <= self.max_counter_delta < self.counter_modulo, "1 .. counter_modulo-1"),
-            ("deadline", self.deadline is None or self.deadline > 0, "None or > 0"),
-        ]
-        for name, ok, allowed in checks:
-            if not ok:
-                from taps_gym.errors import ConfigError
+        # The integer fields' types are checked here (the binding takes u32/u8); their ranges in Rust.
+        for f, top in (("bad_frames_limit", 2**32), ("recover_frames", 2**32), ("frozen_frames", 2**32),
+                       ("max_counter_delta", 2**8)):  # fmt: skip
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < top:
+                raise ConfigError(f"invalid value for supervisor `{f}`: {v!r} (allowed: an integer >= 1)")
+        self._build()  # the Rust supervisor validates every field (names the field and its range)
 
-                raise ConfigError(
-                    f"invalid value for supervisor `{name}`: {getattr(self, name)!r} (allowed: {allowed})"
-                )
+    def _build(self) -> Any:
+        return _core.DeploySupervisor(**{f.name: getattr(self, f.name) for f in fields(self)})
 
     @property
     def max_step(self) -> float:
@@ -203,34 +194,17 @@ class Output:
     rx_valid_mask: int
 
 
-def limit_command(v: np.ndarray, prev: np.ndarray, v_max: float, max_step: float) -> np.ndarray:
-    """Clamp to ±v_max, then limit the change from ``prev`` to ±max_step."""
-    clamped = np.clip(v, -v_max, v_max)
-    return prev + np.clip(clamped - prev, -max_step, max_step)
-
-
-class _Input:
-    """Receive-check state of one input."""
-
-    def __init__(self, spec: InputSpec, bit: int):
-        self.spec = spec
-        self.bit = bit
-        self.last_good_t: float | None = None
-        self.last_counter: int | None = None
-        self.bad = 0
-        self.good_streak = 0
-        self.link_ok = True
-        self.condition: Fault | None = None
-        self.timed_out = False
-        self.frozen_values: tuple[float, ...] | None = None
-        self.frozen_count = 0
-        self.accepted = 0
-        self.rejected = 0
-        self.values: Mapping[str, float] = {}
+#: The controller output the Rust supervisor rejects by shape (what the wrong shape maps to).
+_BAD_SHAPE: list[float] = []
 
 
 class Supervisor:
-    """The deploy path's safety state machine. ``clock`` returns the time in s (injected)."""
+    """The deploy path's safety state machine on the TAPS message set; ``clock`` returns the time in s.
+
+    ``on_event`` is called with every :class:`Event` as it happens; ``events`` keeps them all.
+    """
+
+    N_OUTPUTS = 4
 
     def __init__(
         self,
@@ -241,321 +215,136 @@ class Supervisor:
         self.config = config
         self._clock = clock
         self._on_event = on_event
-        self._limit = limit_command
-        self.state = State.INIT
-        self.fault = Fault.NONE
+        self._rs = config._build()
         self.events: list[Event] = []
-        self._inputs = {spec.name: _Input(spec, i) for i, spec in enumerate(config.inputs)}
-        self._prev = np.zeros(config.n_outputs)
-        self._deadline = config.deadline if config.deadline is not None else config.period
-        self.limited_count = 0
-        self.foreign_frames = 0
-        self._noted: set[Fault] = set()
 
-    # -- queries -----------------------------------------------------------------------------
-    def _valid(self, inp: _Input, t: float) -> bool:
-        return (
-            inp.last_good_t is not None
-            and not inp.timed_out
-            and t - inp.last_good_t <= self._timeout(inp) + _EPS_T
-            and inp.link_ok
-            and inp.condition is None
-        )
+    # -- state -------------------------------------------------------------------------------
+    @property
+    def state(self) -> State:
+        return State(self._rs.state)
 
-    def _timeout(self, inp: _Input) -> float:
-        return self.config.timeout_periods * inp.spec.period
+    @property
+    def fault(self) -> Fault:
+        return Fault(self._rs.fault)
+
+    @property
+    def limited_count(self) -> int:
+        """ACTIVE ticks whose command the limiter changed."""
+        return int(self._rs.limited_count)
+
+    @property
+    def foreign_frames(self) -> int:
+        """Frames that carried one of this host's own ids."""
+        return int(self._rs.foreign_frames)
 
     def inputs_valid(self) -> bool:
         """Whether every receive check passes now."""
-        t = self._clock()
-        return all(self._valid(inp, t) for inp in self._inputs.values())
+        return bool(self._rs.inputs_valid(self._clock()))
 
     def rx_valid_mask(self) -> int:
-        """Bit i set: input i (in config order) is valid now."""
-        t = self._clock()
-        return sum(1 << inp.bit for inp in self._inputs.values() if self._valid(inp, t))
+        """Bit i set: sensor input i (in SENSOR_MESSAGES order) is valid now."""
+        return int(self._rs.rx_valid_mask(self._clock()))
 
     def input_stats(self) -> dict[str, dict[str, Any]]:
         """Per input: accepted and rejected frames, and whether it is valid now."""
-        t = self._clock()
         return {
-            name: {"accepted": inp.accepted, "rejected": inp.rejected, "valid": self._valid(inp, t)}
-            for name, inp in self._inputs.items()
+            name: {"accepted": acc, "rejected": rej, "valid": valid}
+            for name, acc, rej, valid in self._rs.input_stats(self._clock())
         }
 
-    # -- events and transitions --------------------------------------------------------------
-    def _log(self, kind: str, new: State, fault: Fault, reason: str) -> None:
-        ev = Event(self._clock(), kind, self.state, new, fault, reason)
-        self.state = new
-        self.events.append(ev)
-        if self._on_event is not None:
-            self._on_event(ev)
+    def _events(self) -> None:
+        for t, kind, old, new, fault, reason in self._rs.drain_events():
+            ev = Event(t, kind, State(old), State(new), Fault(fault), reason)
+            self.events.append(ev)
+            if self._on_event is not None:
+                self._on_event(ev)
 
-    def _trip(self, fault: Fault, reason: str) -> None:
-        """Latch FAULT (ESTOP stays ESTOP; an existing FAULT keeps its first code)."""
-        if self.state in (State.FAULT, State.ESTOP):
-            # One note per kind of fault while latched: a persistent cause must not flood the log.
-            if fault not in self._noted:
-                self._noted.add(fault)
-                self._log("note", self.state, fault, f"while latched: {reason}")
-            return
-        self.fault = fault
-        self._log("transition", State.FAULT, fault, reason)
-
-    def _input_lost(self, inp: _Input, fault: Fault, reason: str) -> None:
-        if self.state in (State.STANDBY, State.ACTIVE):
-            self._trip(fault, f"{inp.spec.name}: {reason}")
-        else:
-            self._log("input", self.state, fault, f"{inp.spec.name}: {reason}")
+    def _output(self, o: tuple[int, Sequence[float], int, int, bool, int]) -> Output:
+        self._events()
+        mode, speeds, state, fault, limited, mask = o
+        return Output(Mode(mode), np.array(speeds, dtype=np.float64), State(state), Fault(fault), limited, mask)
 
     # -- receive path ------------------------------------------------------------------------
     def on_frame(self, frame: Frame) -> bool:
-        """Check one received frame; returns whether its values may be used."""
-        cfg = self.config
-        if frame.name in cfg.own_messages:
-            self.foreign_frames += 1
-            self._trip(Fault.FOREIGN_SENDER, f"a frame {frame.name} that this host did not send")
-            return False
-        if frame.name == cfg.operator_message:
-            return self._operator(frame)
-        inp = self._inputs.get(frame.name)
-        if inp is None:
-            return False
-        reason = ""
-        if not frame.length_ok:
-            reason = "wrong frame length"
-        elif not frame.crc_ok:
-            reason = "CRC mismatch"
-        elif frame.counter is not None:
-            if inp.last_counter is not None:
-                delta = (frame.counter - inp.last_counter) % cfg.counter_modulo
-                if delta == 0:
-                    reason = f"counter repeated ({frame.counter})"
-                elif delta > cfg.max_counter_delta:
-                    reason = f"counter jumped {inp.last_counter}->{frame.counter}"
-            # Resynchronise on every frame whose CRC holds, as AUTOSAR E2E does.
-            inp.last_counter = frame.counter
-        if reason:
-            inp.rejected += 1
-            inp.bad += 1
-            inp.good_streak = 0
-            if inp.link_ok and inp.bad >= cfg.bad_frames_limit:
-                inp.link_ok = False
-                self._input_lost(inp, Fault.BAD_FRAMES, f"{inp.bad} bad frames, last: {reason}")
-            return False
-        inp.good_streak += 1
-        if inp.good_streak >= cfg.recover_frames:
-            inp.bad = 0
-            if not inp.link_ok:
-                inp.link_ok = True
-                self._log("input", self.state, Fault.NONE, f"{inp.spec.name}: recovered")
-        condition = self._value_checks(inp, frame)
-        if condition is not None:
-            fault, why = condition
-            inp.rejected += 1
-            first = inp.condition is None
-            inp.condition = fault
-            if first:
-                self._input_lost(inp, fault, why)
-            return False
-        inp.condition = None
-        inp.last_good_t = self._clock()
-        inp.timed_out = False
-        inp.accepted += 1
-        inp.values = frame.signals
-        return inp.link_ok
+        """Check one received frame; returns whether its values may be used.
 
-    def _value_checks(self, inp: _Input, frame: Frame) -> tuple[Fault, str] | None:
-        spec = inp.spec
-        for sig, (lo, hi) in spec.ranges.items():
-            v = frame.signals.get(sig, math.nan)
-            if not (math.isfinite(v) and lo <= v <= hi):
-                return Fault.RANGE, f"{sig} = {v} outside [{lo}, {hi}]"
-        for sig in spec.zero_signals:
-            if frame.signals.get(sig, 0) != 0:
-                return Fault.ACTUATOR, f"{sig} = {frame.signals.get(sig)} (fault bits set)"
-        if spec.frozen_signals:
-            values = tuple(frame.signals.get(s, math.nan) for s in spec.frozen_signals)
-            if values == inp.frozen_values:
-                inp.frozen_count += 1
-            else:
-                inp.frozen_values = values
-                inp.frozen_count = 1
-            if inp.frozen_count >= self.config.frozen_frames:
-                return Fault.FROZEN, f"{spec.frozen_signals} unchanged over {inp.frozen_count} frames"
-        return None
-
-    def _operator(self, frame: Frame) -> bool:
-        if not (frame.crc_ok and frame.length_ok):
-            self._log("operator", self.state, Fault.NONE, "operator frame rejected (CRC or length)")
-            return False
-        if frame.signals.get("ESTOP", 0):
-            self.estop("operator e-stop frame")
-            return True
-        request = int(frame.signals.get("REQUEST", 0))
-        actions: dict[int, Callable[[], Any]] = {1: self.arm, 2: self.disarm, 3: self.reset}
-        if request in actions:
-            actions[request]()
-        elif request == 4:
-            self.estop("operator e-stop request")
-        return True
+        Frames of messages outside the DBC are ignored (``False``).
+        """
+        raw = frame.raw is not None
+        values = frame.raw if frame.raw is not None else frame.signals
+        ok = self._rs.on_decoded(
+            frame.name,
+            {k: float(v) for k, v in values.items()},
+            None if frame.counter is None else int(frame.counter) % 256,
+            bool(frame.crc_ok),
+            bool(frame.length_ok),
+            self._clock(),
+            raw,
+        )
+        self._events()
+        return bool(ok)
 
     def check_timeouts(self) -> None:
         """Flag inputs whose last good frame is older than their timeout (also run by :meth:`step`)."""
-        t = self._clock()
-        for inp in self._inputs.values():
-            if (
-                inp.last_good_t is not None
-                and not inp.timed_out
-                and t - inp.last_good_t > self._timeout(inp) + _EPS_T
-            ):
-                inp.timed_out = True
-                self._input_lost(
-                    inp,
-                    Fault.TIMEOUT,
-                    f"no valid frame for {t - inp.last_good_t:.4f} s > {self._timeout(inp):.4f} s",
-                )
+        self._rs.check_timeouts(self._clock())
+        self._events()
 
     # -- operator ----------------------------------------------------------------------------
     def arm(self) -> bool:
         """Operator arm: STANDBY → ACTIVE when every receive check is valid."""
-        if self.state == State.STANDBY and self.inputs_valid():
-            # _prev stays the last sent command (zero after any SAFE tick), so a disarm and
-            # re-arm within one tick cannot step the command past the rate limit.
-            self._log("transition", State.ACTIVE, Fault.NONE, "operator arm")
-            return True
-        self._log("operator", self.state, Fault.NONE, f"arm refused in {self.state.name}")
-        return False
+        ok = bool(self._rs.arm(self._clock()))
+        self._events()
+        return ok
 
     def disarm(self) -> None:
         """Operator disarm: ACTIVE → STANDBY."""
-        if self.state == State.ACTIVE:
-            self._log("transition", State.STANDBY, Fault.NONE, "operator disarm")
+        self._rs.disarm(self._clock())
+        self._events()
 
     def estop(self, reason: str = "operator e-stop", fault: Fault = Fault.OPERATOR_ESTOP) -> None:
         """E-stop from any state; latched until :meth:`reset`."""
-        if self.state != State.ESTOP:
-            self.fault = fault
-            self._log("transition", State.ESTOP, fault, reason)
+        self._rs.estop(self._clock(), reason, int(fault))
+        self._events()
 
     def reset(self) -> None:
         """Operator reset: FAULT or ESTOP → INIT; clears the latched fault and the value conditions."""
-        if self.state in (State.FAULT, State.ESTOP):
-            for inp in self._inputs.values():
-                inp.condition = None
-                inp.frozen_count = 0
-                inp.frozen_values = None
-            self.fault = Fault.NONE
-            self._noted.clear()
-            self._log("transition", State.INIT, Fault.NONE, "operator reset")
+        self._rs.reset(self._clock())
+        self._events()
 
     # -- tick --------------------------------------------------------------------------------
-    def _zero(self) -> np.ndarray:
-        return np.zeros(self.config.n_outputs)
-
-    def _output_problem(self, command: Any, inputs_time: float | None) -> tuple[Fault, str] | None:
-        if command is None:
-            return Fault.CONTROLLER_ERROR, "the controller raised or returned nothing"
-        try:
-            arr = np.asarray(command, dtype=np.float64)
-        except (TypeError, ValueError):
-            return Fault.OUTPUT_SHAPE, f"controller output of type {type(command).__name__} is not numeric"
-        if arr.shape != (self.config.n_outputs,):
-            return Fault.OUTPUT_SHAPE, f"controller output shape {arr.shape} != ({self.config.n_outputs},)"
-        if not np.isfinite(arr).all():
-            return Fault.OUTPUT_NONFINITE, f"controller output {arr.tolist()} is not finite"
-        if inputs_time is not None:
-            age = self._clock() - inputs_time
-            if age > self._deadline:
-                return (
-                    Fault.OUTPUT_LATE,
-                    f"controller output {age * 1e3:.3f} ms after its inputs > {self._deadline * 1e3:.3f} ms",
-                )
-        return None
-
-    def _verify(self, v: np.ndarray, prev: np.ndarray) -> str | None:
-        """Independent check of the limited command, in plain floats."""
-        cfg = self.config
-        values = [float(x) for x in np.ravel(v)]
-        if len(values) != cfg.n_outputs:
-            return f"limited command has {len(values)} entries"
-        tol = 1e-9
-        for i, x in enumerate(values):
-            if not math.isfinite(x) or abs(x) > cfg.v_max + tol:
-                return f"limited command {i} = {x} outside ±{cfg.v_max}"
-            if abs(x - float(prev[i])) > cfg.max_step + tol:
-                return f"limited command {i} moved {x - float(prev[i])} > {cfg.max_step} in one period"
-        return None
-
     def step(self, command: Any, inputs_time: float | None = None) -> Output:
         """One tick: check the controller's speed command and return what to send.
 
         Args:
-            command: the controller's actuator speed command, shape (n_outputs,), in m/s;
+            command: the controller's actuator speed command, shape (4,), in m/s;
                 ``None`` when the controller raised.
             inputs_time: when this tick's inputs were complete (clock time); the output is late
                 when ``clock() - inputs_time > deadline``.
         """
-        self.check_timeouts()
-        limited = False
-        speeds = self._zero()
-        if self.state in (State.STANDBY, State.ACTIVE):
-            problem = self._output_problem(command, inputs_time)
-            if problem is not None:
-                self._trip(*problem)
-        if self.state == State.ACTIVE:
-            desired = np.asarray(command, dtype=np.float64)
-            speeds = self._limit(desired, self._prev, self.config.v_max, self.config.max_step)
-            bad = self._verify(speeds, self._prev)
-            if bad is not None:
-                self._trip(Fault.LIMIT_CHECK, bad)
-                speeds = self._zero()
-            else:
-                limited = bool(np.any(np.abs(speeds - desired) > 1e-12))
-                self.limited_count += int(limited)
-        if self.state != State.ACTIVE:
-            speeds = self._zero()
-        # After the checks: the controller's first checked output is the next tick's.
-        if self.state == State.INIT and self.inputs_valid():
-            self._log("transition", State.STANDBY, Fault.NONE, "all receive checks valid")
-        self._prev = speeds.copy()
-        mode = Mode.ACTIVE if self.state == State.ACTIVE else Mode.SAFE
-        return Output(mode, speeds, self.state, self.fault, limited, self.rx_valid_mask())
+        speeds: list[float] | None = None
+        if command is not None:
+            try:
+                arr = np.asarray(command, dtype=np.float64)
+            except (TypeError, ValueError):
+                arr = np.zeros(0)  # not numeric: the supervisor's shape check answers
+            speeds = arr.tolist() if arr.ndim == 1 else _BAD_SHAPE
+        return self._output(self._rs.step(speeds, inputs_time, self._clock()))
+
+    def shutdown(self, reason: str, clean: bool) -> Output:
+        """The SAFE output at the end: a clean end disarms, anything else latches ESTOP INTERRUPTED."""
+        return self._output(self._rs.shutdown(self._clock(), reason, clean))
 
     def interrupt(self, reason: str) -> Output:
         """Shutdown (Ctrl-C, fatal error): latch ESTOP and return the SAFE output."""
-        self.estop(reason, Fault.INTERRUPTED)
-        self._prev = self._zero()
-        return Output(Mode.SAFE, self._zero(), self.state, self.fault, False, self.rx_valid_mask())
-
-
-def default_inputs(
-    period: float = 0.01, ranges: Mapping[str, Mapping[str, tuple[float, float]]] | None = None
-) -> tuple[InputSpec, ...]:
-    """The receive checks of the TAPS message set (ranges: the DBC's signal ranges by message)."""
-    ranges = ranges or {}
-    imu = {
-        "BODY_ATTITUDE": ("ROLL", "PITCH", "HEAVE"),
-        "BODY_RATES": ("HEAVE_RATE", "PITCH_RATE", "ROLL_RATE"),
-        "BODY_ACCEL": ("HEAVE_ACCEL", "PITCH_ACCEL", "ROLL_ACCEL"),
-    }
-    specs: list[InputSpec] = []
-    for name, sigs in imu.items():
-        r = dict(ranges.get(name, {}))
-        if name == "BODY_ATTITUDE":
-            r["QUALITY"] = (1.0, 15.0)
-        specs.append(InputSpec(name, period, r, (), sigs))
-    for i in range(1, 5):
-        name = f"ACT_STATUS_{i}"
-        specs.append(InputSpec(name, period, dict(ranges.get(name, {})), (f"ACT_FAULTS_{i}",), ()))
-    return tuple(specs)
+        return self._output(self._rs.interrupt(self._clock(), reason))
 
 
 def check_outputs(outputs: Sequence[Output], v_max: float, max_step: float, tol: float = 1e-9) -> list[str]:
     """The invariant violations in a sequence of supervised outputs (empty: none).
 
     Every output finite and within ±v_max; outside ACTIVE exactly zero; between
-    consecutive ACTIVE outputs a change of at most ``max_step`` (a_max·dt).
+    consecutive ACTIVE outputs a change of at most ``max_step`` (a_max·dt). Written apart
+    from the Rust supervisor, as the tests' independent oracle of its outputs.
     """
     problems: list[str] = []
     prev: Output | None = None
