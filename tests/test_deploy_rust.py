@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from taps_gym.deploy.harness import run_closed_loop
 from taps_gym.deploy.hub import SocketcandHub
@@ -225,3 +226,33 @@ def test_no_operator_no_arming_on_explicit_arm(binary: Path, tmp_path: Path):
     )  # fmt: skip
     assert run.returncodes[0] == 4, run.output
     assert run.deploy["active_ticks"] == 0
+
+
+def test_a_shipped_policy_runs_in_the_binary_as_its_onnx_export(binary: Path, tmp_path: Path):
+    """`taps deploy --agent ppo-mpc` on the Rust runtime: the binary runs the policy's ONNX export
+    (observation layout and scaling from its metadata). Over CAN its pitch and roll RMS agree with
+    the Python host's lockstep loop running the same policy through the registry, and are far below
+    the passive car's."""
+    from taps_gym.deploy.harness import car_attitude_errors
+    from taps_gym.deploy.host import CarConfig, HostConfig, run_lockstep
+    from taps_gym.registry import deploy_agent_spec
+
+    spec = deploy_agent_spec("ppo-mpc")
+    assert spec.startswith("onnx:") and spec.endswith("policy.onnx")
+    assert deploy_agent_spec("lqr") == "lqr"
+    duration = 2.0
+    run = run_closed_loop(
+        "socketcand", tmp_path, agent=spec, reference="zero", road="single-side", duration=duration,
+        runtime="rust",
+    )  # fmt: skip
+    assert run.returncodes[0] == 0 and run.deploy["fault"] == "NONE", run.output
+    n = run.deploy["active_ticks"]
+    can_rms = np.sqrt(np.mean(car_attitude_errors(run.car_log, n) ** 2, axis=0))
+    car = CarConfig(road="single-side")
+    rms = {
+        a: run_lockstep(HostConfig(agent=a, reference="zero", duration=duration), car).rms_error()[[0, 2, 4]]
+        for a in ("ppo-mpc", "passive")
+    }
+    print(f"CAN (Rust, ONNX) {can_rms}; lockstep ppo-mpc {rms['ppo-mpc']}; passive {rms['passive']}")
+    np.testing.assert_allclose(can_rms[1:], rms["ppo-mpc"][1:], rtol=0.15)
+    assert (can_rms[1:] < 0.5 * rms["passive"][1:]).all()

@@ -2,7 +2,7 @@
 //! build the observation (previews from the scenario spec, no simulator), run
 //! the agent (built from the model), map the demand to a speed, supervise, encode.
 
-use taps_agents::{Agent, ControlModel, Lqr, LqrMode, Mpc, MpcOptions, Passive};
+use taps_agents::{Agent, ControlModel, Lqr, LqrMode, Mpc, MpcOptions, OnnxPolicy, Passive};
 use taps_env_core::model::{NU, NX, NY};
 use taps_env_core::{CostWeights, DiscreteModel, ObsLayout, ObsMode, Reference, VehicleParams};
 
@@ -18,7 +18,9 @@ pub const DBC_V_MAX: f64 = 0.5;
 /// What the host runs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HostConfig {
-    /// `passive`, `lqr`, `mpc`, with options: `mpc:horizon=30`, `lqr:mode=frozen`.
+    /// `passive`, `lqr`, `mpc`, with options: `mpc:horizon=30`, `lqr:mode=frozen`; or
+    /// `onnx:PATH`, a policy from `taps export POLICY --onnx PATH` (its metadata sets the
+    /// preview steps and the observation scaling).
     pub agent: String,
     /// `zero`, `step`, `sine` (or sums, `step+sine`).
     pub reference: String,
@@ -26,7 +28,7 @@ pub struct HostConfig {
     pub preset: String,
     /// The control period, s.
     pub dt: f64,
-    /// H: the previews cover k..k+H.
+    /// H: the previews cover k..k+H (an ONNX policy's own H replaces it).
     pub preview_steps: usize,
     /// Seconds of ACTIVE control.
     pub duration: f64,
@@ -72,8 +74,37 @@ pub fn preset_params(name: &str) -> Result<VehicleParams> {
     }
 }
 
+/// The ONNX policy of an `onnx:PATH` agent spec (None: another agent), checked against what
+/// the host can give it: the FULL observation of the estimator.
+pub fn onnx_policy(spec: &str) -> Result<Option<OnnxPolicy>> {
+    let Some(path) = spec.strip_prefix("onnx:") else {
+        return Ok(None);
+    };
+    let policy = OnnxPolicy::load(path.trim())?;
+    let meta = policy.meta();
+    if meta.obs_mode != ObsMode::Full {
+        return Err(DeployError::invalid(
+            "taps.obs_mode (ONNX metadata)",
+            format!("{:?} in {path}", meta.obs_mode),
+            "full: the host observes the estimated full state",
+        ));
+    }
+    let layout = ObsLayout::new(ObsMode::Full, meta.preview_steps)?;
+    if meta.obs_dim != layout.dim {
+        return Err(DeployError::invalid(
+            "taps.obs_dim (ONNX metadata)",
+            meta.obs_dim,
+            format!(
+                "{} (the FULL layout with H = {})",
+                layout.dim, meta.preview_steps
+            ),
+        ));
+    }
+    Ok(Some(policy))
+}
+
 /// The agent of a spec (`passive`, `lqr[:mode=M]`, `mpc[:horizon=N]`) for a model and layout
-/// (observations in SI units, unscaled).
+/// (observations in SI units, unscaled). `onnx:PATH` is built by [`onnx_policy`].
 pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<Box<dyn Agent>> {
     let (name, opts) = spec.split_once(':').unwrap_or((spec, ""));
     let mut kv = Vec::new();
@@ -134,7 +165,7 @@ pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<
         other => Err(DeployError::invalid(
             "agent",
             other,
-            "passive, lqr, mpc (options like mpc:horizon=30)",
+            "passive, lqr, mpc (options like mpc:horizon=30), onnx:PATH",
         )),
     }
 }
@@ -172,6 +203,8 @@ pub struct Host {
     pub lpf: ActuatorLpf,
     agent: Box<dyn Agent>,
     obs: Vec<f32>,
+    /// 1 / the layout's nominal scales, for a policy that reads `scaled` observations.
+    obs_unscale: Option<Vec<f32>>,
     reference: Vec<[f64; NY]>,
     layout: ObsLayout,
     hold_road: bool,
@@ -224,8 +257,22 @@ impl Host {
         let params = preset_params(&cfg.preset)?;
         let cm = ControlModel::new(&params, cfg.dt, &CostWeights::default())?;
         let model = DiscreteModel::new(&params, cfg.dt)?;
-        let layout = ObsLayout::new(ObsMode::Full, cfg.preview_steps)?;
-        let agent = build_agent(&cfg.agent, &cm, &layout)?;
+        let (layout, agent, obs_unscale): (ObsLayout, Box<dyn Agent>, _) =
+            match onnx_policy(&cfg.agent)? {
+                Some(policy) => {
+                    let layout = ObsLayout::new(ObsMode::Full, policy.meta().preview_steps)?;
+                    let unscale = policy
+                        .meta()
+                        .scaled
+                        .then(|| layout.scales().iter().map(|s| (1.0 / s) as f32).collect());
+                    (layout, Box::new(policy), unscale)
+                }
+                None => {
+                    let layout = ObsLayout::new(ObsMode::Full, cfg.preview_steps)?;
+                    let agent = build_agent(&cfg.agent, &cm, &layout)?;
+                    (layout, agent, None)
+                }
+            };
         let proto = Protocol::new()?;
         let mut resolution = [0.0; N_SENSORS];
         for (k, &(pos, sig)) in proto.sensor_sigs.iter().enumerate() {
@@ -257,7 +304,7 @@ impl Host {
         let sup = Supervisor::new(sc)?;
         let reference = Reference::parse(&cfg.reference)?;
         let steps = (cfg.duration / cfg.dt).round() as usize;
-        let table = reference.table(cfg.dt, steps + cfg.preview_steps + 2);
+        let table = reference.table(cfg.dt, steps + layout.preview_steps + 2);
         let obs = vec![0.0f32; layout.dim];
         Ok(Self {
             proto,
@@ -266,6 +313,7 @@ impl Host {
             lpf,
             agent,
             obs,
+            obs_unscale,
             reference: table,
             layout,
             hold_road,
@@ -333,6 +381,11 @@ impl Host {
             for w in 0..4 {
                 self.obs[at] = if self.hold_road { road[w] as f32 } else { 0.0 };
                 at += 1;
+            }
+        }
+        if let Some(inv) = &self.obs_unscale {
+            for (o, k) in self.obs.iter_mut().zip(inv) {
+                *o *= k;
             }
         }
     }

@@ -144,6 +144,33 @@ fn lockstep_matches_the_ideal_closed_loop() {
     }
 }
 
+/// The shipped MPC-distilled policy as `onnx:PATH`: the host builds its scaled observation
+/// from the ONNX metadata, and the loop tracks the step about as well as the MPC it imitates
+/// (a wrong scaling or layout makes it no better than doing nothing).
+#[test]
+fn an_onnx_policy_runs_in_the_host_from_its_metadata() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../py/taps_gym/data/policies/ppo-mpc/policy.onnx"
+    );
+    let steps = 300;
+    let (onnx, host) = lockstep(&format!("onnx:{path}"), steps);
+    assert_eq!(host.agent_name(), "ONNX");
+    let (mpc, _) = lockstep("mpc", steps);
+    let (passive, _) = lockstep("passive", steps);
+    for j in 0..3 {
+        assert!(
+            onnx[j] < 1.5 * mpc[j] && onnx[j] < 0.5 * passive[j],
+            "output {j}: onnx {} mpc {} passive {}",
+            onnx[j],
+            mpc[j],
+            passive[j]
+        );
+    }
+    let bad = Host::new(&host_cfg("onnx:/nonexistent/policy.onnx", 1.0));
+    assert!(bad.is_err());
+}
+
 fn run_cfg(duration: f64) -> RunConfig {
     RunConfig {
         host: HostConfig {

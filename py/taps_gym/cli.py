@@ -620,7 +620,10 @@ def sim_car(
 
 @app.command()
 def deploy(
-    agent: str = typer.Option("mpc", help="passive, lqr, mpc, options like mpc:horizon=30, or an SB3 .zip"),
+    agent: str = typer.Option(
+        "mpc",
+        help="passive, lqr, mpc (options like mpc:horizon=30), a shipped policy (ppo-mpc), onnx:PATH or an SB3 .zip",
+    ),
     interface: str = typer.Option(
         "virtual", help="python-can interface: virtual, socketcan, kvaser, pcan, socketcand, ..."
     ),
@@ -657,8 +660,9 @@ def deploy(
     ),
     runtime: str = typer.Option(
         "auto",
-        help="rust: the taps-deploy binary; python: the Python loop; auto: rust unless --log, "
-        "--road-profile, --sim-car or an SB3 policy needs the Python loop (or no binary is built)",
+        help="rust: the taps-deploy binary (shipped policies run as their ONNX export); python: the "
+        "Python loop; auto: rust unless --log, --road-profile, --sim-car or an SB3 zip needs the "
+        "Python loop (or no binary is built)",
     ),
 ) -> None:
     """Run an agent on the car over CAN: estimate, predict, supervise, send, at a fixed rate."""
@@ -679,8 +683,10 @@ def deploy(
         except rust_rt.BinaryNotFound:
             runtime = "python"
     if runtime == "rust":
+        from taps_gym.registry import deploy_agent_spec
+
         opts = {
-            "agent": agent, "interface": interface, "channel": channel, "bitrate": bitrate, "reference": reference,
+            "agent": deploy_agent_spec(agent), "interface": interface, "channel": channel, "bitrate": bitrate, "reference": reference,
             "duration": duration, "rate": rate, "preset": preset, "v_max": v_max, "a_max": a_max,
             "timeout_periods": timeout_periods, "deadline": deadline, "road_preview": road_preview,
             "no_arm": not arm, "arm_delay": arm_delay, "max_wait": max_wait, "fault_exit": fault_exit,

@@ -128,6 +128,14 @@ def shipped_policy_path(name: str) -> Path | None:
     return None
 
 
+def deploy_agent_spec(name: str) -> str:
+    """The ``taps-deploy`` agent spec of an agent name: a shipped policy runs as ``onnx:PATH`` of
+    its export (the binary has no Python); every other name is passed through unchanged."""
+    d = shipped_policies().get(name)
+    onnx = _onnx_file(d) if d is not None else None
+    return f"onnx:{onnx}" if onnx is not None else name
+
+
 def _onnx_file(directory: Path) -> Path | None:
     p = directory / "policy.onnx"
     return p if p.is_file() else None

@@ -24,7 +24,8 @@ use taps_deploy::simcar::SimCar;
     about = "Run an agent on the car over CAN: estimate, predict, supervise, send, at a fixed rate"
 )]
 struct Args {
-    /// passive, lqr, mpc, or with options: mpc:horizon=30, lqr:mode=frozen
+    /// passive, lqr, mpc, or with options: mpc:horizon=30, lqr:mode=frozen; onnx:PATH runs a
+    /// policy exported by `taps export POLICY --onnx PATH`
     #[arg(long, default_value = "mpc")]
     agent: String,
     /// virtual (in-process, with --sim-car), socketcand, socketcan

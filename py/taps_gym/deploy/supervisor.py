@@ -262,7 +262,9 @@ class Supervisor:
     def _output(self, o: tuple[int, Sequence[float], int, int, bool, int]) -> Output:
         self._events()
         mode, speeds, state, fault, limited, mask = o
-        return Output(Mode(mode), np.array(speeds, dtype=np.float64), State(state), Fault(fault), limited, mask)
+        return Output(
+            Mode(mode), np.array(speeds, dtype=np.float64), State(state), Fault(fault), limited, mask
+        )
 
     # -- receive path ------------------------------------------------------------------------
     def on_frame(self, frame: Frame) -> bool:
