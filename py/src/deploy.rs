@@ -253,15 +253,9 @@ impl DeploySupervisor {
         let mut values = [i64::MIN; MAX_SIGNALS];
         for (i, s) in spec.signals.iter().enumerate().take(MAX_SIGNALS) {
             values[i] = match signals.get(&s.name) {
-                Some(&v) if raw => {
-                    if v.is_finite() && v.fract() == 0.0 {
-                        v as i64
-                    } else {
-                        i64::MIN
-                    }
-                }
-                Some(&v) => raw_of_physical(s, v),
-                None => i64::MIN,
+                Some(&v) if raw && v.is_finite() && v.fract() == 0.0 => v as i64,
+                Some(&v) if !raw => raw_of_physical(s, v),
+                _ => i64::MIN,
             };
         }
         let d = taps_deploy::Decoded {
