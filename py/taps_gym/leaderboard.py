@@ -44,8 +44,8 @@ from taps_gym.registry import (  # the registry owns the agent names
 from taps_gym.rollout import Trajectory, rollout
 from taps_gym.scenarios import ScenarioSpec, Suite
 
-AXES = (("heave", 0, "m"), ("pitch", 2, "rad"), ("roll", 4, "rad"))
-ROAD_WAVELENGTH = {"sine": 0.75, "single-side": 0.75}
+#: The attitude axes of the tables, in the leaderboard's column order: (name, column of y, unit).
+AXES = tuple((name, *metrics.SIGNALS[name]) for name in ("heave", "pitch", "roll"))
 
 
 @dataclass
@@ -74,56 +74,33 @@ class Row:
         return out
 
 
-def scenario_metrics(spec: ScenarioSpec, traj: Trajectory, dt: float) -> dict[str, float]:
-    """The domain metrics of a batch of episodes, averaged over seeds (within the fit window)."""
-    t = traj.t
-    mask = (t >= spec.fit_window[0] - 1e-9) & (t <= spec.fit_window[1] + 1e-9)
-    tw = t[mask]
+#: The leaderboard's column of each per-signal metric of :func:`taps_gym.metrics.run_metrics`
+#: (``heave_rms``, ``pitch_sine_A``, ...); a metric the run did not compute has no column.
+SIGNAL_COLUMNS = {
+    "rms": "rms", "peak": "peak", "rmse": "rmse", "cos": "cos",
+    "A": "sine_A", "phase": "sine_phase", "omega": "sine_omega", "offset": "sine_offset", "sse": "sine_sse",
+    "final": "final", "overshoot": "overshoot_pct", "settling": "settling_s",
+}  # fmt: skip
+#: Per-signal metrics that compare with the reference, so are left out on a zero reference.
+_TRACKING = ("rmse", "cos")
+
+
+def scenario_metrics(spec: ScenarioSpec, traj: Trajectory) -> dict[str, float]:
+    """The domain metrics of a batch of episodes, seed means of :func:`taps_gym.metrics.run_metrics`."""
+    run = metrics.run_metrics(spec, traj)
     out: dict[str, float] = {}
-    ref_kind = spec.reference
-    road_wl = ROAD_WAVELENGTH.get(spec.road)
-    speed = float(spec.params.get("speed", 1.0))
-    for name, col, _ in AXES:
-        y = traj.y[mask, :, col]
-        ref = traj.reference[mask, :, col]
-        out[f"{name}_rms"] = float(metrics.rms(y, axis=0).mean())
-        out[f"{name}_peak"] = float(metrics.peak(y, axis=0).mean())
-        if ref_kind != "zero":
-            out[f"{name}_rmse"] = float(metrics.rmse(y, ref, axis=0).mean())
-            out[f"{name}_cos"] = float(
-                np.mean([metrics.cosine_similarity(y[:, i], ref[:, i]) for i in range(y.shape[1])])
-            )
-        omega = None
-        if ref_kind == "sine":
-            period = float(spec.reference_options.get("period", 2.0))
-            omega = 2 * math.pi / period
-        elif ref_kind == "zero" and road_wl is not None:
-            omega = 2 * math.pi * speed / float(spec.road_options.get("wavelength", road_wl))
-        if omega is not None and tw.size >= 4:
-            fits = [metrics.sine_fit(tw, y[:, i], omega) for i in range(y.shape[1])]
-            out[f"{name}_sine_A"] = float(np.mean([f.amplitude for f in fits]))
-            out[f"{name}_sine_phase"] = float(np.mean([f.phase for f in fits]))
-            out[f"{name}_sine_offset"] = float(np.mean([f.offset for f in fits]))
-            out[f"{name}_sine_sse"] = float(np.mean([f.sse for f in fits]))
-        if ref_kind == "step":
-            target = float(traj.reference[-1, 0, col])
-            t_step = float(spec.reference_options.get("t_step", 1.0))
-            steps = [metrics.step_response(t, traj.y[:, i, col], target, t_step) for i in range(y.shape[1])]
-            out[f"{name}_final"] = float(np.mean([s.final_value for s in steps]))
-            out[f"{name}_overshoot_pct"] = float(np.mean([s.overshoot_pct for s in steps]))
-            out[f"{name}_settling_s"] = float(np.mean([s.settling_time for s in steps]))
-    ext = traj.actuator[:, :, :4]
-    vel = traj.actuator[:, :, 4:]
-    out["act_travel_max"] = float(np.abs(ext).max())
-    out["act_speed_peak"] = float(np.abs(vel).max())
-    # Speed effort ∫ u̇'² dt summed over the four actuators, per episode (m²/s).
-    out["act_energy"] = float((vel**2).sum(axis=(0, 2)).mean() * dt)
-    out["clipped"] = float(traj.clipped.sum(axis=0).mean())
-    out["sat_travel"] = float(traj.saturated_travel.sum(axis=0).mean())
-    out["sat_speed"] = float(traj.saturated_speed.sum(axis=0).mean())
-    per_env_us = traj.step_seconds * 1e6 / max(1, len(traj.seeds))
-    out["compute_us_p50"] = float(np.percentile(per_env_us, 50))
-    out["compute_us_p99"] = float(np.percentile(per_env_us, 99))
+    for name, _, _ in AXES:
+        for metric, column in SIGNAL_COLUMNS.items():
+            if metric in run.signals[name] and not (spec.reference == "zero" and metric in _TRACKING):
+                out[f"{name}_{column}"] = run.mean(name, metric)
+    out["act_travel_max"] = run.act_travel_max
+    out["act_speed_peak"] = run.act_speed_peak
+    out["act_energy"] = float(run.act_energy.mean())
+    out["clipped"] = float(run.clipped.mean())
+    out["sat_travel"] = float(run.saturated_travel.mean())
+    out["sat_speed"] = float(run.saturated_speed.mean())
+    out["compute_us_p50"] = run.compute_us_p50
+    out["compute_us_p99"] = run.compute_us_p99
     return out
 
 
@@ -141,7 +118,7 @@ def evaluate(spec: ScenarioSpec, factory: AgentFactory, seeds: Sequence[int]) ->
         J_mean=float(j.mean()),
         J_std=float(j.std(ddof=1)) if j.size > 1 else 0.0,
         J_per_seed=[float(v) for v in j],
-        metrics=scenario_metrics(spec, traj, spec.dt),
+        metrics=scenario_metrics(spec, traj),
     )
     # The robustness track's tail: the mean J of the worst 10 % of seeds (at least one).
     worst = np.sort(j)[::-1][: max(1, math.ceil(0.1 * j.size))]

@@ -1,14 +1,24 @@
 """Response metrics of the paper (§4) and the leaderboard, in one place.
 
-Every function takes plain numpy arrays of a signal sampled at ``dt`` and is
-used by ``taps demo``, ``taps paper`` and the leaderboard alike.
+The signal functions take plain numpy arrays of a signal sampled at ``dt``.
+:func:`run_metrics` is the one place a run's report numbers come from: ``taps paper``
+and the leaderboard both read it, with the sample time, the window and the road's
+frequency taken from the :class:`~taps_gym.scenarios.ScenarioSpec`.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+from taps_gym import _core
+
+if TYPE_CHECKING:
+    from taps_gym.rollout import Trajectory
+    from taps_gym.scenarios import ScenarioSpec
 
 
 def rms(x: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -127,3 +137,154 @@ def cosine_similarity(y: np.ndarray, ref: np.ndarray) -> float:
     ref = np.ravel(np.asarray(ref, dtype=np.float64))
     den = np.linalg.norm(y) * np.linalg.norm(ref)
     return float(y @ ref / den) if den > 0 else float("nan")
+
+
+# --------------------------------------------------------------------------- one run's report
+
+#: The attitude signals every report shows: name → (column of y = [z, z̈, θ, θ̈, φ, φ̈], unit),
+#: in the paper's row order (heave D_V, roll A_R, pitch A_P).
+SIGNALS: dict[str, tuple[int, str]] = {
+    "heave": (_core.OUTPUT_NAMES.index("z"), "m"),
+    "roll": (_core.OUTPUT_NAMES.index("phi"), "rad"),
+    "pitch": (_core.OUTPUT_NAMES.index("theta"), "rad"),
+}
+#: The default wavelength (m) of the periodic roads, as env-core's road defaults set it
+#: (``Road::paper_sine`` / ``paper_single_side``); a scenario's ``road_options`` override it.
+#: ``tests/test_metrics_report.py`` checks it against the road the simulator generates.
+ROAD_WAVELENGTH: dict[str, float] = {"sine": 0.75, "single-side": 0.75}
+#: Slack (s) on the window's ends, so that a sample time that is not a binary fraction keeps them.
+_WINDOW_EPS = 1e-9
+
+
+def vehicle_speed(spec: ScenarioSpec) -> float:
+    """The car's forward speed (m/s) in ``spec``: its ``params`` over its preset's."""
+    m = _core.linear_system(dt=spec.dt, preset=spec.preset, params=dict(spec.params) or None)
+    return float(m["params"]["speed"])
+
+
+def road_omega(spec: ScenarioSpec) -> float | None:
+    """The angular frequency (rad/s) a periodic road drives: 2π·speed/wavelength; None for other roads."""
+    default = ROAD_WAVELENGTH.get(spec.road)
+    if default is None:
+        return None
+    wavelength = float(spec.road_options.get("wavelength", default))
+    return 2.0 * math.pi * vehicle_speed(spec) / wavelength
+
+
+def window(spec: ScenarioSpec, t: np.ndarray) -> np.ndarray:
+    """The boolean mask of the samples of ``t`` inside the scenario's fit window."""
+    lo, hi = spec.fit_window
+    return (t >= lo - _WINDOW_EPS) & (t <= hi + _WINDOW_EPS)
+
+
+def wrap_phase(phase: float) -> float:
+    """A phase in [−π, π)."""
+    return float((phase + math.pi) % (2 * math.pi) - math.pi)
+
+
+def signal_metrics(
+    spec: ScenarioSpec, t: np.ndarray, y: np.ndarray, ref: np.ndarray, omega: float | None = None
+) -> dict[str, float]:
+    """Every metric of one signal of one episode.
+
+    Over the fit window: ``rms``, ``peak``, ``mean``, ``rmse`` and ``cos`` (cosine similarity
+    to the reference). The sine fit ``A``, ``phase`` (wrapped), ``omega``, ``offset``, ``sse``
+    over the window: with ω fixed at the road's (:func:`road_omega`, pass it as ``omega`` to
+    skip the look-up) for a zero reference on a periodic road, ω fitted for a sine reference.
+    For a step reference (the step time and target read from ``ref``): ``final`` (the mean of the
+    window's last 10 %), ``overshoot`` (%) and ``settling`` (s from the step) over the whole record
+    after the step (the transient comes before most windows start), and ``pre_step``, the
+    fraction of the step covered before it.
+    """
+    win = window(spec, t)
+    tw, yw = t[win], y[win]
+    out: dict[str, float] = {
+        "rms": float(rms(yw)),
+        "peak": float(peak(yw)),
+        "mean": float(yw.mean()),
+        "rmse": float(rmse(yw, ref[win])),
+        "cos": cosine_similarity(yw, ref[win]),
+    }
+    fit = None
+    if tw.size >= 4 and spec.reference == "zero" and spec.road in ROAD_WAVELENGTH:
+        fit = sine_fit(tw, yw, omega if omega is not None else road_omega(spec))
+    elif tw.size >= 4 and spec.reference == "sine":
+        fit = sine_fit(tw, yw)
+    if fit is not None:
+        out.update(
+            A=fit.amplitude, phase=wrap_phase(fit.phase), omega=fit.omega, offset=fit.offset, sse=fit.sse
+        )
+    if spec.reference == "step":
+        on = np.flatnonzero(ref != 0.0)
+        if on.size:
+            target, t_step = float(ref[-1]), float(t[on[0]])
+            s = step_response(t, y, target, t_step)
+            final = step_response(tw, yw, target, t_step).final_value
+            out.update(final=final, overshoot=s.overshoot_pct, settling=s.settling_time)
+            before = t < t_step
+            out["pre_step"] = float(y[before][-1] / target) if before.any() else 0.0
+    return out
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """The report of one batch of episodes (one agent on one scenario), per seed.
+
+    ``signals[signal][metric]`` holds one value per seed (see :func:`signal_metrics`);
+    ``cost`` the episode cost J, ``clipped``/``saturated_travel``/``saturated_speed`` the
+    steps (× actuators) of each, ``act_energy`` the speed effort ∫ u̇'² dt summed over the
+    four actuators (m²/s), all per seed. The maxima are over the whole batch; the compute
+    percentiles are the policy's time per env and step (µs).
+    """
+
+    signals: dict[str, dict[str, np.ndarray]]
+    cost: np.ndarray
+    clipped: np.ndarray
+    saturated_travel: np.ndarray
+    saturated_speed: np.ndarray
+    act_energy: np.ndarray
+    act_travel_max: float
+    act_speed_peak: float
+    compute_us_p50: float
+    compute_us_p99: float
+
+    def mean(self, signal: str, metric: str) -> float:
+        """The seed mean of a signal metric, NaN when it was not computed."""
+        v = self.signals.get(signal, {}).get(metric)
+        return float(np.mean(v)) if v is not None else float("nan")
+
+    def means(self) -> dict[str, dict[str, float]]:
+        """``{signal: {metric: seed mean}}``."""
+        return {s: {k: float(np.mean(v)) for k, v in m.items()} for s, m in self.signals.items()}
+
+
+def run_metrics(spec: ScenarioSpec, traj: Trajectory) -> RunMetrics:
+    """The one function every report (``taps paper``, the leaderboard) takes its numbers from.
+
+    The sample time is the scenario's ``dt``, the window its ``fit_window`` and the road's
+    frequency 2π·speed/wavelength of the scenario's car and road.
+    """
+    n = traj.y.shape[1]
+    omega = road_omega(spec) if spec.reference == "zero" else None
+    signals: dict[str, dict[str, np.ndarray]] = {}
+    for signal, (col, _) in SIGNALS.items():
+        rows = [
+            signal_metrics(spec, traj.t, traj.y[:, i, col], traj.reference[:, i, col], omega)
+            for i in range(n)
+        ]
+        signals[signal] = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    ext = traj.actuator[:, :, :4]
+    vel = traj.actuator[:, :, 4:]
+    per_env_us = traj.step_seconds * 1e6 / max(1, n)
+    return RunMetrics(
+        signals=signals,
+        cost=traj.cost,
+        clipped=traj.clipped.sum(axis=0),
+        saturated_travel=traj.saturated_travel.sum(axis=0),
+        saturated_speed=traj.saturated_speed.sum(axis=0),
+        act_energy=(vel**2).sum(axis=(0, 2)) * spec.dt,
+        act_travel_max=float(np.abs(ext).max()),
+        act_speed_peak=float(np.abs(vel).max()),
+        compute_us_p50=float(np.percentile(per_env_us, 50)),
+        compute_us_p99=float(np.percentile(per_env_us, 99)),
+    )
