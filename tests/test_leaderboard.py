@@ -135,3 +135,88 @@ def test_every_builtin_suite_loads():
             env = spec.make_vec(1)
             env.close()
     assert len(load_suite("paper")) == 11
+
+
+def test_the_leaderboard_does_not_import_distributed():
+    """The executor breaks the cycle: distributed imports the leaderboard, never the reverse."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(lb))
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert not any("distributed" in (m or "") for m in imported), imported
+
+
+class _FakeRay:
+    """Just enough of Ray for :class:`RayExecutor`: remote functions run when their result is fetched."""
+
+    def __init__(self):
+        self.submitted: list[tuple] = []
+
+    def is_initialized(self):
+        return True
+
+    def remote(self, num_cpus):
+        fake = self
+
+        def wrap(fn):
+            class Task:
+                @staticmethod
+                def remote(*args):
+                    fake.submitted.append(args)
+                    return fn, args
+
+            return Task
+
+        return wrap
+
+    def get(self, handle):
+        fn, args = handle
+        return fn(*args)
+
+
+def test_ray_executor_submits_everything_first_and_matches_local(smoke, monkeypatch):
+    import sys
+
+    from taps_gym import distributed
+
+    fake = _FakeRay()
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    seen = []
+
+    def progress(label, done, total):
+        seen.append((len(fake.submitted), done, total))
+
+    remote = lb.run_leaderboard(
+        smoke,
+        ["lqr"],
+        [0, 1],
+        None,
+        plots=False,
+        executor=distributed.RayExecutor("auto"),
+        on_progress=progress,
+    )
+    local = lb.run_leaderboard(smoke, ["lqr"], [0, 1], None, plots=False)
+    # Every (scenario, agent) went out, by the suite's registry name, before the first result came back.
+    assert sorted(fake.submitted) == sorted(
+        ("smoke", s.key, a, [0, 1]) for s in smoke for a in ("passive", "lqr")
+    )
+    assert seen[0] == (6, 1, 6) and seen[-1] == (6, 6, 6)
+    assert [(r.agent, r.scenario, r.J_per_seed, r.metrics["heave_rms"]) for r in remote.rows] == [
+        (r.agent, r.scenario, r.J_per_seed, r.metrics["heave_rms"]) for r in local.rows
+    ]
+
+
+def test_a_custom_executor_runs_every_evaluation(smoke):
+    class Counting(lb.LocalExecutor):
+        def __init__(self):
+            self.results = 0
+
+        def result(self, handle):
+            self.results += 1
+            return super().result(handle)
+
+    ex = Counting()
+    board = lb.run_leaderboard(smoke, ["passive"], [0], None, plots=False, executor=ex)
+    assert ex.results == len(smoke) == len(board.rows)

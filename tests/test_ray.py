@@ -22,7 +22,11 @@ def local_ray():
 def test_leaderboard_on_ray_equals_local(local_ray, tmp_path):
     suite = load_suite("smoke")
     local = lb.run_leaderboard(suite, ["passive", "lqr"], [0, 1], None, plots=False)
-    remote = lb.run_leaderboard(suite, ["passive", "lqr"], [0, 1], tmp_path, plots=False, ray_address="auto")
+    from taps_gym.distributed import RayExecutor
+
+    remote = lb.run_leaderboard(
+        suite, ["passive", "lqr"], [0, 1], tmp_path, plots=False, executor=RayExecutor("auto")
+    )
     assert [(r.agent, r.scenario, r.J_per_seed) for r in remote.rows] == [
         (r.agent, r.scenario, r.J_per_seed) for r in local.rows
     ]

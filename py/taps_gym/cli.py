@@ -121,8 +121,13 @@ def leaderboard(
             def step(label: str, done: int, total: int) -> None:
                 bar.update(task, completed=done, total=total, description=label[:22])
 
+            executor = None
+            if ray is not None:
+                from taps_gym.distributed import RayExecutor
+
+                executor = RayExecutor(ray)
             board = run_leaderboard(
-                s, names, seeds, Path(out), plots=plots, on_progress=step, ray_address=ray
+                s, names, seeds, Path(out), plots=plots, on_progress=step, executor=executor
             )
     except KeyboardInterrupt:
         console.print(f"[yellow]interrupted:[/yellow] finished scenarios are in {out}/")

@@ -1,5 +1,9 @@
 """Fan work out over a Ray cluster: leaderboard scenarios and training sweeps.
 
+:class:`RayExecutor` is the leaderboard's executor on Ray
+(``run_leaderboard(..., executor=RayExecutor(address))``); this module imports the
+leaderboard, never the other way round.
+
 Ray is optional (``pip install 'taps-gym[ray]'``); nothing here runs unless a
 ``--ray ADDRESS`` is given. ``ADDRESS`` is anything ``ray.init`` accepts:
 ``auto`` for a running cluster, ``ray://host:10001`` for a client, or
@@ -12,6 +16,10 @@ from collections.abc import Sequence
 from typing import Any
 
 from taps_gym.errors import ConfigError, MissingExtraError
+from taps_gym.leaderboard import Row, evaluate
+from taps_gym.registry import AgentFactory
+from taps_gym.rollout import Trajectory
+from taps_gym.scenarios import ScenarioSpec, Suite
 
 
 def _ray():
@@ -33,8 +41,7 @@ def connect(address: str) -> Any:
     return ray
 
 
-def _evaluate_scenario(suite_ref: str, key: str, agent: str, seeds: list[int]):
-    from taps_gym.leaderboard import evaluate
+def _evaluate_scenario(suite_ref: str, key: str, agent: str, seeds: list[int]) -> tuple[Row, Trajectory]:
     from taps_gym.registry import resolve_agent
     from taps_gym.scenarios import load_suite
 
@@ -42,28 +49,35 @@ def _evaluate_scenario(suite_ref: str, key: str, agent: str, seeds: list[int]):
     return evaluate(spec, resolve_agent(agent), seeds)
 
 
-def _suite_ref(suite: Any) -> str:
+def _suite_ref(suite: Suite) -> str:
     """How a worker finds the suite: a built-in one by its registry name, anything else by its path."""
     from taps_gym import registry
 
-    builtin = registry.suite_file(suite.path.stem) if suite.path is not None else None
+    if suite.path is None:
+        raise ConfigError("a suite run on Ray must come from a TOML file")
+    builtin = registry.suite_file(suite.path.stem)
     if builtin is not None and builtin.resolve() == suite.path.resolve():
         return suite.path.stem
     return str(suite.path)
 
 
-def evaluate_on_ray(address: str, suite: Any, agents: Sequence[str], seeds: Sequence[int]) -> dict:
-    """One Ray task per (scenario, agent); returns ``{(scenario key, agent): (Row, Trajectory)}``."""
-    ray = connect(address)
-    if suite.path is None:
-        raise ConfigError("a suite run on Ray must come from a TOML file")
-    task = ray.remote(num_cpus=1)(_evaluate_scenario)
-    futures = {
-        (spec.key, name): task.remote(_suite_ref(suite), spec.key, name, list(seeds))
-        for spec in suite
-        for name in agents
-    }
-    return dict(zip(futures, ray.get(list(futures.values())), strict=True))
+class RayExecutor:
+    """The leaderboard's :class:`~taps_gym.leaderboard.Executor` on Ray: one task (1 CPU) per
+    (scenario, agent), all started at :meth:`submit`.
+
+    A worker rebuilds the scenario from the suite's TOML (by its registry name or path) and
+    the agent from its name, so both must be reachable from the workers.
+    """
+
+    def __init__(self, address: str) -> None:
+        self._ray = connect(address)
+        self._task = self._ray.remote(num_cpus=1)(_evaluate_scenario)
+
+    def submit(self, suite: Suite, spec: ScenarioSpec, agent: AgentFactory, seeds: list[int]) -> Any:
+        return self._task.remote(_suite_ref(suite), spec.key, agent.name, list(seeds))
+
+    def result(self, handle: Any) -> tuple[Row, Trajectory]:
+        return self._ray.get(handle)
 
 
 def _tune_trainable(config: dict[str, Any]) -> None:

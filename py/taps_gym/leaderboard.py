@@ -27,7 +27,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -434,6 +434,36 @@ def plot_scenario(spec: ScenarioSpec, trajs: dict[str, Trajectory], path: Path) 
     return path
 
 
+class Executor(Protocol):
+    """Where a leaderboard's evaluations run: :class:`LocalExecutor` here, or
+    :class:`taps_gym.distributed.RayExecutor` on a Ray cluster.
+
+    :meth:`submit` is called for every (scenario, agent) before the first :meth:`result`,
+    so an executor may start them all at once; :meth:`result` is called scenario by scenario.
+    """
+
+    def submit(self, suite: Suite, spec: ScenarioSpec, agent: AgentFactory, seeds: list[int]) -> Any:
+        """Start (or queue) one agent on one scenario; returns a handle for :meth:`result`."""
+        ...
+
+    def result(self, handle: Any) -> tuple[Row, Trajectory]:
+        """The scored row and the trajectories of a submitted evaluation (waits for it)."""
+        ...
+
+
+class LocalExecutor:
+    """Runs each evaluation in this process when its result is asked for (so an interrupt keeps
+    the finished scenarios)."""
+
+    def submit(
+        self, suite: Suite, spec: ScenarioSpec, agent: AgentFactory, seeds: list[int]
+    ) -> tuple[ScenarioSpec, AgentFactory, list[int]]:
+        return spec, agent, list(seeds)
+
+    def result(self, handle: tuple[ScenarioSpec, AgentFactory, list[int]]) -> tuple[Row, Trajectory]:
+        return evaluate(*handle)
+
+
 def run_leaderboard(
     suite: Suite,
     agents: Sequence[str],
@@ -441,9 +471,13 @@ def run_leaderboard(
     out: Path | None,
     plots: bool = True,
     on_progress: Callable[[str, int, int], None] | None = None,
-    ray_address: str | None = None,
+    executor: Executor | None = None,
 ) -> Leaderboard:
-    """Evaluate ``agents`` on every scenario of ``suite``; write the outputs after every scenario."""
+    """Evaluate ``agents`` on every scenario of ``suite``; write the outputs after every scenario.
+
+    ``executor`` runs the evaluations (default :class:`LocalExecutor`; a
+    :class:`taps_gym.distributed.RayExecutor` fans them out over a Ray cluster).
+    """
     names = list(agents)
     if "passive" not in [parse_agent(a)[0] for a in names]:
         names = ["passive", *names]  # the normalization baseline
@@ -457,29 +491,17 @@ def run_leaderboard(
     board = Leaderboard(suite=suite, agents=names, seeds=seed_list, out=out)
     board.info = provenance(suite, names, seed_list)
     board.info["warnings"] = notes
-    total = len(suite) * len(factories)
+    runner: Executor = executor if executor is not None else LocalExecutor()
+    handles = {
+        (spec.key, f.name): runner.submit(suite, spec, f, seed_list) for spec in suite for f in factories
+    }
+    total = len(handles)
     done = 0
-    if ray_address is not None:
-        from taps_gym.distributed import evaluate_on_ray
-
-        results = evaluate_on_ray(ray_address, suite, names, seed_list)
-        for spec in suite:
-            trajs = {}
-            for f in factories:
-                row, traj = results[(spec.key, f.name)]
-                board.rows.append(row)
-                trajs[f.name] = traj
-            if plots and out is not None:
-                board.figures[spec.key] = plot_scenario(spec, trajs, out / "plots" / f"{_slug(spec.key)}.png")
-            board.write()
-        board.complete = True
-        board.write()
-        return board
     try:
         for spec in suite:
             trajs: dict[str, Trajectory] = {}
             for f in factories:
-                row, traj = evaluate(spec, f, seed_list[: max(1, len(seed_list))])
+                row, traj = runner.result(handles[spec.key, f.name])
                 board.rows.append(row)
                 trajs[f.name] = traj
                 done += 1
@@ -500,7 +522,9 @@ def _slug(name: str) -> str:
 
 __all__ = [
     "AgentFactory",
+    "Executor",
     "Leaderboard",
+    "LocalExecutor",
     "Row",
     "available_agents",
     "evaluate",
