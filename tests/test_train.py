@@ -358,6 +358,16 @@ def test_shipped_policy_runs_on_smoke(name):
         policy.check_env(env)
         traj = rollout(spec, policy, [0], **policy.env_options)
         assert traj.u.shape == (200, 1, 4) and np.isfinite(traj.cost).all()
-        assert np.abs(traj.u).max() <= 0.25 + 1e-9  # demands within the travel limit
+        # The env applies what the policy asked: its demand u is the action (SB3's [-1, 1] box)
+        # times the travel limit, and `clipped` counts exactly the components outside the box.
+        limit = env.params["travel_limit"]
+        obs, _ = env.reset(seed=[0])
+        for _ in range(50):
+            action, _ = policy.predict(obs, deterministic=True)
+            obs, _, _, _, info = env.step(np.asarray(action, dtype=np.float32))
+            a = np.asarray(action, dtype=np.float64)
+            np.testing.assert_allclose(info["u"], limit * np.clip(a, -1.0, 1.0), rtol=1e-6, atol=1e-9)
+            assert info["clipped"][0] == int((np.abs(a) > 1.0).sum())
+        env.close()
         if nominal and spec.reference != "zero":  # tracking a step: far better than doing nothing
             assert traj.cost[0] < 0.1 * rollout(spec, None, [0]).cost[0], (name, spec.name)

@@ -1,6 +1,8 @@
 """RL training with Stable-Baselines3 on the native batch (``taps train``), and loading what it saves.
 
-This module is what ``taps train`` and ``taps eval`` run (docs/design.md §7, RL):
+This module is what ``taps train`` and ``taps eval`` run (docs/design.md §7, RL). The
+suite VecEnv, the configuration and the callbacks live in :mod:`taps_gym.training`
+and are re-exported here:
 
 - :class:`SuiteVecEnv`: one SB3 ``VecEnv`` over every scenario of a suite. It
   splits ``n_envs`` cars over the scenarios, one Rust batch
@@ -17,53 +19,11 @@ This module is what ``taps train`` and ``taps eval`` run (docs/design.md §7, RL
   which applies the saved observation normalization, knows the env options it
   was trained with (``env_options``) and checks its spaces against an env.
 
-Reward scaling (the only place RL sees a transformed cost)
-----------------------------------------------------------
-The env's reward is ``−(eᵀQe + uᵀRu)`` per step (docs/design.md §6). With the default
-Q = 4e4 on the attitude errors, a car that does not track the paper's step or
-sine references (0.05 m, 0.1 rad, 0.2 rad) pays about 1e3 per step, random
-actions 1e3–4e3, MPC 0.05–15. :class:`SuiteVecEnv` multiplies the reward that
-SB3 learns from by ``reward_scale`` = :data:`REWARD_SCALE` = 1e-3, so the
-untrained (near-passive) policy sees rewards of O(1) per step and, with
-γ = 0.99, values of O(100); a good policy sees O(0.01). The scale is linear, so
-the optimal policy is unchanged. Rewards logged by SB3 (``rollout/ep_rew_mean``)
-are scaled; every info dict carries the unscaled stage cost in ``info["cost"]``
-and, at an episode's end, the unscaled episode cost J in
-``info["episode_cost"]`` (logged as ``rollout/ep_cost_mean``). Evaluations, the
-eval callback and the leaderboard always score the unscaled J.
-
-Per-scenario scales (:data:`SCENARIO_SCALES`): ``reward_scale="passive"`` divides each
-scenario's reward by the passive car's mean stage cost on it, so every scenario weighs the
-same at the passive level; ``reward_scale="mpc"`` divides it by the default MPC's, so the
-summed return is the training-length analogue of the mean J/J_MPC that the evaluations
-report. Both weight up the small-cost iso-c/zero case, where the linear scale leaves RL far
-behind MPC. Measured on the paper suite (PPO, ``py/taps_gym/data/rl/ppo.yml``, seed 0, 300 k steps,
-the same for all three; held-out seeds 10000-10001, 5 s episodes; py/taps_gym/data/policies/README.md
-has the per-scenario table), the linear scale learned fastest: geometric mean J/J_MPC 15.2
-against 77 (``"mpc"``) and 101 (``"passive"``), and it was also best on iso-c/zero itself
-(111 against 457 and 282). An earlier 1 M-step trial of ``"passive"`` agrees (47 against 4.5).
-So the linear :data:`REWARD_SCALE` stays the default; the MPC-distilled policy
-(:mod:`taps_gym.distill`) is how iso-c/zero gets close to MPC (1.7x on the leaderboard).
-
-Training episodes
------------------
-Training episodes last ``duration`` = :data:`TRAIN_DURATION` = 5 s (500 steps)
-instead of the scenario's 15 or 60 s: the paper's step reference switches at
-1 s and its sine reference has a 2 s period, so 5 s holds every event of the
-suite while giving 3–12× more episode starts per step. Episode ends are
-truncations (``TimeLimit.truncated``), so values are bootstrapped and the
-policy still learns the infinite-horizon behaviour. Each car's road and noise
-come from seeds derived from the training seed (``numpy.random.SeedSequence``),
-so training never sees the evaluation seeds 0..4 or 10 000+ (except with a
-probability of about 2⁻⁵⁰). Observations are ``scaled=True`` (divided by the
-nominal scales of ``obs_layout``).
+The reward scaling and the training episodes are described in :mod:`taps_gym.training.vecenv`.
 """
 
 from __future__ import annotations
 
-import ast
-import inspect
-import itertools
 import json
 import platform
 import re
@@ -76,20 +36,27 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from taps_gym import _core, registry
-from taps_gym.config import NW, NX, NY, STAT
-from taps_gym.errors import ActionError, ConfigError, ObservationError, UnknownNameError
-from taps_gym.extras import requires
-from taps_gym.scenarios import ScenarioSpec, Suite, load_suite
+from taps_gym import registry
+from taps_gym.config import NW, NX, NY
+from taps_gym.errors import ConfigError, ObservationError, UnknownNameError
+from taps_gym.scenarios import Suite, load_suite
 
-with requires("rl", "training (taps_gym.train)"):
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
-
-    from taps_gym.sb3 import TapsVecEnv
+# The training parts, re-exported (``_derive_seed`` for tests and distill, which seed like training).
+from taps_gym.training.callbacks import EVAL_SEED_BASE, MpcEvalCallback, _make_callbacks
+from taps_gym.training.config import ALGOS, ENV_ID, load_hyperparams, make_model, rl_dir, split_hyperparams
+from taps_gym.training.vecenv import (
+    REWARD_SCALE,
+    SCENARIO_SCALES,
+    TRAIN_DURATION,
+    SuiteVecEnv,
+    _derive_seed,
+)
 
 __all__ = [
     "ALGOS",
+    "ENV_ID",
     "EVAL_SEED_BASE",
+    "OBS_OPTIONS",
     "REWARD_SCALE",
     "SCENARIO_SCALES",
     "TRAIN_DURATION",
@@ -99,30 +66,15 @@ __all__ = [
     "load_hyperparams",
     "load_policy",
     "make_model",
+    "policies_dir",
+    "rl_dir",
     "shipped_policies",
     "split_hyperparams",
     "train",
 ]
 
-REWARD_SCALE = 1e-3
-SCENARIO_SCALES = ("passive", "mpc")
-"""``reward_scale`` names of the per-scenario scales: 1 / that agent's mean stage cost on the scenario."""
-"""Factor on the reward SB3 learns from (see the module doc); the leaderboard scores the unscaled J."""
-TRAIN_DURATION = 5.0
-"""Length of a training episode in seconds (None in :class:`SuiteVecEnv` keeps each scenario's)."""
-EVAL_SEED_BASE = 10_000
-"""The eval callback's held-out seeds are ``EVAL_SEED_BASE + i``."""
-ALGOS = ("ppo", "sac", "td3")
-ENV_ID = "taps_gym/FullCar-v0"
 OBS_OPTIONS = ("scaled", "preview_steps", "obs_mode")
 """The env options that shape the observation: a policy must be evaluated with the ones it was trained with."""
-
-_SEED_BITS = (1 << 62) - 1
-
-
-def rl_dir() -> Path:
-    """Where the hyperparameter files live: the package's ``data/rl`` (:func:`taps_gym.registry.rl_dir`)."""
-    return registry.rl_dir()
 
 
 def policies_dir() -> Path:
@@ -133,381 +85,6 @@ def policies_dir() -> Path:
 def shipped_policies() -> dict[str, Path]:
     """The shipped policies with an SB3 zip: ``{name: directory}`` for every ``*/model.zip``."""
     return {n: d for n, d in registry.shipped_policies().items() if (d / "model.zip").is_file()}
-
-
-def _derive_seed(*entropy: int) -> int:
-    return int(np.random.SeedSequence([int(e) & 0xFFFF_FFFF_FFFF_FFFF for e in entropy]).generate_state(
-        2, np.uint32
-    ).view(np.uint64)[0]) & _SEED_BITS  # fmt: skip
-
-
-# --------------------------------------------------------------------------- the training env
-
-
-class SuiteVecEnv(VecEnv):
-    """All scenarios of a suite as one SB3 ``VecEnv``: ``n_envs`` cars split over the scenarios.
-
-    Scenario j gets ``n_envs // k`` cars (the first ``n_envs % k`` one more), as one
-    :class:`~taps_gym.sb3.TapsVecEnv` batch; car order is scenario by scenario
-    (``scenario_of_env`` names each car's scenario).
-
-    Args:
-        suite: a :class:`~taps_gym.scenarios.Suite`, a built-in suite name or a TOML path.
-        n_envs: cars in all, at least one per scenario.
-        seed: seeds the roads and noise (see :meth:`seed`); None draws fresh entropy.
-        reward_scale: factor on the reward returned to SB3 (default :data:`REWARD_SCALE`;
-            the module doc says why), or a per-scenario scale: ``"passive"``, 1 / the passive
-            car's mean stage cost on the scenario, or ``"mpc"``, 1 / the default MPC's (see
-            :data:`SCENARIO_SCALES`). ``info["cost"]`` keeps the unscaled stage cost.
-        duration: episode length in seconds (default :data:`TRAIN_DURATION`), capped at each
-            scenario's own duration; None keeps each scenario's duration.
-        scenarios: names (or labels) of the suite's scenarios to use (None: all).
-        scaled, preview_steps, obs_mode: observation options, as in ``FullCarEnv``
-            (``scaled=True`` by default: observations divided by their nominal scales).
-        threads: Rust worker threads per batch (default 1).
-        **options: any other ``FullCarEnv`` option, applied to every scenario.
-    """
-
-    def __init__(
-        self,
-        suite: Suite | str = "paper",
-        n_envs: int = 22,
-        *,
-        seed: int | None = None,
-        reward_scale: float | str = REWARD_SCALE,
-        duration: float | None = TRAIN_DURATION,
-        scenarios: Sequence[str] | None = None,
-        scaled: bool = True,
-        preview_steps: int = 20,
-        obs_mode: str = "full",
-        threads: int | None = 1,
-        **options: Any,
-    ):
-        self.suite = suite if isinstance(suite, Suite) else load_suite(suite)
-        self.specs: list[ScenarioSpec] = (
-            [self.suite[s] for s in scenarios] if scenarios else list(self.suite.scenarios)
-        )
-        k = len(self.specs)
-        if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < k:
-            raise ConfigError(
-                f"invalid value for `n_envs`: {n_envs!r} (allowed: an integer >= {k}, "
-                f"one car per scenario of suite {self.suite.name!r})"
-            )
-        if reward_scale not in SCENARIO_SCALES:
-            try:
-                reward_scale = float(reward_scale)
-            except (TypeError, ValueError):
-                reward_scale = float("nan")
-            if not (np.isfinite(reward_scale) and reward_scale > 0):
-                raise ConfigError(
-                    f"invalid value for `reward_scale`: {reward_scale!r} (allowed: a number > 0, 'passive' or 'mpc')"
-                )
-        self.reward_scale: float | str = reward_scale
-        self.duration = None if duration is None else float(duration)
-        self.env_options: dict[str, Any] = {
-            "scaled": bool(scaled), "preview_steps": int(preview_steps), "obs_mode": str(obs_mode),
-        }  # fmt: skip
-        sizes = [n_envs // k + (1 if j < n_envs % k else 0) for j in range(k)]
-        self.subs: list[TapsVecEnv] = []
-        for spec, n in zip(self.specs, sizes, strict=True):
-            kw = spec.env_kwargs(**self.env_options, threads=threads, **options)
-            if self.duration is not None:
-                kw["duration"] = min(self.duration, spec.duration)
-            scenario = kw.pop("scenario")
-            self.subs.append(TapsVecEnv(num_envs=n, scenario=scenario, **kw))
-        first = self.subs[0]
-        for spec, sub in zip(self.specs, self.subs, strict=True):
-            if sub.observation_space.shape != first.observation_space.shape:
-                raise ConfigError(
-                    f"scenario {spec.name!r} has observation dim {sub.observation_space.shape[0]}, "
-                    f"{self.specs[0].name!r} has {first.observation_space.shape[0]}: a suite must share one layout"
-                )
-        bounds = np.cumsum([0, *sizes])
-        self._slices = [slice(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
-        self._owner = np.repeat(np.arange(k), sizes)
-        self.render_mode = None
-        super().__init__(int(n_envs), first.observation_space, first.action_space)
-        self.obs_layout = first.obs_layout
-        self.dt = first.dt
-        self.scenario_of_env: list[str] = [self.specs[j].name for j in self._owner]
-        self._infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        self._ep_cost = np.zeros(self.num_envs)
-        self._dirty: list[int] = []
-        self.scenario_reward_scale: dict[str, float] = self._scales(seed)
-        self._scale = np.array(
-            [self.scenario_reward_scale[n] for n in self.scenario_of_env], dtype=np.float32
-        )
-        self._actions: np.ndarray | None = None
-        self.seed(seed)
-
-    # -- VecEnv API
-
-    def seed(self, seed: int | None = None) -> list[int | None]:
-        """Seeds scenario j's batch with ``SeedSequence([seed, j])`` (car i of it: that + i) at the next reset."""
-        if seed is None:
-            seed = int(np.random.SeedSequence().generate_state(1)[0])
-        bases = [_derive_seed(seed, j) for j in range(len(self.subs))]
-        for sub, base in zip(self.subs, bases, strict=True):
-            sub.seed(base)
-        return [bases[j] + (i - self._slices[j].start) for i, j in enumerate(self._owner)]
-
-    def reset(self) -> np.ndarray:
-        obs = np.concatenate([sub.reset() for sub in self.subs])
-        self._ep_cost[:] = 0.0
-        for info in self._infos:
-            info.clear()
-        self._dirty.clear()
-        self._reset_seeds()
-        self._reset_options()
-        return obs
-
-    def step_async(self, actions: np.ndarray) -> None:
-        actions = np.asarray(actions)
-        if actions.shape != (self.num_envs, 4):
-            raise ActionError(
-                f"`action` has the wrong shape: expected ({self.num_envs}, 4), got {actions.shape}"
-            )
-        self._actions = np.ascontiguousarray(actions, dtype=np.float32)
-
-    def step_wait(self):
-        # Steps each scenario's Rust batch straight into row blocks of one fresh array (SB3 keeps
-        # references to the observations it is given), with the same-step reset of TapsVecEnv.
-        actions, self._actions = self._actions, None
-        if actions is None:
-            raise ActionError("step_wait() called without step_async()")
-        n = self.num_envs
-        obs = np.empty((n, self.observation_space.shape[0]), dtype=np.float32)
-        stats = np.empty((n, STAT["N"]), dtype=np.float64)
-        flags = np.empty(n, dtype=np.uint8)
-        for sub, sl in zip(self.subs, self._slices, strict=True):
-            sub._sim.step(actions[sl], obs[sl], stats[sl], flags[sl])
-        infos = self._infos
-        for i in self._dirty:
-            infos[i].pop("terminal_observation", None)
-            infos[i].pop("TimeLimit.truncated", None)
-            infos[i].pop("episode_cost", None)
-        self._dirty.clear()
-        cost = -stats[:, STAT["REWARD"]]
-        self._ep_cost += cost
-        for info, c in zip(infos, cost.tolist(), strict=True):
-            info["cost"] = c
-        dones = (flags & (_core.DONE_TRUNCATED | _core.DONE_TERMINATED)) != 0
-        ended = np.flatnonzero(dones)
-        if ended.size:
-            terminal: dict[int, np.ndarray] = {}
-            for i in ended.tolist():
-                j = int(self._owner[i])
-                if j not in terminal:
-                    terminal[j] = self.subs[j]._sim.terminal_obs()
-                info = infos[i]
-                info["terminal_observation"] = terminal[j][i - self._slices[j].start]
-                info["TimeLimit.truncated"] = bool(flags[i] & _core.DONE_TRUNCATED) and not bool(
-                    flags[i] & _core.DONE_TERMINATED
-                )
-                info["episode_cost"] = float(self._ep_cost[i])
-                self._ep_cost[i] = 0.0
-                self._dirty.append(i)
-        rewards = stats[:, STAT["REWARD"]].astype(np.float32) * self._scale  # float32, as TapsVecEnv's
-        return obs, rewards, dones, infos
-
-    def close(self) -> None:
-        for sub in self.subs:
-            sub.close()
-
-    def _indices(self, indices: VecEnvIndices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, (int, np.integer)):
-            return [int(indices)]
-        return [int(i) for i in indices]
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self.subs[self._owner[i]], attr_name) for i in self._indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        for j in sorted({int(self._owner[i]) for i in self._indices(indices)}):
-            setattr(self.subs[j], attr_name, value)
-
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs):
-        out = []
-        for i in self._indices(indices):
-            sub = self.subs[self._owner[i]]
-            out.append(getattr(sub, method_name)(*method_args, **method_kwargs))
-        return out
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._indices(indices)]
-
-    def get_images(self) -> Sequence[np.ndarray | None]:
-        return [None for _ in range(self.num_envs)]
-
-    def _scales(self, seed: int | None) -> dict[str, float]:
-        """Reward factor per scenario: ``reward_scale``, or 1 / (the passive or MPC mean stage cost).
-
-        The mean is over 4 episodes of the training length on seeds derived from ``seed``
-        (``SeedSequence([seed, j, 1])``), never the evaluation seeds.
-        """
-        if self.reward_scale not in SCENARIO_SCALES:
-            return {spec.name: float(self.reward_scale) for spec in self.specs}
-        from taps_gym.agents import MPC
-        from taps_gym.rollout import rollout
-
-        out = {}
-        for j, (spec, sub) in enumerate(zip(self.specs, self.subs, strict=True)):
-            seeds = [_derive_seed(0 if seed is None else seed, j, 1) + i for i in range(4)]
-            kw = {"duration": sub.max_episode_steps * sub.dt, **self.env_options, "threads": 1}
-            agent = None
-            if self.reward_scale == "mpc":
-                agent = MPC.from_env(sub, horizon=min(20, self.env_options["preview_steps"]), threads=1)
-            traj = rollout(spec, agent, seeds, **kw)
-            mean = float((traj.cost_tracking + traj.cost_control).mean())
-            out[spec.name] = 1.0 / max(mean, 1e-12)
-        return out
-
-
-# --------------------------------------------------------------------------- hyperparameters
-
-_DICT_KEYS = ("policy_kwargs", "env_kwargs", "normalize", "replay_buffer_kwargs")
-_SPECIAL_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "noise_type", "noise_std"}
-_ENV_KWARGS = {"duration", "reward_scale", "scaled", "preview_steps", "obs_mode", "scenarios"}
-
-
-def _parse_dict(value: Any, key: str, where: str) -> Any:
-    """A YAML mapping, or an rl-zoo string like ``"dict(net_arch=[64, 64], activation_fn=nn.Tanh)"``."""
-    if not isinstance(value, str):
-        return value
-    import torch.nn as nn
-
-    try:
-        tree = ast.parse(value, mode="eval")
-    except SyntaxError as e:
-        raise ConfigError(f"{where}: `{key}` = {value!r} is not a Python expression: {e.msg}") from None
-    allowed = (
-        ast.Expression, ast.Call, ast.Name, ast.Load, ast.keyword, ast.Constant, ast.List, ast.Tuple,
-        ast.Dict, ast.Attribute, ast.UnaryOp, ast.USub, ast.UAdd,
-    )  # fmt: skip
-    for node in ast.walk(tree):
-        if not isinstance(node, allowed):
-            raise ConfigError(
-                f"{where}: `{key}` = {value!r} uses {type(node).__name__} (allowed: dict(...) literals)"
-            )
-        if isinstance(node, ast.Name) and node.id not in ("dict", "nn", "True", "False", "None"):
-            raise ConfigError(
-                f"{where}: `{key}` = {value!r} names {node.id!r} (allowed: dict, nn.<Activation>)"
-            )
-    return eval(compile(tree, where, "eval"), {"__builtins__": {}, "dict": dict, "nn": nn})
-
-
-def _schedule(value: Any) -> Any:
-    """rl-zoo's ``"lin_3e-4"``: linear decay from 3e-4 to 0 over the run."""
-    if isinstance(value, str) and value.startswith("lin_"):
-        from stable_baselines3.common.utils import LinearSchedule
-
-        return LinearSchedule(float(value[4:]), 0.0, 1.0)
-    return value
-
-
-def load_hyperparams(
-    algo: str, config: str | Path | None = None, overrides: dict[str, Any] | None = None
-) -> tuple[dict[str, Any], Path]:
-    """The ``taps_gym/FullCar-v0`` section of ``rl/{algo}.yml`` of the package data (or ``config``), with overrides."""
-    import yaml
-
-    path = Path(config) if config is not None else registry.hyperparameter_file(algo)
-    if not path.is_file():
-        raise ConfigError(f"hyperparameter file {str(path)!r} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: invalid YAML: {e}") from None
-    if ENV_ID not in data:
-        raise ConfigError(f"{path}: no section {ENV_ID!r} (found: {', '.join(map(str, data)) or 'none'})")
-    hp = dict(data[ENV_ID] or {})
-    hp.update(overrides or {})
-    return hp, path
-
-
-def split_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparameters") -> dict[str, Any]:
-    """Validate a hyperparameter section and split it into env, normalize and algorithm parts.
-
-    Returns a dict with ``cls`` (the SB3 class), ``policy``, ``n_envs``, ``n_timesteps``,
-    ``env_kwargs`` (for :class:`SuiteVecEnv`), ``normalize`` (``VecNormalize`` kwargs or None)
-    and ``kwargs`` (for the algorithm; see :func:`make_model`).
-    """
-    from stable_baselines3 import PPO, SAC, TD3
-
-    cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
-    hp = {k: _parse_dict(v, k, where) if k in _DICT_KEYS else v for k, v in hp.items()}
-    allowed = set(inspect.signature(cls.__init__).parameters) - {"self", "env", "_init_setup_model"}
-    allowed -= {"tensorboard_log", "verbose", "seed", "device"}
-    for key in hp:
-        if key not in allowed and key not in _SPECIAL_KEYS:
-            raise ConfigError(
-                f"{where}: unknown hyperparameter `{key}` for {algo.upper()} "
-                f"(allowed: {', '.join(sorted(allowed | _SPECIAL_KEYS))})"
-            )
-    env_kwargs = dict(hp.get("env_kwargs") or {})
-    for key in env_kwargs:
-        if key not in _ENV_KWARGS:
-            raise ConfigError(
-                f"{where}: unknown `env_kwargs` key `{key}` (allowed: {', '.join(sorted(_ENV_KWARGS))})"
-            )
-    normalize = hp.get("normalize", False)
-    if isinstance(normalize, bool):
-        normalize = {"norm_obs": True, "norm_reward": True} if normalize else None
-    elif not isinstance(normalize, dict):
-        raise ConfigError(
-            f"{where}: `normalize` = {normalize!r} (allowed: true, false or dict(norm_obs=..., ...))"
-        )
-    kwargs = {k: _schedule(v) for k, v in hp.items() if k not in _SPECIAL_KEYS}
-    if "noise_type" in hp:
-        kwargs["action_noise"] = (hp["noise_type"], float(hp.get("noise_std", 0.1)))
-    n_envs = hp.get("n_envs", 22)
-    return {
-        "cls": cls,
-        "policy": hp.get("policy", "MlpPolicy"),
-        "n_envs": n_envs,
-        "n_timesteps": int(float(hp.get("n_timesteps", 100_000))),
-        "env_kwargs": env_kwargs,
-        "normalize": normalize,
-        "kwargs": kwargs,
-    }
-
-
-def _action_noise(spec: tuple[str, float] | None, n_envs: int):
-    if spec is None:
-        return None
-    from stable_baselines3.common.noise import (
-        NormalActionNoise,
-        OrnsteinUhlenbeckActionNoise,
-        VectorizedActionNoise,
-    )
-
-    kind, std = spec
-    kinds = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}
-    if kind not in kinds:
-        raise ConfigError(f"invalid value for `noise_type`: {kind!r} (allowed: {', '.join(kinds)})")
-    base = kinds[kind](mean=np.zeros(4), sigma=std * np.ones(4))
-    return VectorizedActionNoise(base, n_envs) if n_envs > 1 else base
-
-
-def make_model(
-    parts: dict[str, Any],
-    venv: Any,
-    seed: int | None = 0,
-    device: str = "cpu",
-    tensorboard_log: str | None = None,
-) -> Any:
-    """A new SB3 model from :func:`split_hyperparams` output on ``venv`` (SB3's own logging off)."""
-    kwargs = dict(parts["kwargs"])
-    if "action_noise" in kwargs:
-        kwargs["action_noise"] = _action_noise(kwargs["action_noise"], venv.num_envs)
-    return parts["cls"](
-        parts["policy"], venv, seed=seed, device=device, tensorboard_log=tensorboard_log, verbose=0, **kwargs
-    )
-
-
-# --------------------------------------------------------------------------- policies
 
 
 class TrainedPolicy:
@@ -669,154 +246,6 @@ def load_policy(path: str | Path, env: Any = None, device: str = "cpu") -> Train
     if env is not None:
         policy.check_env(env)
     return policy
-
-
-class _LivePolicy:
-    """The model being trained as an agent: SB3 ``predict`` through the live VecNormalize statistics."""
-
-    def __init__(self, model: Any):
-        self.model = model
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        vn = self.model.get_vec_normalize_env()
-        obs = np.asarray(observation, dtype=np.float32)
-        if vn is not None:
-            obs = vn.normalize_obs(obs)
-        return self.model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
-
-
-# --------------------------------------------------------------------------- callbacks
-
-
-def _make_callbacks():
-    """Callback classes, defined lazily so importing this module does not import torch."""
-    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
-
-    class Checkpoints(CheckpointCallback):
-        """SB3's CheckpointCallback that keeps only the newest replay buffer (they are large)."""
-
-        def _on_step(self) -> bool:
-            if self.n_calls % self.save_freq == 0:
-                self.save_now()
-            return True
-
-        def save_now(self) -> None:
-            n = self.n_calls
-            self.n_calls = self.save_freq  # CheckpointCallback saves when n_calls % save_freq == 0
-            super()._on_step()
-            self.n_calls = n
-            keep = self._checkpoint_path("replay_buffer_", extension="pkl")
-            for p in Path(self.save_path).glob(f"{self.name_prefix}_replay_buffer_*_steps.pkl"):
-                if str(p) != keep:
-                    p.unlink()
-
-    class MpcEval(BaseCallback):
-        """Every ``every`` steps: run the policy and MPC on held-out seeds, log J_policy / J_mpc."""
-
-        def __init__(
-            self,
-            specs: Sequence[ScenarioSpec],
-            seeds: Sequence[int],
-            env_overrides: dict[str, Any],
-            every: int,
-            best_dir: Path | None = None,
-            on_best: Callable[[Path], None] | None = None,
-            log: Callable[[str], None] | None = print,
-            tag: str = "",
-        ):
-            super().__init__(verbose=0)
-            self.specs, self.seeds, self.overrides = list(specs), list(seeds), dict(env_overrides)
-            self.every, self.best_dir, self.on_best, self.log, self.tag = (
-                int(every),
-                best_dir,
-                on_best,
-                log,
-                tag,
-            )
-            self.last_eval = 0
-            self.best = float("inf")
-            self.history: list[dict[str, Any]] = []
-            self._ep_costs: list[float] = []
-            self.reference: dict[str, dict[str, float]] = {}
-            self._t0 = time.perf_counter()
-
-        def _init_callback(self) -> None:
-            from taps_gym.agents import MPC
-            from taps_gym.rollout import rollout
-
-            self.last_eval = self.model.num_timesteps
-            for spec in self.specs:
-                env = spec.make_vec(len(self.seeds), **self.overrides)
-                horizon = min(20, int(self.overrides.get("preview_steps", 20)))
-                mpc = MPC.from_env(env, horizon=horizon, threads=1)
-                env.close()
-                j_mpc = float(rollout(spec, mpc, self.seeds, **self.overrides).cost.mean())
-                j_passive = float(rollout(spec, None, self.seeds, **self.overrides).cost.mean())
-                self.reference[spec.name] = {"mpc": j_mpc, "passive": j_passive}
-
-        def _on_step(self) -> bool:
-            for info in self.locals.get("infos", ()):
-                if "episode_cost" in info:
-                    self._ep_costs.append(info["episode_cost"])
-            if self.num_timesteps - self.last_eval >= self.every:
-                self.evaluate()
-            return True
-
-        def evaluate(self) -> dict[str, Any]:
-            from taps_gym.rollout import rollout
-
-            self.last_eval = self.num_timesteps
-            t0 = time.perf_counter()
-            policy = _LivePolicy(self.model)
-            per: dict[str, dict[str, float]] = {}
-            for spec in self.specs:
-                j = float(rollout(spec, policy, self.seeds, **self.overrides).cost.mean())
-                ref = self.reference[spec.name]
-                per[spec.name] = {"policy": j, "vs_mpc": j / ref["mpc"], "vs_passive": j / ref["passive"]}
-            ratio = float(np.mean([p["vs_mpc"] for p in per.values()]))
-            ratio_gm = float(np.exp(np.mean([np.log(p["vs_mpc"]) for p in per.values()])))
-            ratio_p = float(np.mean([p["vs_passive"] for p in per.values()]))
-            self.logger.record("eval/cost_ratio_vs_mpc", ratio)
-            self.logger.record("eval/cost_ratio_vs_mpc_gmean", ratio_gm)
-            self.logger.record("eval/cost_ratio_vs_passive", ratio_p)
-            for name, p in per.items():
-                self.logger.record(f"eval_scenario/{name}", p["vs_mpc"])
-            ep_cost = float(np.mean(self._ep_costs)) if self._ep_costs else float("nan")
-            if self._ep_costs:
-                self.logger.record("rollout/ep_cost_mean", ep_cost)
-            self._ep_costs.clear()
-            self.logger.record("time/eval_seconds", time.perf_counter() - t0)
-            self.logger.dump(self.num_timesteps)
-            entry = {
-                "timesteps": int(self.num_timesteps),
-                "cost_ratio_vs_mpc": ratio,
-                "cost_ratio_vs_mpc_gmean": ratio_gm,
-                "cost_ratio_vs_passive": ratio_p,
-                "scenarios": per,
-            }
-            self.history.append(entry)
-            best = ratio < self.best
-            if best:
-                self.best = ratio
-                if self.on_best is not None and self.best_dir is not None:
-                    self.on_best(self.best_dir)
-            if self.log is not None:
-                self.log(
-                    f"{self.tag}{self.num_timesteps:>10,d} steps {time.perf_counter() - self._t0:7.0f} s   "
-                    f"J/J_mpc {ratio:8.3g} (gmean {ratio_gm:.3g})   J/J_passive {ratio_p:.3g}   "
-                    f"train ep J {ep_cost:.4g}{'   *best' if best else ''}"
-                )
-            return entry
-
-    return Checkpoints, MpcEval
-
-
-def MpcEvalCallback(*args: Any, **kwargs: Any):
-    """The evaluation callback of :func:`train` (see its ``MpcEval`` docstring)."""
-    return _make_callbacks()[1](*args, **kwargs)
-
-
-# --------------------------------------------------------------------------- train
 
 
 def _latest_checkpoint(ckpt_dir: Path) -> tuple[Path, int] | None:
