@@ -9,13 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from taps_gym.deploy import harness
 from taps_gym.deploy.estimator import evaluate_estimator
 from taps_gym.deploy.harness import car_attitude_errors, run_closed_loop
 from taps_gym.deploy.host import CarConfig, HostConfig, run_lockstep
 from taps_gym.deploy.mcaplog import read_log
 from taps_gym.deploy.supervisor import Fault, Mode, Output, State, check_outputs
 
-TRANSPORTS = ["virtual", "socketcand"]
+TRANSPORTS = list(harness.TRANSPORTS)
 DURATION = 2.0
 #: Relative tolerance of the attitude RMS over CAN against the same loop without a bus.
 RMS_RTOL = 0.10

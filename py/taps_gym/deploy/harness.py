@@ -1,36 +1,67 @@
-"""Run ``taps deploy`` against ``taps sim-car`` closed loop, for tests and benchmarks.
+"""Closed-loop runs of ``taps deploy`` against ``taps sim-car``: a public helper for tests and benchmarks.
 
-Two transports:
+:func:`run_closed_loop` runs one session, the deploy host and the simulated car on one
+bus, and returns both reports (:class:`ClosedLoopRun`); :func:`car_attitude_errors` reads
+the car's true attitude back from its MCAP log. ``tests/test_deploy_*.py`` and
+``benchmarks/deploy_loop.py`` use them.
 
-- ``"virtual"``: python-can's in-process virtual bus, deploy loop and car in two threads;
-- ``"socketcand"``: two separate processes (``python -m taps_gym.cli deploy`` and
-  ``... sim-car``) sharing a bus through a :class:`~taps_gym.deploy.hub.SocketcandHub`
-  on 127.0.0.1.
+One runner, two transports (what differs between them is all in :class:`_Virtual` and
+:class:`_Socketcand`; the session's settings are one :class:`Session`):
+
+- ``"virtual"``: python-can's in-process virtual bus, deploy loop and car in two threads.
+  While they run, the interpreter's GIL switch interval is shortened (so the two threads
+  hand the GIL over quickly) and restored afterwards, also on error: nothing global is
+  left changed.
+- ``"socketcand"``: two separate processes (``python -m taps_gym.cli deploy``, or the Rust
+  ``taps-deploy`` binary, and ``... sim-car``) sharing a bus through a
+  :class:`~taps_gym.deploy.hub.SocketcandHub` on 127.0.0.1.
 
 Every wait is bounded; the car stops by itself when the host falls silent and the hub
 stops by itself when its clients are gone.
+
+Example::
+
+    from taps_gym.deploy.harness import car_attitude_errors, run_closed_loop
+
+    run = run_closed_loop("virtual", "out", agent="lqr", duration=2.0)
+    assert run.deploy["exit_code"] == 0
+    err = car_attitude_errors(run.car_log, steps=200)
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
 import threading
 import time
 import uuid
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["ClosedLoopRun", "car_attitude_errors", "run_closed_loop"]
+__all__ = [
+    "TRANSPORTS",
+    "ClosedLoopRun",
+    "Session",
+    "car_attitude_errors",
+    "run_closed_loop",
+    "switch_interval",
+]
+
+#: The GIL switch interval (s) of a virtual-bus run: two Python threads share the GIL.
+VIRTUAL_SWITCH_INTERVAL = 0.0005
 
 
 @dataclass
 class ClosedLoopRun:
+    """The result of :func:`run_closed_loop`: both reports as dicts, the logs, the wall time,
+    the exit codes (deploy, car) and, for processes, their output."""
+
     transport: str
     deploy: dict[str, Any]
     car: dict[str, Any]
@@ -41,8 +72,157 @@ class ClosedLoopRun:
     output: dict[str, str] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class Session:
+    """What one closed-loop run asks of both ends, whatever the transport (see :func:`run_closed_loop`)."""
+
+    work: Path
+    tag: str
+    agent: str
+    reference: str
+    road: str
+    duration: float
+    faults: tuple[str, ...]
+    deploy_log: Path | None
+    car_log: Path | None
+    fault_exit: float
+    timeout: float
+    rate: float
+    noise: float
+    timeout_periods: float
+    deadline: float
+    rt_priority: int
+    runtime: str
+    deploy_args: tuple[str, ...]
+
+
+@dataclass
+class _Ends:
+    """What a transport returns: the two reports, exit codes and captured output."""
+
+    deploy: dict[str, Any]
+    car: dict[str, Any]
+    returncodes: tuple[int | None, int | None]
+    output: dict[str, str] = field(default_factory=dict)
+
+
+class _Transport(Protocol):
+    runtimes: tuple[str, ...]
+
+    def run(self, s: Session) -> _Ends: ...
+
+
+@contextlib.contextmanager
+def switch_interval(seconds: float) -> Iterator[None]:
+    """Set ``sys.setswitchinterval(seconds)`` inside the block and restore the previous value after it."""
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(seconds)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous)
+
+
+class _Virtual:
+    """Deploy loop and car as two threads of this process on python-can's virtual bus."""
+
+    runtimes = ("python",)
+
+    def run(self, s: Session) -> _Ends:
+        from taps_gym.deploy.loop import DeployConfig, DeployLoop
+        from taps_gym.deploy.simcar import SimCar, SimCarConfig, parse_fault
+
+        channel = f"taps-{s.tag}"
+        with switch_interval(VIRTUAL_SWITCH_INTERVAL):
+            car = SimCar(
+                SimCarConfig(
+                    interface="virtual", channel=channel, road=s.road, faults=[parse_fault(f) for f in s.faults],
+                    idle_exit=0.3, max_time=s.timeout, log=_str(s.car_log), noise=s.noise, dt=1.0 / s.rate,
+                    precise_timing=False,  # a yielding spin would compete with the deploy thread for the GIL
+                )
+            )  # fmt: skip
+            dep = DeployLoop(
+                DeployConfig(
+                    agent=s.agent, reference=s.reference, duration=s.duration, interface="virtual",
+                    channel=channel, log=_str(s.deploy_log), fault_exit=s.fault_exit,
+                    max_wait=min(10.0, s.timeout), rate=s.rate, timeout_periods=s.timeout_periods,
+                    deadline=s.deadline, rt_priority=s.rt_priority,
+                )
+            )  # fmt: skip
+            th = threading.Thread(target=car.run, name="sim-car", daemon=True)
+            th.start()
+            try:
+                rep = dep.run()
+            finally:
+                th.join(timeout=10.0)
+                if th.is_alive():
+                    car.stop()
+                    th.join(timeout=5.0)
+        return _Ends(rep.to_dict(), car.report.to_dict(), (rep.exit_code, 0))
+
+
+class _Socketcand:
+    """Deploy host and car as two processes on a socketcand hub (127.0.0.1)."""
+
+    runtimes = ("python", "rust")
+
+    def run(self, s: Session) -> _Ends:
+        from taps_gym.deploy.hub import SocketcandHub
+
+        dep_rep, car_rep = s.work / f"deploy-{s.tag}.json", s.work / f"car-{s.tag}.json"
+        with SocketcandHub(max_lifetime=s.timeout + 30, idle_exit=5.0) as hub:
+            bus = ["--interface", "socketcand", "--channel", "can0",
+                   "--bus-arg", "host=127.0.0.1", "--bus-arg", f"port={hub.port}"]  # fmt: skip
+            car_cmd = _cli(
+                "sim-car", *bus, "--road", s.road, "--idle-exit", "0.5", "--max-time", str(s.timeout),
+                "--report", str(car_rep), "--noise", str(s.noise), *_opt("--log", s.car_log),
+                *[a for f in s.faults for a in ("--fault", f)], "--rt-priority", str(s.rt_priority),
+            )  # fmt: skip
+            head = (
+                [str(_rust_binary()), *bus]
+                if s.runtime == "rust"
+                else _cli("deploy", "--runtime", "python", *bus)
+            )
+            dep_cmd = [
+                *head, "--agent", s.agent, "--reference", s.reference, "--duration", str(s.duration),
+                "--rate", str(s.rate), "--fault-exit", str(s.fault_exit), "--max-wait", str(min(15.0, s.timeout)),
+                "--report", str(dep_rep), *_opt("--log", s.deploy_log),
+                "--timeout-periods", str(s.timeout_periods), "--deadline", str(s.deadline),
+                "--rt-priority", str(s.rt_priority), *s.deploy_args,
+            ]  # fmt: skip
+            car = subprocess.Popen(car_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            try:
+                dep = subprocess.run(dep_cmd, capture_output=True, text=True, timeout=s.timeout)
+            finally:
+                try:
+                    car_out, _ = car.communicate(timeout=15.0)
+                except subprocess.TimeoutExpired:
+                    car.kill()
+                    car_out, _ = car.communicate()
+        return _Ends(
+            _read_json(dep_rep), _read_json(car_rep), (dep.returncode, car.returncode),
+            {"deploy": dep.stdout + dep.stderr, "car": car_out},
+        )  # fmt: skip
+
+
+#: The transports by name.
+TRANSPORTS: dict[str, _Transport] = {"virtual": _Virtual(), "socketcand": _Socketcand()}
+
+
 def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "taps_gym.cli", *args]
+
+
+def _str(path: Path | None) -> str | None:
+    return None if path is None else str(path)
+
+
+def _opt(flag: str, path: Path | None) -> list[str]:
+    return [] if path is None else [flag, str(path)]
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def run_closed_loop(
@@ -68,172 +248,46 @@ def run_closed_loop(
 ) -> ClosedLoopRun:
     """One closed-loop session; returns both reports (as dicts) and the log paths.
 
-    ``runtime="rust"`` runs the ``taps-deploy`` binary as the host (socketcand transport
-    only; it writes no MCAP log, so ``deploy_log`` is None). ``deploy_args`` are extra
-    arguments of the deploy command.
+    Args:
+        transport: ``"virtual"`` (threads on python-can's virtual bus) or ``"socketcand"``
+            (two processes on a local hub); see the module doc.
+        workdir: where the logs (``deploy-TAG.mcap``, ``car-TAG.mcap``) and reports go.
+        agent, reference, road, duration, rate, noise, fault_exit: as ``taps deploy`` /
+            ``taps sim-car`` take them; ``faults`` are sim-car ``--fault`` specs.
+        log, car_log: write the deploy host's and the car's MCAP logs.
+        timeout: the bound (s) on the whole session and on the car's life.
+        timeout_periods, deadline, rt_priority: the deploy supervisor's checks. The defaults of
+            ``timeout_periods`` (10) and ``deadline`` (100 ms) are looser than the deploy
+            defaults (5 periods, one period) so that a loaded test machine does not trip them.
+        runtime: ``"rust"`` runs the ``taps-deploy`` binary as the host (socketcand transport
+            only; it writes no MCAP log, so ``deploy_log`` is None).
+        deploy_args: extra arguments of the deploy command (socketcand transport).
 
-    The defaults of ``timeout_periods`` (10) and ``deadline`` (100 ms) are looser than the deploy
-    defaults (5 periods, one period) so that a loaded test machine does not trip them.
+    Raises:
+        ValueError: an unknown transport or runtime, or a runtime the transport cannot run.
     """
-    checks = {"timeout_periods": timeout_periods, "deadline": deadline, "rt_priority": rt_priority}
+    if transport not in TRANSPORTS:
+        raise ValueError(f"unknown transport {transport!r} (allowed: {', '.join(TRANSPORTS)})")
     if runtime not in ("python", "rust"):
         raise ValueError(f"unknown runtime {runtime!r} (allowed: python, rust)")
-    if runtime == "rust" and transport != "socketcand":
+    carrier = TRANSPORTS[transport]
+    if runtime not in carrier.runtimes:
         raise ValueError("the Rust runtime runs as its own process: use transport 'socketcand'")
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
     tag = uuid.uuid4().hex[:8]
-    dep_log = work / f"deploy-{tag}.mcap" if log else None
-    c_log = work / f"car-{tag}.mcap" if car_log else None
+    session = Session(
+        work=work, tag=tag, agent=agent, reference=reference, road=road, duration=duration,
+        faults=tuple(faults), deploy_log=work / f"deploy-{tag}.mcap" if log and runtime == "python" else None,
+        car_log=work / f"car-{tag}.mcap" if car_log else None, fault_exit=fault_exit, timeout=timeout,
+        rate=rate, noise=noise, timeout_periods=timeout_periods, deadline=deadline,
+        rt_priority=int(rt_priority), runtime=runtime, deploy_args=tuple(deploy_args),
+    )  # fmt: skip
     t0 = time.perf_counter()
-    if runtime == "rust":
-        dep_log = None
-    if transport == "virtual":
-        return _run_virtual(
-            tag,
-            agent,
-            reference,
-            road,
-            duration,
-            faults,
-            dep_log,
-            c_log,
-            fault_exit,
-            timeout,
-            rate,
-            noise,
-            t0,
-            checks,
-        )
-    if transport == "socketcand":
-        return _run_processes(
-            work, tag, agent, reference, road, duration, faults, dep_log, c_log, fault_exit, timeout, rate, noise, t0,
-            checks, runtime, tuple(deploy_args),
-        )  # fmt: skip
-    raise ValueError(f"unknown transport {transport!r} (allowed: virtual, socketcand)")
-
-
-def _run_virtual(
-    tag: str,
-    agent: str,
-    reference: str,
-    road: str,
-    duration: float,
-    faults: Sequence[str],
-    dep_log: Path | None,
-    c_log: Path | None,
-    fault_exit: float,
-    timeout: float,
-    rate: float,
-    noise: float,
-    t0: float,
-    checks: dict[str, float],
-) -> ClosedLoopRun:
-    from taps_gym.deploy.loop import DeployConfig, DeployLoop
-    from taps_gym.deploy.simcar import SimCar, SimCarConfig, parse_fault
-
-    channel = f"taps-{tag}"
-    switch = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)  # two Python threads share the GIL: hand it over quickly
-    try:
-        car = SimCar(
-            SimCarConfig(
-                interface="virtual", channel=channel, road=road, faults=[parse_fault(f) for f in faults],
-                idle_exit=0.3, max_time=timeout, log=str(c_log) if c_log else None, noise=noise, dt=1.0 / rate,
-                precise_timing=False,  # a yielding spin would compete with the deploy thread for the GIL
-            )
-        )  # fmt: skip
-        dep = DeployLoop(
-            DeployConfig(
-                agent=agent, reference=reference, duration=duration, interface="virtual", channel=channel,
-                log=str(dep_log) if dep_log else None, fault_exit=fault_exit, max_wait=min(10.0, timeout), rate=rate,
-                **checks,
-            )
-        )  # fmt: skip
-        th = threading.Thread(target=car.run, name="sim-car", daemon=True)
-        th.start()
-        try:
-            rep = dep.run()
-        finally:
-            th.join(timeout=10.0)
-            if th.is_alive():
-                car.stop()
-                th.join(timeout=5.0)
-    finally:
-        sys.setswitchinterval(switch)
+    ends = carrier.run(session)
     return ClosedLoopRun(
-        "virtual",
-        rep.to_dict(),
-        car.report.to_dict(),
-        dep_log,
-        c_log,
-        time.perf_counter() - t0,
-        (rep.exit_code, 0),
-    )
-
-
-def _run_processes(
-    work: Path,
-    tag: str,
-    agent: str,
-    reference: str,
-    road: str,
-    duration: float,
-    faults: Sequence[str],
-    dep_log: Path | None,
-    c_log: Path | None,
-    fault_exit: float,
-    timeout: float,
-    rate: float,
-    noise: float,
-    t0: float,
-    checks: dict[str, float],
-    runtime: str = "python",
-    deploy_args: tuple[str, ...] = (),
-) -> ClosedLoopRun:
-    from taps_gym.deploy.hub import SocketcandHub
-
-    dep_rep, car_rep = work / f"deploy-{tag}.json", work / f"car-{tag}.json"
-    with SocketcandHub(max_lifetime=timeout + 30, idle_exit=5.0) as hub:
-        bus = [
-            "--interface",
-            "socketcand",
-            "--channel",
-            "can0",
-            "--bus-arg",
-            "host=127.0.0.1",
-            "--bus-arg",
-            f"port={hub.port}",
-        ]
-        car_cmd = _cli(
-            "sim-car", *bus, "--road", road, "--idle-exit", "0.5", "--max-time", str(timeout), "--report", str(car_rep),
-            "--noise", str(noise), *(["--log", str(c_log)] if c_log else []), *[a for f in faults for a in ("--fault", f)],
-            "--rt-priority", str(int(checks["rt_priority"])),
-        )  # fmt: skip
-        head = (
-            [str(_rust_binary()), *bus] if runtime == "rust" else _cli("deploy", "--runtime", "python", *bus)
-        )
-        dep_cmd = [
-            *head, "--agent", agent, "--reference", reference, "--duration", str(duration),
-            "--rate", str(rate), "--fault-exit", str(fault_exit), "--max-wait", str(min(15.0, timeout)),
-            "--report", str(dep_rep), *(["--log", str(dep_log)] if dep_log else []),
-            "--timeout-periods", str(checks["timeout_periods"]), "--deadline", str(checks["deadline"]),
-            "--rt-priority", str(int(checks["rt_priority"])), *deploy_args,
-        ]  # fmt: skip
-        car = subprocess.Popen(car_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        try:
-            dep = subprocess.run(dep_cmd, capture_output=True, text=True, timeout=timeout)
-        finally:
-            try:
-                car_out, _ = car.communicate(timeout=15.0)
-            except subprocess.TimeoutExpired:
-                car.kill()
-                car_out, _ = car.communicate()
-    deploy = json.loads(dep_rep.read_text()) if dep_rep.exists() else {}
-    car_d = json.loads(car_rep.read_text()) if car_rep.exists() else {}
-    return ClosedLoopRun(
-        "socketcand", deploy, car_d, dep_log, c_log, time.perf_counter() - t0, (dep.returncode, car.returncode),
-        {"deploy": dep.stdout + dep.stderr, "car": car_out},
+        transport, ends.deploy, ends.car, session.deploy_log, session.car_log, time.perf_counter() - t0,
+        ends.returncodes, ends.output,
     )  # fmt: skip
 
 
