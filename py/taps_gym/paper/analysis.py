@@ -41,6 +41,8 @@ MPC_HORIZON = 20
 ROAD_CASES = tuple(
     f"{road}/{ref}" for road in ("sine", "single-side", "iso-c") for ref in ("zero", "step", "sine")
 )
+#: Table 11's road (§4.1.5): a sine of 0.05 m and 1 m wavelength.
+TABLE11_ROAD = {"amplitude": 0.05, "wavelength": 1.0}
 # A channel whose error stays below this (m or rad) in every agent is not excited (roll on a two-track road).
 QUIET = 1e-9
 
@@ -69,6 +71,10 @@ class CaseResult:
     def get(self, agent: str, signal: str, metric: str) -> float:
         """A seed-mean metric, NaN when it was not computed."""
         return self.metrics.get(agent, {}).get(signal, {}).get(metric, float("nan"))
+
+    def reduction(self, agent: str, signal: str, metric: str) -> float:
+        """The paper's reduction (%) of a seed-mean metric against the passive car's."""
+        return 100.0 * metrics.reduction(self.get(agent, signal, metric), self.get("passive", signal, metric))
 
 
 def agents_for(spec: ScenarioSpec) -> tuple[str, ...]:
@@ -345,13 +351,7 @@ def paper_statements(results: dict[str, CaseResult]) -> list[Statement]:
         )
     if "sine/zero" in r:
         c = r["sine/zero"]
-        red = {
-            a: [
-                100 * metrics.reduction(c.get(a, s, "A"), c.get("passive", s, "A"))
-                for s in ("heave", "pitch")
-            ]
-            for a in ("lqr", "mpc")
-        }
+        red = {a: [c.reduction(a, s, "A") for s in ("heave", "pitch")] for a in ("lqr", "mpc")}
         out.append(
             Statement(
                 "§4.1.2",
@@ -375,10 +375,7 @@ def paper_statements(results: dict[str, CaseResult]) -> list[Statement]:
         )  # fmt: skip
     if "single-side/zero" in r:
         c = r["single-side/zero"]
-        dl = [
-            100 * metrics.reduction(c.get("lqr", s, "offset"), c.get("passive", s, "offset"))
-            for s in ("heave", "roll")
-        ]
+        dl = [c.reduction("lqr", s, "offset") for s in ("heave", "roll")]
         out.append(
             Statement(
                 "§4.1.3",
@@ -408,10 +405,7 @@ def paper_statements(results: dict[str, CaseResult]) -> list[Statement]:
         )
     if "iso-c/zero" in r:
         c = r["iso-c/zero"]
-        red = {
-            a: 100 * metrics.reduction(c.get(a, "pitch", "rms"), c.get("passive", "pitch", "rms"))
-            for a in ("lqr", "mpc")
-        }
+        red = {a: c.reduction(a, "pitch", "rms") for a in ("lqr", "mpc")}
         out.append(
             Statement(
                 "§4.1.4",
@@ -457,10 +451,7 @@ def road_hold_ablation(results: dict[str, CaseResult], horizon: int = MPC_HORIZO
         excited = [sig for sig in SIGNALS if case.get("passive", sig, "A") > QUIET]
         red: dict[str, dict[str, dict[str, float]]] = {"foh": {}, "zoh": {}}
         for agent in ("lqr", "mpc"):
-            red["foh"][agent] = {
-                sig: 100 * metrics.reduction(case.get(agent, sig, "A"), case.get("passive", sig, "A"))
-                for sig in excited
-            }
+            red["foh"][agent] = {sig: case.reduction(agent, sig, "A") for sig in excited}
             red["zoh"][agent] = {
                 sig: 100 * metrics.reduction(amps[agent][sig], amps["passive"][sig]) for sig in excited
             }
@@ -494,7 +485,7 @@ def table11(seeds: int = 1, duration: float = 15.0, fit_start: float = 5.0) -> l
             duration=duration,
             fit_window=(fit_start, duration),
             seeds=seeds,
-            road_options={"amplitude": 0.05, "wavelength": 1.0},
+            road_options=dict(TABLE11_ROAD),
         )
         for agent in AGENTS:
             policy = None

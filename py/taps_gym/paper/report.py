@@ -19,6 +19,7 @@ import numpy as np
 from taps_gym import metrics
 from taps_gym.paper.analysis import (
     MPC_HORIZON,
+    TABLE11_ROAD,
     CaseResult,
     Claim,
     Comparison,
@@ -43,7 +44,7 @@ from taps_gym.paper.data import (
     paper_cell,
     paper_value,
 )
-from taps_gym.scenarios import Suite
+from taps_gym.scenarios import ScenarioSpec, Suite
 
 _REDUCTION_TABLE = {"sine/zero": "table4", "single-side/zero": "table7"}
 
@@ -265,21 +266,13 @@ def _differences(
                 f"{red['mpc', 'roll'][1]:g}% and {red['mpc', 'pitch'][1]:g}%"
             )
     if "iso-c/zero" in results:
-        rl = 100 * metrics.reduction(
-            g("iso-c/zero", "lqr", "pitch", "rms"), g("iso-c/zero", "passive", "pitch", "rms")
-        )
+        rl = results["iso-c/zero"].reduction("lqr", "pitch", "rms")
         lqr_bits.append(
             f"on the ISO road our LQR reduces pitch RMS by {rl:.1f}% against the paper's "
             f"{P('table9', 'lqr', 'pitch', 'reduction'):g}%"
         )
     if "single-side/zero" in results:
-        ml = [
-            100
-            * metrics.reduction(
-                g("single-side/zero", "lqr", s, "offset"), g("single-side/zero", "passive", s, "offset")
-            )
-            for s in ("heave", "roll")
-        ]
+        ml = [results["single-side/zero"].reduction("lqr", s, "offset") for s in ("heave", "roll")]
         pm = [P("table7", "lqr", s, "offset_reduction") for s in ("heave", "roll")]
         lqr_bits.append(
             f"and it removes the single-side road's mean offset ({ml[0]:.1f}% heave, {ml[1]:.1f}% roll) where "
@@ -360,11 +353,7 @@ def _differences(
         wavelength = float(spec.road_options.get("wavelength", metrics.ROAD_WAVELENGTH[spec.road]))
         t4 = lambda a, s: P("table4", a, s, "reduction")  # noqa: E731
         red = {
-            a: [
-                100 * metrics.reduction(g("sine/zero", a, s, "A"), g("sine/zero", "passive", s, "A"))
-                for s in ("heave", "pitch")
-            ]
-            for a in ("lqr", "mpc")
+            a: [results["sine/zero"].reduction(a, s, "A") for s in ("heave", "pitch")] for a in ("lqr", "mpc")
         }
         out.append(
             "**Sine road (Table 4).** Only the reductions survive in the text. Heave agrees closely "
@@ -386,7 +375,7 @@ def _differences(
                 metrics.rms(c.runs["passive"].road[metrics.window(c.spec, c.runs["passive"].t), :, 0], axis=0)
             )
         )
-        mh = 100 * metrics.reduction(c.get("mpc", "heave", "rms"), c.get("passive", "heave", "rms"))
+        mh = c.reduction("mpc", "heave", "rms")
         p_h, p_p = P("table9", "passive", "heave", "rms"), P("table9", "passive", "pitch", "rms")
         out.append(
             "**ISO class C road (Table 9).** Our passive RMS, "
@@ -519,14 +508,13 @@ def table11_markdown(rows: list[Table11Row]) -> str:
     lines = [
         "## §4.1.5, Table 11: the nonlinear plant",
         "",
-        "The 0.05 m, 1 m-wavelength sine road at 1 m/s with reference 0, on the nonlinear plant "
+        f"The {TABLE11_ROAD['amplitude']:g} m, {TABLE11_ROAD['wavelength']:g} m-wavelength sine road at "
+        f"{metrics.vehicle_speed(ScenarioSpec('sine/zero')):g} m/s with reference 0, on the nonlinear plant "
         '(`plant="nonlinear"`: large-angle kinematics, unilateral tyres, end stops, actuator limits). '
         "Reductions against passive in brackets. The controllers use the nominal linear model.",
         "",
-        "| " + " | ".join(TABLE11_HEAD) + " |",
-        "|---|---|" + "---:|" * (len(TABLE11_HEAD) - 2),
     ]
-    lines += ["| " + " | ".join(r) + " |" for r in table11_rows(rows)]
+    lines += _md_table(TABLE11_HEAD, table11_rows(rows))
     lat = {a: v["lateral_acc"][0] for a, v in PAPER_TABLE11.items()}
     lat_cut = [100 * metrics.reduction(lat[a], lat["passive"]) for a in ("lqr", "mpc")]
     lines += [
@@ -547,6 +535,12 @@ def table11_markdown(rows: list[Table11Row]) -> str:
 def _signed(v: float, spec: str = "g") -> str:
     """A number as the prose prints it, with a true minus sign."""
     return format(v, spec).replace("-", "−")
+
+
+def _md_table(head: list[str], rows: Iterable[list[str]]) -> list[str]:
+    """A Markdown table: two left-aligned text columns, the rest right-aligned numbers."""
+    lines = ["| " + " | ".join(head) + " |", "|---|---|" + "---:|" * (len(head) - 2)]
+    return lines + ["| " + " | ".join(row) + " |" for row in rows]
 
 
 def _join(items: Iterable[str]) -> str:
@@ -671,12 +665,12 @@ def render_markdown(
 
     L.append("## Tracking error and cost, all cases")
     L.append("")
-    L.append("| " + " | ".join(SUMMARY_HEAD) + " |")
-    L.append("|---|---|" + "---:|" * (len(SUMMARY_HEAD) - 2))
-    for row in summary_rows(results):
-        L.append("| " + " | ".join(row) + " |")
+    L += _md_table(SUMMARY_HEAD, summary_rows(results))
     L.append("")
-    L.append("Saturated actuator-steps: steps × actuators held at the ±0.25 m travel limit, per episode.")
+    travel = _vehicle()[0]["travel_limit"]
+    L.append(
+        f"Saturated actuator-steps: steps × actuators held at the ±{travel:g} m travel limit, per episode."
+    )
     L.append("")
 
     if ablation:
@@ -688,10 +682,7 @@ def render_markdown(
             "controllers' own model). The controllers are the same in both columns."
         )
         L.append("")
-        L.append("| " + " | ".join(ABLATION_HEAD) + " |")
-        L.append("|---|---|" + "---:|" * (len(ABLATION_HEAD) - 2))
-        for row in ablation_rows(ablation):
-            L.append("| " + " | ".join(row) + " |")
+        L += _md_table(ABLATION_HEAD, ablation_rows(ablation))
         L.append("")
 
     L.append("## Where we differ, and why")
