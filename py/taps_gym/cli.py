@@ -22,7 +22,6 @@ app = typer.Typer(
 console = Console(width=None if Console().is_terminal else 180)
 
 ATTITUDE = (("heave", 0, "m"), ("pitch", 2, "rad"), ("roll", 4, "rad"))
-ROAD_OMEGA = {"sine": 2 * np.pi / 0.75, "single-side": 2 * np.pi / 0.75}
 
 
 @app.callback()
@@ -77,7 +76,7 @@ def demo(
                 on_step=lambda k, n, task=task: bar.update(task, completed=k, total=n),
             )
             mask = (traj.t >= spec.fit_window[0]) & (traj.t <= spec.fit_window[1])
-            omega = ROAD_OMEGA.get(spec.road)
+            omega = metrics.road_omega(spec)
             row = [spec.name]
             for _, col, _ in ATTITUDE:
                 y = traj.y[mask, :, col]

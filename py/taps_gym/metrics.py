@@ -150,7 +150,8 @@ SIGNALS: dict[str, tuple[int, str]] = {
 }
 #: The default wavelength (m) of the periodic roads, as env-core's road defaults set it
 #: (``Road::paper_sine`` / ``paper_single_side``); a scenario's ``road_options`` override it.
-#: ``tests/test_metrics_report.py`` checks it against the road the simulator generates.
+#: ``tests/test_paper.py::test_road_omega_is_the_road_the_simulator_drives`` checks it against
+#: the road the simulator generates (env-core does not export its road defaults).
 ROAD_WAVELENGTH: dict[str, float] = {"sine": 0.75, "single-side": 0.75}
 #: Slack (s) on the window's ends, so that a sample time that is not a binary fraction keeps them.
 _WINDOW_EPS = 1e-9
@@ -162,13 +163,16 @@ def vehicle_speed(spec: ScenarioSpec) -> float:
     return float(m["params"]["speed"])
 
 
+def road_wavelength(spec: ScenarioSpec) -> float | None:
+    """The wavelength (m) of a periodic road: its ``road_options``' or the default; None for other roads."""
+    default = ROAD_WAVELENGTH.get(spec.road)
+    return None if default is None else float(spec.road_options.get("wavelength", default))
+
+
 def road_omega(spec: ScenarioSpec) -> float | None:
     """The angular frequency (rad/s) a periodic road drives: 2π·speed/wavelength; None for other roads."""
-    default = ROAD_WAVELENGTH.get(spec.road)
-    if default is None:
-        return None
-    wavelength = float(spec.road_options.get("wavelength", default))
-    return 2.0 * math.pi * vehicle_speed(spec) / wavelength
+    wavelength = road_wavelength(spec)
+    return None if wavelength is None else 2.0 * math.pi * vehicle_speed(spec) / wavelength
 
 
 def window(spec: ScenarioSpec, t: np.ndarray) -> np.ndarray:

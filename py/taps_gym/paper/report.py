@@ -350,7 +350,7 @@ def _differences(
     if "sine/zero" in results:
         spec = results["sine/zero"].spec
         base = params["a"] + params["b"]
-        wavelength = float(spec.road_options.get("wavelength", metrics.ROAD_WAVELENGTH[spec.road]))
+        wavelength = metrics.road_wavelength(spec) or float("nan")
         t4 = lambda a, s: P("table4", a, s, "reduction")  # noqa: E731
         red = {
             a: [results["sine/zero"].reduction(a, s, "A") for s in ("heave", "pitch")] for a in ("lqr", "mpc")
