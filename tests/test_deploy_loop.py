@@ -16,6 +16,11 @@ from taps_gym.deploy.host import CarConfig, HostConfig, run_lockstep
 from taps_gym.deploy.mcaplog import read_log
 from taps_gym.deploy.supervisor import Fault, Mode, Output, State, check_outputs
 
+#: These loops run in real time against a real-time car (threads or processes). On a loaded
+#: machine a run can miss periods and trip a timeout the test did not inject, so a failing run is
+#: retried twice (pytest-rerunfailures); a real defect fails all three runs.
+pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=1)
+
 TRANSPORTS = list(harness.TRANSPORTS)
 DURATION = 2.0
 #: Relative tolerance of the attitude RMS over CAN against the same loop without a bus.

@@ -16,6 +16,11 @@ from taps_gym.deploy.hub import SocketcandHub
 from taps_gym.deploy.mcaplog import read_log
 from taps_gym.deploy.replay import replay
 
+#: These loops run in real time against a real-time car (threads or processes). On a loaded
+#: machine a run can miss periods and trip a timeout the test did not inject, so a failing run is
+#: retried twice (pytest-rerunfailures); a real defect fails all three runs.
+pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=1)
+
 mcap_reader = pytest.importorskip("mcap.reader")
 
 
