@@ -261,3 +261,54 @@ def test_a_shipped_policy_runs_in_the_binary_as_its_onnx_export(binary: Path, tm
     print(f"CAN (Rust, ONNX) {can_rms}; lockstep ppo-mpc {rms['ppo-mpc']}; passive {rms['passive']}")
     np.testing.assert_allclose(can_rms[1:], rms["ppo-mpc"][1:], rtol=0.15)
     assert (can_rms[1:] < 0.5 * rms["passive"][1:]).all()
+
+
+def test_the_binary_writes_the_session_log_on_the_shared_schemas(binary: Path, tmp_path: Path):
+    """`taps-deploy --log`: every topic of log_schemas.json, one message per tick on the tick
+    topics with the schema's required fields, supervised commands that obey the supervisor's
+    invariants, the session's transitions as events, and the report naming the file."""
+    from taps_gym.deploy.mcaplog import SCHEMAS, TOPICS, read_log
+    from taps_gym.deploy.supervisor import Fault, Mode, Output, State, check_outputs
+
+    run = run_closed_loop(
+        "socketcand", tmp_path, agent="lqr", reference="zero", road="single-side", duration=1.0,
+        runtime="rust", car_log=False,
+    )  # fmt: skip
+    d = run.deploy
+    assert run.returncodes[0] == 0, run.output
+    assert d["log"] == str(run.deploy_log) and d["log_messages"] > 0
+    data = read_log(run.deploy_log)
+    assert not data.truncated, data.error
+    assert sum(len(v) for v in data.topics.values()) == d["log_messages"]
+    [(_, session)] = data.topics["/session"]
+    assert session["kind"] == "deploy" and session["config"]["runtime"] == "rust"
+    for topic in (
+        "/body/state",
+        "/reference",
+        "/estimate",
+        "/command/agent",
+        "/command/supervised",
+        "/timing",
+    ):
+        msgs = [m for _, m in data.topics[topic]]
+        assert [m["tick"] for m in msgs] == list(range(d["ticks"])), topic
+        required = SCHEMAS[TOPICS[topic]]["required"]
+        assert all(all(k in m for k in required) for m in msgs), topic
+    sup = [m for _, m in data.topics["/command/supervised"]]
+    outs = [
+        Output(Mode[m["mode"]], np.array(m["v"]), State[m["state"]], Fault[m["fault"]], m["limited"], 0)
+        for m in sup
+    ]
+    assert check_outputs(outs, 0.3, 20.0 * 0.01) == []
+    assert sum(o.state == State.ACTIVE for o in outs) == d["active_ticks"]
+    from taps_gym.envs import FullCarEnv
+
+    travel = FullCarEnv(preset="vehicle").car_params()["travel_limit"]
+    agent = [m for _, m in data.topics["/command/agent"]]
+    np.testing.assert_allclose(
+        [m["u"] for m in agent], np.clip([m["action"] for m in agent], -1, 1) * travel, rtol=1e-12
+    )
+    events = [m["message"] for _, m in data.topics["/supervisor/events"]]
+    assert any("INIT->STANDBY" in e for e in events) and any("STANDBY->ACTIVE" in e for e in events)
+    stamps = [t for t, _ in data.topics["/timing"]]
+    assert stamps == sorted(stamps) and (stamps[-1] - stamps[0]) / 1e9 >= 0.9 * d["ticks"] * 0.01

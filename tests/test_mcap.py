@@ -52,7 +52,7 @@ def test_writer_errors(tmp_path):
     with pytest.raises(OSError):
         _core.McapWriter(str(tmp_path / "missing" / "x.mcap"))
     w = _core.McapWriter(str(tmp_path / "y.mcap"))
-    with pytest.raises(ConfigError, match="unknown MCAP channel"):
+    with pytest.raises(ConfigError, match="MCAP channel id`: 7"):
         w.write(7, 0, b"{}")
     w.close()
     with pytest.raises(ValueError, match="closed"):

@@ -38,6 +38,9 @@ pub enum DeployError {
     /// The model could not be built.
     #[error("model: {0}")]
     Env(#[from] taps_env_core::EnvError),
+    /// An MCAP log could not be written (the path and the cause).
+    #[error("MCAP log {0}")]
+    Log(String),
     /// A numerical failure (estimator design).
     #[error("numerical: {0}")]
     Numerical(String),

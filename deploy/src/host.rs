@@ -183,6 +183,16 @@ pub struct TickResult {
     pub v_sent: [f64; 4],
     /// The agent's action (u / travel), if it ran.
     pub action: [f64; NU],
+    /// Whether the agent ran without an error.
+    pub agent_ok: bool,
+    /// The actuator demand of the action, m (clipped to the travel).
+    pub u: [f64; NU],
+    /// The speed the LPF reaches under `u`, m/s (the controller's command).
+    pub v_desired: [f64; NU],
+    /// The demand equivalent to `v_sent` on the LPF model, m.
+    pub u_applied: [f64; NU],
+    /// The sensor vector the estimator used (the last complete set).
+    pub sensors: [f64; N_SENSORS],
     /// The reference at this step.
     pub y_d: [f64; NY],
     /// The agent's compute time, s.
@@ -411,11 +421,12 @@ impl Host {
         let ok = self.agent.act(&self.obs, &mut action32).is_ok();
         let compute_s = clock() - t0;
         let mut action = [0.0; NU];
+        let mut u = [0.0; NU];
         let mut v_des = [0.0; NU];
         for i in 0..NU {
             action[i] = f64::from(action32[i]);
-            let u = action[i].clamp(-1.0, 1.0) * self.travel;
-            v_des[i] = self.lpf.speed_for_demand(pos[i], vel[i], u);
+            u[i] = action[i].clamp(-1.0, 1.0) * self.travel;
+            v_des[i] = self.lpf.speed_for_demand(pos[i], vel[i], u[i]);
         }
         let now = clock();
         let out = self.sup.step(
@@ -444,6 +455,11 @@ impl Host {
             frames,
             v_sent,
             action,
+            agent_ok: ok,
+            u,
+            v_desired: v_des,
+            u_applied,
+            sensors: self.sensors,
             y_d,
             compute_s,
             active_index,
@@ -459,6 +475,15 @@ impl Host {
     ) -> Result<[CanFrame; 2]> {
         let out = self.sup.shutdown(now, reason, clean);
         self.proto.command_frames(&out, 0.0, self.late_ticks)
+    }
+
+    /// The estimated road under the four wheels, m (for logs).
+    pub fn road_hat(&self) -> [f64; 4] {
+        let mut r = [0.0; 4];
+        for (o, v) in r.iter_mut().zip(self.kf.road()) {
+            *o = *v;
+        }
+        r
     }
 
     /// The state estimate (for logs).

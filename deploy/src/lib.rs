@@ -8,12 +8,14 @@
 //!   agents from the model).
 //! * [`bus`]: the bus trait; in-process, socketcand and SocketCAN buses.
 //! * [`runtime`]: the real-time loop of the `taps-deploy` binary.
+//! * [`log`]: MCAP session logs on the schemas shared with Python.
 
 pub mod bus;
 pub mod codec;
 pub mod error;
 pub mod estimator;
 pub mod host;
+pub mod log;
 pub mod protocol;
 pub mod runtime;
 pub mod simcar;

@@ -11,6 +11,8 @@
 //!   continuous and the shutdown's SAFE frames follow a complete tick.
 //! - `--fault-exit`: after a latched FAULT/ESTOP, SAFE frames for that long,
 //!   then exit 3; the hold restarts after every reset and re-arm.
+//! - `--log`: the MCAP session log (the Python loop's topics and schemas), written after each
+//!   tick's send so it is off the latency path; a write that fails stops the log, not the car.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -22,8 +24,9 @@ use serde_json::{json, Value};
 
 use crate::bus::Bus;
 use crate::error::{DeployError, Result};
-use crate::host::{Host, HostConfig};
-use crate::supervisor::{Fault, State};
+use crate::host::{Host, HostConfig, TickResult};
+use crate::log::{attitude_quaternion, json_list, SessionLog};
+use crate::supervisor::{Event, EventKind, Fault, State};
 
 /// Exit codes (as `taps deploy`).
 pub mod exit {
@@ -164,6 +167,10 @@ pub struct Report {
     pub last_status: (String, String),
     /// The peak resident memory of the process, KiB (Linux `VmHWM`).
     pub max_rss_kib: Option<u64>,
+    /// The MCAP log written (None: none).
+    pub log: Option<String>,
+    /// Messages in the log.
+    pub log_messages: u64,
 }
 
 /// The peak resident memory of this process in KiB (`VmHWM` of /proc/self/status).
@@ -193,8 +200,8 @@ impl Report {
             "compute_s": percentiles(&self.compute),
             "limited": self.limited,
             "inputs": self.inputs,
-            "log": null,
-            "log_messages": 0,
+            "log": self.log,
+            "log_messages": self.log_messages,
             "bus_errors": self.bus_errors,
             "last_status": {"state": self.last_status.0, "fault": self.last_status.1},
             "runtime": "rust",
@@ -254,9 +261,121 @@ pub fn build_host(cfg: &RunConfig) -> Result<Host> {
 /// [`run`] with a host built by [`build_host`].
 pub fn run_host(
     cfg: &RunConfig,
+    host: Host,
+    bus: &mut dyn Bus,
+    stop: &AtomicBool,
+) -> Result<Report> {
+    run_host_logged(cfg, host, bus, stop, None)
+}
+
+/// The session log's writer inside the loop: wall-clock stamps, the events already written.
+struct Logger {
+    log: SessionLog,
+    wall_start_ns: u64,
+    start: f64,
+    events_written: usize,
+    failed: Option<String>,
+}
+
+impl Logger {
+    fn ns(&self, t: f64) -> u64 {
+        self.wall_start_ns
+            .saturating_add(((t - self.start).max(0.0) * 1e9) as u64)
+    }
+
+    /// One tick's messages (the Python loop's `_log_tick` and `timing`).
+    fn tick(&mut self, tick: u64, t: f64, res: &TickResult, host: &Host, timing: Value) {
+        if self.failed.is_some() {
+            return;
+        }
+        let ns = self.ns(t);
+        let out = &res.output;
+        let sensors: Vec<f64> = if res.complete {
+            res.sensors.to_vec()
+        } else {
+            vec![f64::NAN; res.sensors.len()]
+        };
+        let q = if sensors[..3].iter().all(|v| v.is_finite()) {
+            attitude_quaternion(sensors[1], sensors[2])
+        } else {
+            [0.0, 0.0, 0.0, 1.0]
+        };
+        let z = if sensors[0].is_finite() {
+            sensors[0]
+        } else {
+            0.0
+        };
+        let messages = [
+            (
+                "/body/state",
+                json!({"tick": tick, "episode": 0, "active": out.state == State::Active,
+                "sensors": json_list(&sensors), "complete": res.complete}),
+            ),
+            (
+                "/attitude",
+                json!({"frame_id": "base_link", "pose": {
+                "position": {"x": 0.0, "y": 0.0, "z": z},
+                "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}}),
+            ),
+            (
+                "/reference",
+                json!({"tick": tick, "episode": 0, "y_d": json_list(&res.y_d)}),
+            ),
+            (
+                "/estimate",
+                json!({"tick": tick, "episode": 0, "x": json_list(&host.x_hat()),
+                "road": json_list(&host.road_hat())}),
+            ),
+            (
+                "/command/agent",
+                json!({"tick": tick, "episode": 0, "action": json_list(&res.action),
+                "u": json_list(&res.u), "v_desired": json_list(&res.v_desired), "ok": res.agent_ok,
+                "compute_s": res.compute_s}),
+            ),
+            (
+                "/command/supervised",
+                json!({"tick": tick, "episode": 0, "mode": out.mode.name(),
+                "state": out.state.name(), "fault": out.fault.name(), "v": json_list(&res.v_sent),
+                "u_applied": json_list(&res.u_applied), "limited": out.limited}),
+            ),
+            ("/timing", timing),
+        ];
+        for (topic, msg) in messages {
+            if let Err(e) = self.log.write(topic, ns, msg) {
+                self.failed = Some(e.to_string());
+                return;
+            }
+        }
+        self.events(host.sup.events());
+    }
+
+    /// The supervisor events not yet written, as foxglove.Log (the Python loop's levels).
+    fn events(&mut self, events: &[Event]) {
+        for e in events.iter().skip(self.events_written) {
+            if self.failed.is_some() {
+                return;
+            }
+            // The Python loop's levels: transitions and notes WARNING, the rest INFO.
+            let level = match e.kind {
+                EventKind::Transition | EventKind::Note => 3,
+                EventKind::Input | EventKind::Operator => 2,
+            };
+            let msg = json!({"level": level, "message": e.message(), "name": "supervisor", "file": "", "line": 0});
+            if let Err(err) = self.log.write("/supervisor/events", self.ns(e.t), msg) {
+                self.failed = Some(err.to_string());
+            }
+        }
+        self.events_written = events.len();
+    }
+}
+
+/// [`run_host`] that also writes the MCAP session log `log` (see the module docs).
+pub fn run_host_logged(
+    cfg: &RunConfig,
     mut host: Host,
     bus: &mut dyn Bus,
     stop: &AtomicBool,
+    log: Option<SessionLog>,
 ) -> Result<Report> {
     validate(cfg)?;
     let mut hc = cfg.host.clone();
@@ -291,6 +410,17 @@ pub fn run_host(
     let trace_path = std::env::var("TAPS_DEPLOY_TRACE").ok();
     let mut trace: Vec<[f64; 5]> = Vec::with_capacity(if trace_path.is_some() { cap } else { 0 });
     let start = now_s();
+    let wall_start_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+    let mut logger = log.map(|log| Logger {
+        log,
+        wall_start_ns,
+        start,
+        events_written: 0,
+        failed: None,
+    });
+    let mut prev_send: Option<f64> = None;
     let mut window = start;
     let mut standby_since: Option<f64> = None;
     let mut fault_since: Option<f64> = None;
@@ -373,6 +503,19 @@ pub fn run_host(
                 f64::from(u8::from(complete)),
             ]);
         }
+        if let Some(lg) = logger.as_mut() {
+            let timing = json!({
+                "tick": rep.ticks,
+                "period_s": prev_send.map(|p| t_sent - p),
+                "latency_s": complete.then_some(t_sent - arrival),
+                "exec_s": t_sent - taken,
+                "complete": complete,
+                "window_offset_s": complete.then_some(arrival - window),
+                "queue_s": complete.then_some(taken - arrival),
+            });
+            lg.tick(rep.ticks, t_sent, &res, &host, timing);
+        }
+        prev_send = Some(t_sent);
         let state = res.output.state;
         if matches!(state, State::Standby | State::Active) {
             if let Some(prev) = st.last_control_send {
@@ -477,6 +620,20 @@ pub fn run_host(
         }
         if i < 2 {
             std::thread::sleep(Duration::from_secs_f64(period));
+        }
+    }
+    if let Some(mut lg) = logger {
+        lg.events(host.sup.events());
+        let path = lg.log.path().to_string();
+        match (lg.failed.take(), lg.log.finish()) {
+            (None, Ok(n)) => {
+                rep.log = Some(path);
+                rep.log_messages = n;
+            }
+            (Some(e), _) | (None, Err(DeployError::Log(e))) => {
+                rep.reason.push_str(&format!("; log stopped: {e}"));
+            }
+            (None, Err(e)) => rep.reason.push_str(&format!("; log stopped: {e}")),
         }
     }
     rep.active_ticks = host.active_ticks;

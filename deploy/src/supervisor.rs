@@ -87,6 +87,16 @@ pub enum Mode {
     Active = 1,
 }
 
+impl Mode {
+    /// The name (as in the Python `Mode` enum).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Safe => "SAFE",
+            Self::Active => "ACTIVE",
+        }
+    }
+}
+
 /// The fault code latched with FAULT or ESTOP (HOST_STATUS `FAULT_CODE`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 #[repr(u8)]

@@ -20,7 +20,9 @@ fn deploy_err(e: DeployError) -> PyErr {
         DeployError::Agent(_) => Class::Agent,
         DeployError::Env(inner) => env_error_class(inner),
         DeployError::Numerical(_) => Class::Numerical,
-        DeployError::Dbc(_) | DeployError::Bus(_) | DeployError::Io(_) => Class::Taps,
+        DeployError::Dbc(_) | DeployError::Bus(_) | DeployError::Io(_) | DeployError::Log(_) => {
+            Class::Taps
+        }
     };
     class.err(e.to_string())
 }

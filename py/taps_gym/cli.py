@@ -665,7 +665,7 @@ def deploy(
     runtime: str = typer.Option(
         "auto",
         help="rust: the taps-deploy binary (shipped policies run as their ONNX export); python: the "
-        "Python loop; auto: rust unless --log, --road-profile, --sim-car or an SB3 zip needs the "
+        "Python loop; auto: rust unless --road-profile, --sim-car or an SB3 zip needs the "
         "Python loop (or no binary is built)",
     ),
 ) -> None:
@@ -679,7 +679,7 @@ def deploy(
             f"[red]error:[/red] invalid value for `--runtime`: {runtime!r} (allowed: auto, rust, python)"
         )
         raise typer.Exit(2)
-    needs_python = bool(log or road_profile or sim_car or agent.endswith(".zip"))
+    needs_python = bool(road_profile or sim_car or agent.endswith(".zip"))
     if runtime == "auto":
         try:
             rust_rt.find_binary()

@@ -13,6 +13,7 @@ use clap::Parser;
 use taps_deploy::bus::{Bus, InProcBus, SocketcandBus};
 use taps_deploy::error::{DeployError, Result};
 use taps_deploy::host::{preset_params, HostConfig};
+use taps_deploy::log::SessionLog;
 use taps_deploy::runtime::{self, exit, ArmMode, RunConfig};
 use taps_deploy::simcar::SimCar;
 
@@ -94,7 +95,7 @@ struct Args {
     /// after a latched FAULT/ESTOP, send SAFE this long, then exit 3
     #[arg(long, default_value_t = 0.5)]
     fault_exit: f64,
-    /// MCAP log of the session (not supported by this runtime yet)
+    /// MCAP log of the session (the Python loop's topics and schemas)
     #[arg(long, default_value = "")]
     log: String,
     /// JSON report of the session
@@ -190,13 +191,6 @@ fn config(args: &Args) -> Result<RunConfig> {
             "--road-profile",
             &args.road_profile,
             "none: the Rust runtime holds the estimated road; use the Python loop for a profile",
-        ));
-    }
-    if !args.log.is_empty() {
-        return Err(DeployError::invalid(
-            "--log",
-            &args.log,
-            "none: MCAP logging is not in the Rust runtime yet (use the Python loop)",
         ));
     }
     if !args.sim_car.is_empty() && (args.sim_car != "flat" || args.interface != "virtual") {
@@ -383,7 +377,25 @@ fn main() -> ExitCode {
         "taps-deploy {} on {}:{} at {} Hz (arm {:?}); Ctrl-C sends SAFE and stops",
         args.agent, args.interface, args.channel, args.rate, cfg.arm
     );
-    let rep = match runtime::run_host(&cfg, host, bus.as_mut(), &stop) {
+    let log = if args.log.is_empty() {
+        None
+    } else {
+        let config = serde_json::json!({
+            "runtime": "rust", "agent": args.agent, "reference": args.reference,
+            "duration": args.duration, "rate": args.rate, "preset": args.preset,
+            "interface": args.interface, "channel": args.channel, "v_max": host.v_max,
+            "a_max": args.a_max, "timeout_periods": args.timeout_periods,
+            "road_preview": args.road_preview,
+        });
+        match SessionLog::create(std::path::Path::new(&args.log), "deploy", config) {
+            Ok(l) => Some(l),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(exit::BAD_ARGS as u8);
+            }
+        }
+    };
+    let rep = match runtime::run_host_logged(&cfg, host, bus.as_mut(), &stop, log) {
         Ok(r) => r,
         Err(e) => {
             car_done.store(true, Ordering::SeqCst);

@@ -260,7 +260,7 @@ def run_closed_loop(
             ``timeout_periods`` (10) and ``deadline`` (100 ms) are looser than the deploy
             defaults (5 periods, one period) so that a loaded test machine does not trip them.
         runtime: ``"rust"`` runs the ``taps-deploy`` binary as the host (socketcand transport
-            only; it writes no MCAP log, so ``deploy_log`` is None).
+            only; its MCAP log has the Python loop's topics and schemas).
         deploy_args: extra arguments of the deploy command (socketcand transport).
 
     Raises:
@@ -278,7 +278,7 @@ def run_closed_loop(
     tag = uuid.uuid4().hex[:8]
     session = Session(
         work=work, tag=tag, agent=agent, reference=reference, road=road, duration=duration,
-        faults=tuple(faults), deploy_log=work / f"deploy-{tag}.mcap" if log and runtime == "python" else None,
+        faults=tuple(faults), deploy_log=work / f"deploy-{tag}.mcap" if log else None,
         car_log=work / f"car-{tag}.mcap" if car_log else None, fault_exit=fault_exit, timeout=timeout,
         rate=rate, noise=noise, timeout_periods=timeout_periods, deadline=deadline,
         rt_priority=int(rt_priority), runtime=runtime, deploy_args=tuple(deploy_args),

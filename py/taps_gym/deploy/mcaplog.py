@@ -1,5 +1,8 @@
 """MCAP logs of sim episodes and deploy sessions, one JSON-schema set for both (docs/design.md §9).
 
+The schemas are data (``log_schemas.json``), shared with the ``taps-deploy`` binary, which
+writes the same topics from Rust (``deploy/src/log.rs``).
+
 Writing goes through the Rust ``mcap`` crate (``taps_gym._core.McapWriter``), which
 finishes a chunk at least every ``flush_interval`` (0.5 s by default), so a crash
 loses at most that much. Reading uses the Python ``mcap`` package and tolerates a
@@ -24,8 +27,8 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -36,194 +39,11 @@ from taps_gym import _core
 __all__ = ["SCHEMAS", "TOPICS", "LogData", "SessionLog", "read_log"]
 
 
-def _arr(n: int, desc: str) -> dict[str, Any]:
-    return {
-        "type": "array",
-        "items": {"type": ["number", "null"]},
-        "minItems": n,
-        "maxItems": n,
-        "description": desc,
-    }
-
-
-_TIME = {
-    "type": "object",
-    "title": "time",
-    "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
-}
-_TICK = {"type": "integer", "description": "deploy tick or sim step index"}
-_EPISODE = {"type": "integer", "description": "episode index in a sim recording (0 in a deploy session)"}
-
-
-def _obj(title: str, props: dict[str, Any], required: Iterable[str] = ()) -> dict[str, Any]:
-    return {
-        "$schema": "http://json-schema.org/draft-07/schema#",
-        "title": title,
-        "type": "object",
-        "properties": {"timestamp": _TIME, **props},
-        "required": ["timestamp", *required],
-    }
-
-
-SCHEMAS: dict[str, dict[str, Any]] = {
-    "taps.Session": _obj(
-        "taps.Session",
-        {
-            "kind": {"type": "string", "enum": ["deploy", "sim", "sim-car", "replay"]},
-            "config": {"type": "object"},
-        },
-        ["kind", "config"],
-    ),
-    "taps.BodyState": _obj(
-        "taps.BodyState",
-        {
-            "tick": _TICK,
-            "episode": _EPISODE,
-            "active": {
-                "type": "boolean",
-                "description": "the scenario clock runs (supervisor ACTIVE / sim step)",
-            },
-            "sensors": _arr(17, "z, theta, phi, rates, accelerations, actuator positions and speeds (SI)"),
-            "complete": {"type": "boolean", "description": "all sensor frames of this period arrived"},
-            "x": _arr(22, "true state (sim and HIL car only)"),
-            "y": _arr(6, "outputs z, z_ddot, theta, theta_ddot, phi, phi_ddot (sim and HIL car only)"),
-        },
-        ["tick", "sensors"],
-    ),
-    "taps.Reference": _obj(
-        "taps.Reference",
-        {"tick": _TICK, "episode": _EPISODE, "y_d": _arr(6, "reference y_d")},
-        ["tick", "y_d"],
-    ),
-    "taps.EstimatedState": _obj(
-        "taps.EstimatedState",
-        {
-            "tick": _TICK,
-            "episode": _EPISODE,
-            "x": _arr(22, "estimated state"),
-            "road": _arr(4, "estimated road under the wheels, m"),
-            "road_preview": {
-                "type": "array",
-                "items": {"type": ["number", "null"]},
-                "description": "sim only: the env's road preview, (H+1)*4 row-major",
-            },
-        },
-        ["tick", "x"],
-    ),
-    "taps.AgentCommand": _obj(
-        "taps.AgentCommand",
-        {
-            "tick": _TICK,
-            "episode": _EPISODE,
-            "action": _arr(4, "the agent's action (demand / travel limit)"),
-            "u": _arr(4, "actuator extension demand u, m"),
-            "v_desired": _arr(4, "actuator speed the LPF reaches under u, m/s"),
-            "ok": {"type": "boolean"},
-            "compute_s": {"type": "number"},
-        },
-        ["tick", "u"],
-    ),
-    "taps.SupervisedCommand": _obj(
-        "taps.SupervisedCommand",
-        {
-            "tick": _TICK,
-            "episode": _EPISODE,
-            "mode": {"type": "string", "enum": ["SAFE", "ACTIVE"]},
-            "state": {"type": "string", "enum": ["INIT", "STANDBY", "ACTIVE", "FAULT", "ESTOP"]},
-            "fault": {"type": "string"},
-            "v": _arr(4, "actuator speed command sent, m/s (after quantization)"),
-            "u_applied": _arr(4, "the demand equivalent to v on the LPF model, m"),
-            "limited": {"type": "boolean"},
-        },
-        ["tick", "mode", "state", "v"],
-    ),
-    "taps.CanFrame": _obj(
-        "taps.CanFrame",
-        {
-            "dir": {"type": "string", "enum": ["rx", "tx"]},
-            "id": {"type": "integer"},
-            "name": {"type": ["string", "null"]},
-            "data": {"type": "string", "description": "payload, hex"},
-            "bus_time": {"type": "number", "description": "the interface's timestamp, s"},
-        },
-        ["dir", "id", "data"],
-    ),
-    "taps.Timing": _obj(
-        "taps.Timing",
-        {
-            "tick": _TICK,
-            "period_s": {"type": ["number", "null"]},
-            "latency_s": {"type": ["number", "null"]},
-            "exec_s": {"type": "number"},
-            "complete": {"type": "boolean"},
-            "window_offset_s": {
-                "type": ["number", "null"],
-                "description": "sensor set arrival - window start",
-            },
-            "queue_s": {"type": ["number", "null"], "description": "arrival to the loop taking the frame"},
-        },
-        ["tick"],
-    ),
-    "foxglove.Log": {
-        "$schema": "http://json-schema.org/draft-07/schema#",
-        "title": "foxglove.Log",
-        "description": "A log message",
-        "type": "object",
-        "properties": {
-            "timestamp": _TIME,
-            "level": {"type": "integer", "description": "1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL"},
-            "message": {"type": "string"},
-            "name": {"type": "string"},
-            "file": {"type": "string"},
-            "line": {"type": "integer", "minimum": 0},
-        },
-    },
-    "foxglove.PoseInFrame": {
-        "$schema": "http://json-schema.org/draft-07/schema#",
-        "title": "foxglove.PoseInFrame",
-        "description": "A timestamped pose for an object or reference frame in 3D space",
-        "type": "object",
-        "properties": {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "pose": {
-                "type": "object",
-                "properties": {
-                    "position": {
-                        "type": "object",
-                        "properties": {
-                            "x": {"type": "number"},
-                            "y": {"type": "number"},
-                            "z": {"type": "number"},
-                        },
-                    },
-                    "orientation": {
-                        "type": "object",
-                        "properties": {
-                            "x": {"type": "number"},
-                            "y": {"type": "number"},
-                            "z": {"type": "number"},
-                            "w": {"type": "number"},
-                        },
-                    },
-                },
-            },
-        },
-    },
-}
-
-TOPICS: dict[str, str] = {
-    "/session": "taps.Session",
-    "/body/state": "taps.BodyState",
-    "/reference": "taps.Reference",
-    "/estimate": "taps.EstimatedState",
-    "/command/agent": "taps.AgentCommand",
-    "/command/supervised": "taps.SupervisedCommand",
-    "/can/frames": "taps.CanFrame",
-    "/supervisor/events": "foxglove.Log",
-    "/attitude": "foxglove.PoseInFrame",
-    "/timing": "taps.Timing",
-}
+#: The one schema set (``log_schemas.json`` beside this module; the ``taps-deploy`` binary embeds
+#: the same file): topic → schema name, and schema name → JSON schema.
+_SCHEMA_FILE = json.loads(resources.files("taps_gym.deploy").joinpath("log_schemas.json").read_text("utf-8"))
+TOPICS: dict[str, str] = dict(_SCHEMA_FILE["topics"])
+SCHEMAS: dict[str, dict[str, Any]] = dict(_SCHEMA_FILE["schemas"])
 
 
 def _list(v: Any) -> list[float | None]:
