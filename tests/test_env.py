@@ -9,9 +9,75 @@ import stable_baselines3.common.env_checker as sb3_checker
 import taps_gym
 from conftest import ENV_ID, only_acceptable_warnings, random_actions
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from scipy.linalg import expm
 from taps_gym import FullCarEnv
 
 SCENARIOS = list(taps_gym.PAPER_SCENARIOS)
+
+
+# --------------------------------------------------------------------------- an independent model
+
+
+def numpy_model(p: dict, dt: float) -> dict[str, np.ndarray]:
+    """The linear full car of docs/model.md §2 built from the parameters in plain NumPy.
+
+    Written apart from env-core: the forces row by row from the geometry, and the
+    discretization by Van Loan's block exponential (SciPy), not env-core's augmented one:
+    ``expm([[A, I, 0], [0, 0, I], [0, 0, 0]]·T)`` holds ``e^{AT}``, ``∫₀ᵀ e^{Aτ} dτ`` and
+    ``∫₀ᵀ e^{Aτ}(T − τ) dτ``.
+    """
+    nx, nu, nw = 22, 4, 4
+    z, zd, th, thd, ph, phd, zw, zwd, up, upd = 0, 1, 2, 3, 4, 5, 6, 10, 14, 18
+    lever = np.array([-p["a"], -p["a"], p["b"], p["b"]])
+    side = np.array([p["b_f"], -p["b_f"], p["b_r"], -p["b_r"]]) / 2
+    e = np.eye(nx)
+    a, b, d = np.zeros((nx, nx)), np.zeros((nx, nu)), np.zeros((nx, nw))
+    force = np.array(
+        [
+            p["k_s"] * (e[zw + i] - (e[z] + lever[i] * e[th] + side[i] * e[ph]) + e[up + i])
+            + p["c_s"] * (e[zwd + i] - (e[zd] + lever[i] * e[thd] + side[i] * e[phd]) + e[upd + i])
+            for i in range(4)
+        ]
+    )
+    a[z], a[th], a[ph] = e[zd], e[thd], e[phd]
+    a[zd] = force.sum(axis=0) / p["m_b"]
+    a[thd] = lever @ force / p["i_p"]
+    a[phd] = side @ force / p["i_r"]
+    wc2, damp = p["omega_c"] ** 2, 2 * p["zeta"] * p["omega_c"]
+    for i in range(4):
+        a[zw + i] = e[zwd + i]
+        a[zwd + i] = (-force[i] - p["k_t"] * e[zw + i]) / p["m_w"]
+        d[zwd + i, i] = p["k_t"] / p["m_w"]
+        a[up + i] = e[upd + i]
+        a[upd + i] = -wc2 * e[up + i] - damp * e[upd + i]
+        b[upd + i, i] = wc2
+    c = np.array([e[z], a[zd], e[th], a[thd], e[ph], a[phd]])
+    m = np.zeros((3 * nx, 3 * nx))
+    m[:nx, :nx] = a
+    m[:nx, nx : 2 * nx] = np.eye(nx)
+    m[nx : 2 * nx, 2 * nx :] = np.eye(nx)
+    f = expm(m * dt)
+    ad, int0, int1 = f[:nx, :nx], f[:nx, nx : 2 * nx], f[:nx, 2 * nx :]
+    return {"A": a, "B": b, "D": d, "C": c, "Ad": ad, "Bd": int0 @ b, "Dd": int0 @ d, "Gamma1": int1 @ d / dt}
+
+
+def numpy_step(m: dict, x: np.ndarray, u: np.ndarray, w0: np.ndarray, w1: np.ndarray, travel: float):
+    """One plant step: first-order hold on the road, then the actuator end stops.
+
+    Returns the next state and the number of actuators at their end stop, as a range
+    (fewest, most): an actuator resting on its stop under a full demand lands within
+    rounding of ±travel, where the two implementations may round either way. An actuator
+    beyond ±travel is put on the stop, and its speed is zeroed when it points further out.
+    """
+    g1 = m["Gamma1"]
+    nxt = m["Ad"] @ x + m["Bd"] @ u + (m["Dd"] - g1) @ w0 + g1 @ w1
+    pos, vel = nxt[14:18], nxt[18:22]
+    excess = np.abs(pos) - travel
+    out = excess > 0
+    pos = np.clip(pos, -travel, travel)
+    nxt[14:18] = pos
+    nxt[18:22] = np.where(out & (vel * pos > 0), 0.0, vel)
+    return nxt, (int(np.sum(excess > 1e-12)), int(np.sum(excess > -1e-12)))
 
 
 def test_paper_suite_is_the_eleven_cases():
@@ -70,6 +136,10 @@ def test_make_reset_step_smoke():
     np.testing.assert_array_equal(obs[: taps_gym.config.NX], env.unwrapped.state.astype(np.float32))
     layout = env.unwrapped.obs_layout
     np.testing.assert_array_equal(layout["reference"].take(obs)[0], info["reference"].astype(np.float32))
+    np.testing.assert_array_equal(layout["road"].take(obs)[0], info["road"].astype(np.float32))
+    # y is the output map of the independently built model applied to the new state.
+    model = numpy_model(env.unwrapped.params, env.unwrapped.dt)
+    np.testing.assert_allclose(info["y"], model["C"] @ env.unwrapped.state, rtol=1e-9, atol=1e-12)
     assert terminated is False and truncated is False
     for key in (
         "y",
@@ -84,6 +154,46 @@ def test_make_reset_step_smoke():
         assert key in info
     assert info["y"].shape == (6,) and info["road"].shape == (4,) and info["u"].shape == (4,)
     env.close()
+
+
+def test_model_matrices_equal_an_independent_numpy_build():
+    env = FullCarEnv(scenario="single-side/sine", duration=0.5)
+    ours = numpy_model(env.params, env.dt)
+    theirs = env.linear_system()
+    for key, value in ours.items():
+        scale = np.abs(value).max()
+        np.testing.assert_allclose(getattr(theirs, key), value, rtol=0, atol=1e-12 * scale, err_msg=key)
+
+
+@pytest.mark.parametrize("scenario", ["single-side/sine", "iso-c/step"])
+def test_each_step_equals_the_numpy_discretized_model(scenario, rng):
+    # The env's step, state by state, against x⁺ = Ad x + Bd u + (Dd − Γ₁) w_k + Γ₁ w_{k+1}
+    # with the end stops, from the NumPy model above. Full-scale random actions drive the
+    # actuators into their stops, so the saturation rule and its count are checked too.
+    env = FullCarEnv(scenario=scenario, duration=1.0)
+    obs, _ = env.reset(seed=4)
+    model = numpy_model(env.params, env.dt)
+    travel = env.params["travel_limit"]
+    road = env.obs_layout["road"].take(obs)[0].astype(np.float64)
+    np.testing.assert_array_equal(road, 0.0)  # static equilibrium on a flat start
+    x = env.state.copy()
+    np.testing.assert_array_equal(x, 0.0)
+    saturated = 0
+    for k in range(100):
+        if k % 25 == 0:  # a full-travel demand held long enough to reach the stops, with noise
+            hold = rng.choice([-1.5, 1.5], size=4)
+        a = (hold + random_actions(rng, (4,), scale=0.3)).astype(np.float32)
+        obs, _, _, _, info = env.step(a)
+        u = np.clip(a.astype(np.float64), -1.0, 1.0) * travel
+        want, (fewest, most) = numpy_step(model, x, u, road, info["road"], travel)
+        np.testing.assert_allclose(env.state, want, rtol=1e-9, atol=1e-12, err_msg=f"step {k}")
+        assert fewest <= info["saturated_travel"] <= most, k
+        np.testing.assert_allclose(info["y"], model["C"] @ env.state, rtol=1e-9, atol=1e-9, err_msg=f"step {k}")
+        np.testing.assert_array_equal(obs[: taps_gym.config.NX], env.state.astype(np.float32))
+        saturated += fewest
+        x, road = env.state.copy(), info["road"]
+    assert saturated > 0  # the end-stop branch was exercised
+    assert np.abs(x[[0, 2, 4]]).max() > 1e-4  # and the body moved
 
 
 def test_default_scenario_and_kwargs_pass_through():

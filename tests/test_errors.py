@@ -25,6 +25,7 @@ from taps_gym.errors import (
     UnknownNameError,
 )
 from taps_gym.sb3 import TapsVecEnv
+from test_env import numpy_model, numpy_step
 
 ALL_ERRORS = [
     ActionError,
@@ -291,14 +292,23 @@ def test_finite_actions_keep_the_observation_finite(actions, scenario, as_float3
     env = FullCarEnv(scenario=scenario, duration=0.08)
     obs, _ = env.reset(seed=0)
     assert np.isfinite(obs).all()
+    model = numpy_model(env.params, env.dt)
+    x, road = env.state.copy(), np.zeros(4)  # every built-in road starts flat at rest
     for k, a in enumerate(actions):
         obs, reward, _, truncated, info = env.step(a)
         assert np.isfinite(obs).all(), k
         assert np.isfinite(reward), k
-        assert np.isfinite(env.state).all(), k
-        assert np.all(np.abs(env.state[taps_gym.config.ACTUATOR]) <= 0.25 + 1e-12)  # travel limit
         # The applied demand is the clipped action times the travel limit, exactly.
-        np.testing.assert_array_equal(info["u"], np.clip(a.astype(np.float64), -1.0, 1.0) * 0.25)
+        u = np.clip(a.astype(np.float64), -1.0, 1.0) * 0.25
+        np.testing.assert_array_equal(info["u"], u)
         assert info["clipped"] == int(np.sum(np.abs(a.astype(np.float64)) > 1.0))
+        # The next state is the independent NumPy plant step (end stops included), whatever
+        # the action's size: a huge action is a full-travel demand, nothing more.
+        want, (fewest, most) = numpy_step(model, x, u, road, info["road"], 0.25)
+        np.testing.assert_allclose(env.state, want, rtol=1e-9, atol=1e-12, err_msg=f"step {k}")
+        assert fewest <= info["saturated_travel"] <= most, k
+        x, road = env.state.copy(), info["road"]
         if truncated:
             obs, _ = env.reset()
+            x, road = env.state.copy(), np.zeros(4)
+            np.testing.assert_array_equal(x, 0.0)

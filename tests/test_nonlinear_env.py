@@ -13,12 +13,28 @@ from taps_gym.errors import ConfigError, UnknownNameError
 def test_nonlinear_env_passes_the_checker_and_reports_its_signals():
     env = gym.make("taps_gym/FullCar-v0", scenario="single-side/zero", plant="nonlinear", duration=0.5)
     check_env(env.unwrapped, skip_render_check=True)
+    car = env.unwrapped
     obs, _ = env.reset(seed=0)
     for _ in range(30):
         obs, r, _, _, info = env.step(np.zeros(4, dtype=np.float32))
-    assert np.isfinite(obs).all() and np.isfinite(r)
+        # The reward is the stage cost recomputed from the reported signals (no control cost
+        # for a zero action), and the observation starts with the plant's state.
+        e = info["reference"] - info["y"]
+        assert r == pytest.approx(-(e @ car.Q @ e), rel=1e-12)
+        assert info["cost_control"] == 0.0
+        np.testing.assert_array_equal(obs[: taps_gym.config.NX], car.state.astype(np.float32))
+        np.testing.assert_array_equal(info["y"][[0, 2, 4]], car.state[[0, 2, 4]])  # z, θ, φ
     assert {"lateral_acc", "lift_off", "end_stop"} <= set(info)
-    assert info["lateral_acc"] > 0  # left side up on the single-side road: φ > 0, a_y > 0
+    # A zero demand leaves the actuators at rest, exactly.
+    np.testing.assert_array_equal(car.state[taps_gym.config.ACTUATOR], 0.0)
+    np.testing.assert_array_equal(car.state[taps_gym.config.ACTUATOR_SPEED], 0.0)
+    # The single-side road lifts the left wheels only (corners 1 and 3; after 0.3 s at 1 m/s
+    # only the front has reached it) ...
+    assert info["road"][0] > 0
+    np.testing.assert_array_equal(info["road"][[1, 3]], 0.0)
+    # ... so the left side goes up: φ > 0 and a_y > 0.
+    assert car.state[4] > 0
+    assert info["lateral_acc"] > 0
 
 
 def test_the_nonlinear_plant_tends_to_the_linear_one_for_small_motions():

@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 from conftest import random_actions
-from taps_gym import FullCarEnv
+from taps_gym import FullCarEnv, FullCarVectorEnv
 from taps_gym.sb3 import TapsVecEnv
 
 N = 4
@@ -141,5 +141,32 @@ def test_ppo_learns_through_the_adapter():
     # VecMonitor saw the 20-step episodes end through the adapter's dones.
     assert len(model.ep_info_buffer) > 0
     assert all(ep["l"] == 20 for ep in model.ep_info_buffer)
-    actions, _ = model.predict(venv.reset(), deterministic=True)
-    assert actions.shape == (N, 4) and np.isfinite(actions).all()
+    # The trained policy driven through the adapter sees exactly what FullCarVectorEnv gives
+    # for the same seeds and actions, step by step, across the episode end: the adapter's
+    # same-step reset keeps the last observation in terminal_observation and returns the
+    # observation that Gymnasium's NEXT_STEP autoreset gives one step later.
+    adapter = TapsVecEnv(num_envs=N, scenario=SCENARIO, duration=DURATION)
+    assert adapter.action_space == FullCarEnv(scenario=SCENARIO).action_space
+    vec = FullCarVectorEnv(num_envs=N, scenario=SCENARIO, duration=DURATION)
+    adapter.seed(5)
+    obs = adapter.reset()
+    vobs, _ = vec.reset(seed=5)  # car i gets 5 + i on both
+    np.testing.assert_array_equal(obs, vobs)
+    moved = 0.0
+    for k in range(1, 26):
+        actions, _ = model.predict(obs, deterministic=True)
+        assert np.all(np.abs(actions) <= 1.0)  # clipped to the adapter's action space
+        moved = max(moved, float(np.abs(actions).max()))
+        obs, rewards, dones, infos = adapter.step(actions)
+        vobs, vrewards, terminated, truncated, _ = vec.step(actions)
+        np.testing.assert_allclose(rewards, vrewards, rtol=1e-6, err_msg=f"step {k}")
+        assert not terminated.any()
+        np.testing.assert_array_equal(dones, truncated)
+        assert dones.all() == (k == 20) and dones.any() == (k == 20), k
+        if k == 20:
+            for i, info in enumerate(infos):
+                np.testing.assert_array_equal(info["terminal_observation"], vobs[i])
+            vobs, vrewards, *_ = vec.step(np.zeros((N, 4), np.float32))  # the reset step
+            np.testing.assert_array_equal(vrewards, 0.0)
+        np.testing.assert_array_equal(obs, vobs, err_msg=f"step {k}")
+    assert moved > 0.0  # the policy acted
