@@ -62,13 +62,17 @@ def test_error_hierarchy():
 # --------------------------------------------------------------------------- actions
 
 
-@pytest.fixture
-def running_env() -> FullCarEnv:
+def _running_env() -> FullCarEnv:
     env = FullCarEnv(scenario="sine/zero", duration=1.0)
     env.reset(seed=0)
     for _ in range(5):
         env.step(np.array([0.2, -0.1, 0.05, 0.3], np.float32))
     return env
+
+
+@pytest.fixture
+def running_env() -> FullCarEnv:
+    return _running_env()
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf], ids=["nan", "inf", "-inf"])
@@ -81,10 +85,13 @@ def test_non_finite_action_raises_and_changes_nothing(running_env, bad, dtype):
         env.step(action)
     assert "actuator 1" in str(info.value)
     np.testing.assert_array_equal(env.state, before)
-    # The next valid step works and continues from the same state.
+    # The next valid step works and continues from the same state: it equals the step of a
+    # twin env that never saw the bad action.
     obs, reward, _, _, step_info = env.step(np.zeros(4, np.float32))
-    assert np.isfinite(obs).all() and np.isfinite(reward)
-    assert step_info["step"] == 6
+    twin_obs, twin_reward, _, _, twin_info = _running_env().step(np.zeros(4, np.float32))
+    np.testing.assert_array_equal(obs, twin_obs)
+    assert reward == twin_reward
+    assert step_info["step"] == twin_info["step"] == 6
 
 
 @pytest.mark.parametrize(
@@ -98,8 +105,11 @@ def test_wrong_action_shape_raises(running_env, shape):
 
 
 def test_action_as_list_is_accepted(running_env):
-    obs, *_ = running_env.step([0.0, 0.1, 0.2, 0.3])
-    assert obs.shape == (232,)
+    obs, reward, *_ = running_env.step([0.0, 0.1, 0.2, 0.3])
+    # The same step as the float32 array of the same numbers.
+    twin_obs, twin_reward, *_ = _running_env().step(np.array([0.0, 0.1, 0.2, 0.3], np.float32))
+    np.testing.assert_array_equal(obs, twin_obs)
+    assert reward == twin_reward
 
 
 @pytest.mark.parametrize("shape", [(4, 3), (3, 4), (12,), (4,), (3, 4, 1)])
@@ -118,8 +128,13 @@ def test_vector_env_wrong_float64_batch_shape_raises(shape):
             venv.step(np.zeros(shape, dtype=np.float64))
     for i in range(3):
         np.testing.assert_array_equal(venv.state(i), before[i])
-    obs, *_ = venv.step(np.zeros((3, 4), dtype=np.float64))
-    assert obs.shape == (3, 232)
+    # The rejected step left no trace: the next one equals a twin's first step.
+    obs, reward, *_ = venv.step(np.zeros((3, 4), dtype=np.float64))
+    twin = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
+    twin.reset(seed=0)
+    twin_obs, twin_reward, *_ = twin.step(np.zeros((3, 4), dtype=np.float64))
+    np.testing.assert_array_equal(obs, twin_obs)
+    np.testing.assert_array_equal(reward, twin_reward)
 
 
 @pytest.mark.filterwarnings("ignore:The `render_mode` attribute is not defined:UserWarning")
