@@ -370,6 +370,16 @@ def test_preview_steps_option():
     assert env.obs_layout["road"].shape == (1, 4)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (22 + 6 + 4,)
+    # Without preview the observation is the first row of each block of the full one.
+    full = FullCarEnv(scenario="iso-c/zero", duration=0.5)
+    full_obs, _ = full.reset(seed=0)
+    action = np.array([0.3, -0.2, 0.1, 0.0], np.float32)
+    for _ in range(3):
+        lay = full.obs_layout
+        first_rows = [full_obs[lay["state"].slice], lay["reference"].take(full_obs)[0], lay["road"].take(full_obs)[0]]
+        np.testing.assert_array_equal(obs, np.concatenate(first_rows))
+        obs, *_ = env.step(action)
+        full_obs, *_ = full.step(action)
 
 
 def test_warning_filter_rejects_unexpected_warnings():
