@@ -188,7 +188,9 @@ def test_each_step_equals_the_numpy_discretized_model(scenario, rng):
         want, (fewest, most) = numpy_step(model, x, u, road, info["road"], travel)
         np.testing.assert_allclose(env.state, want, rtol=1e-9, atol=1e-12, err_msg=f"step {k}")
         assert fewest <= info["saturated_travel"] <= most, k
-        np.testing.assert_allclose(info["y"], model["C"] @ env.state, rtol=1e-9, atol=1e-9, err_msg=f"step {k}")
+        np.testing.assert_allclose(
+            info["y"], model["C"] @ env.state, rtol=1e-9, atol=1e-9, err_msg=f"step {k}"
+        )
         np.testing.assert_array_equal(obs[: taps_gym.config.NX], env.state.astype(np.float32))
         saturated += fewest
         x, road = env.state.copy(), info["road"]
@@ -376,7 +378,11 @@ def test_preview_steps_option():
     action = np.array([0.3, -0.2, 0.1, 0.0], np.float32)
     for _ in range(3):
         lay = full.obs_layout
-        first_rows = [full_obs[lay["state"].slice], lay["reference"].take(full_obs)[0], lay["road"].take(full_obs)[0]]
+        first_rows = [
+            full_obs[lay["state"].slice],
+            lay["reference"].take(full_obs)[0],
+            lay["road"].take(full_obs)[0],
+        ]
         np.testing.assert_array_equal(obs, np.concatenate(first_rows))
         obs, *_ = env.step(action)
         full_obs, *_ = full.step(action)

@@ -389,7 +389,10 @@ fn a_timeout_in_standby_latches_fault() {
     r.sup.check_timeouts(last + TMO);
     assert_eq!(r.sup.state(), State::Standby);
     r.sup.check_timeouts(last + TMO + TINY);
-    assert_eq!((r.sup.state(), r.sup.fault()), (State::Fault, Fault::Timeout));
+    assert_eq!(
+        (r.sup.state(), r.sup.fault()),
+        (State::Fault, Fault::Timeout)
+    );
 }
 
 #[test]
@@ -475,7 +478,13 @@ fn bad_frames_count_until_recover_frames_good_ones_in_a_row() {
 fn range_edges_fault_bits_and_frozen_values() {
     let mut r = R::new(None);
     // Raw ranges are inclusive.
-    for (v, ok) in [(100, true), (-100, true), (101, false), (0, true), (-101, false)] {
+    for (v, ok) in [
+        (100, true),
+        (-100, true),
+        (101, false),
+        (0, true),
+        (-101, false),
+    ] {
         let d = r.next(ACT, v, 0);
         assert_eq!(r.feed(d), ok, "raw {v}");
         // A bad value makes the input invalid now; the next good frame makes it valid.
@@ -512,7 +521,10 @@ fn range_edges_fault_bits_and_frozen_values() {
         let d = r.next(IMU, 7, 0);
         r.feed(d);
     }
-    assert_eq!((r.sup.state(), r.sup.fault()), (State::Fault, Fault::Frozen));
+    assert_eq!(
+        (r.sup.state(), r.sup.fault()),
+        (State::Fault, Fault::Frozen)
+    );
 }
 
 #[test]
@@ -694,7 +706,11 @@ fn the_heartbeat_trips_active_one_step_after_its_timeout() {
         (State::Fault, Fault::OperatorTimeout)
     );
     let ev = r.sup.events().last().unwrap();
-    assert!(ev.reason.contains("heartbeat lost (0.2500 s)"), "{}", ev.reason);
+    assert!(
+        ev.reason.contains("heartbeat lost (0.2500 s)"),
+        "{}",
+        ev.reason
+    );
     // Outside ACTIVE the heartbeat is not needed.
     let mut r = R::new(Some(0.25)).standby();
     r.sup.check_timeouts(r.t + 0.3);
@@ -748,7 +764,10 @@ fn estop_from_any_state_keeps_its_first_code_and_only_reset_leaves_it() {
         // Good inputs, arm and disarm do not leave ESTOP.
         for _ in 0..3 {
             let out = r.period_cmd(&[0.5; N_OUT]);
-            assert_eq!((out.state, out.mode, out.speeds), (State::Estop, Mode::Safe, [0.0; 4]));
+            assert_eq!(
+                (out.state, out.mode, out.speeds),
+                (State::Estop, Mode::Safe, [0.0; 4])
+            );
             assert_eq!(out.fault, Fault::OperatorEstop);
         }
         assert!(!r.sup.arm(r.t));
@@ -815,7 +834,10 @@ fn the_controller_is_checked_only_in_standby_and_active() {
     // In STANDBY it is: the output of an armed-next controller must be sane too.
     let mut r = R::new(None).standby();
     let out = r.tick(Some(&[0.0, 0.0, f64::INFINITY, 0.0]));
-    assert_eq!((out.state, out.fault), (State::Fault, Fault::OutputNonfinite));
+    assert_eq!(
+        (out.state, out.fault),
+        (State::Fault, Fault::OutputNonfinite)
+    );
     let mut r = R::new(None).standby();
     let out = r.tick(Some(&[0.0; 5]));
     assert_eq!((out.state, out.fault), (State::Fault, Fault::OutputShape));
@@ -840,7 +862,10 @@ fn an_output_exactly_one_deadline_after_its_inputs_is_on_time() {
     c.deadline = Some(P / 2.0);
     let mut r = R::with(c).active();
     let t = r.t;
-    assert_eq!(r.sup.step(Some(&[0.0; 4]), Some(t - P / 2.0), t).state, State::Active);
+    assert_eq!(
+        r.sup.step(Some(&[0.0; 4]), Some(t - P / 2.0), t).state,
+        State::Active
+    );
     let out = r.sup.step(Some(&[0.0; 4]), Some(t - P / 2.0 - TINY), t);
     assert_eq!(out.fault, Fault::OutputLate);
 }
@@ -877,7 +902,10 @@ fn the_limiter_reaches_v_max_in_exact_steps_and_counts_what_it_changed() {
     // SAFE outputs carry zero speeds whatever the controller asked.
     r.sup.disarm(r.t);
     let out = r.period_cmd(&[1.0; 4]);
-    assert_eq!((out.mode, out.speeds, out.limited), (Mode::Safe, [0.0; 4], false));
+    assert_eq!(
+        (out.mode, out.speeds, out.limited),
+        (Mode::Safe, [0.0; 4], false)
+    );
     assert!(check_outputs(&[out], 1.0, STEP).is_empty());
 }
 
@@ -886,7 +914,10 @@ fn shutdown_and_interrupt() {
     // A clean end from STANDBY stays STANDBY; an interruption in INIT latches ESTOP.
     let mut r = R::new(None).standby();
     let out = r.sup.shutdown(r.t, "done", true);
-    assert_eq!((out.state, out.mode, out.fault), (State::Standby, Mode::Safe, Fault::None));
+    assert_eq!(
+        (out.state, out.mode, out.fault),
+        (State::Standby, Mode::Safe, Fault::None)
+    );
     let mut r = R::new(None);
     let out = r.sup.interrupt(0.0, "SIGINT");
     assert_eq!((out.state, out.fault), (State::Estop, Fault::Interrupted));
@@ -962,18 +993,21 @@ fn check_outputs_finds_each_kind_of_violation() {
     one(&[act([0.0, 0.0, -1.125, 0.0])], "outside ±1");
     one(&[act([0.0, f64::NAN, 0.0, 0.0])], "outside ±1");
     // Nonzero in SAFE.
-    one(&[out(Mode::Safe, State::Fault, [0.0, 0.0, 0.0, 1e-9])], "nonzero");
+    one(
+        &[out(Mode::Safe, State::Fault, [0.0, 0.0, 0.0, 1e-9])],
+        "nonzero",
+    );
     // ACTIVE mode outside ACTIVE.
-    one(&[out(Mode::Active, State::Standby, [0.0; 4])], "mode ACTIVE in STANDBY");
+    one(
+        &[out(Mode::Active, State::Standby, [0.0; 4])],
+        "mode ACTIVE in STANDBY",
+    );
     // A step beyond max_step between ACTIVE outputs, down or up.
     one(
         &[act([0.5, 0.0, 0.0, 0.0]), act([0.125, 0.0, 0.0, 0.0])],
         "speed step 0.375",
     );
-    one(
-        &[act([0.0; 4]), act([0.0, 0.0, 0.0, 0.375])],
-        "speed step",
-    );
+    one(&[act([0.0; 4]), act([0.0, 0.0, 0.0, 0.375])], "speed step");
     // The first ACTIVE command after SAFE, beyond max_step.
     one(&[safe, act([0.0, -0.375, 0.0, 0.0])], "first ACTIVE");
     // A jump from SAFE to a large ACTIVE command is one problem, not a speed step.
