@@ -682,7 +682,13 @@ impl Supervisor {
             reason = "CRC mismatch".into();
         } else if let Some(c) = f.counter {
             if let Some(last) = inp.last_counter {
-                let delta = (c % modulo + modulo - last % modulo) % modulo;
+                // In u8 without overflow for any modulo (c % m + m overflowed for m > 128).
+                let (c_m, last_m) = (c % modulo, last % modulo);
+                let delta = if c_m >= last_m {
+                    c_m - last_m
+                } else {
+                    modulo - (last_m - c_m)
+                };
                 if delta == 0 {
                     reason = format!("counter repeated ({c})");
                 } else if delta > max_delta {

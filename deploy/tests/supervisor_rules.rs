@@ -425,6 +425,51 @@ fn counter_steps_of_one_and_two_pass_wrap_around_and_a_jump_resynchronises() {
 }
 
 #[test]
+fn counter_steps_are_taken_modulo_counter_modulo_for_any_modulo() {
+    // A counter wider than the modulo is reduced first: with modulo 8, 15 -> 8 is 7 -> 0 (+1).
+    let mut c = cfg(None);
+    c.counter_modulo = 8;
+    let mut r = R::with(c);
+    for (k, &(ctr, ok)) in [(6, true), (15, true), (8, true), (10, true), (13, false)]
+        .iter()
+        .enumerate()
+    {
+        assert_eq!(r.feed(frame(IMU, ctr, k as i64, 0)), ok, "counter {ctr}");
+    }
+    // An 8-bit counter with modulo 255 (E2E profiles with 8-bit counters): the step across
+    // the wrap is +1, and the arithmetic must not overflow u8 (it used to: c % m + m > 255).
+    let mut c = cfg(None);
+    c.counter_modulo = 255;
+    c.max_counter_delta = 2;
+    let mut r = R::with(c);
+    for (k, &(ctr, ok)) in [
+        (200, true),
+        (201, true),
+        (254, false),
+        (0, true),
+        (2, true),
+        (5, false),
+    ]
+    .iter()
+    .enumerate()
+    {
+        assert_eq!(r.feed(frame(IMU, ctr, k as i64, 0)), ok, "counter {ctr}");
+    }
+    // A repeat is told apart from a jump (the reason in the bad-frames event).
+    let mut r = R::new(None);
+    for k in 0..4 {
+        r.feed(frame(IMU, 3, k, 0));
+    }
+    let ev = r.sup.events().last().unwrap();
+    assert_eq!(ev.fault, Fault::BadFrames);
+    assert!(
+        ev.reason.ends_with("last: counter repeated (3)"),
+        "{}",
+        ev.reason
+    );
+}
+
+#[test]
 fn bad_frames_count_until_recover_frames_good_ones_in_a_row() {
     // bad, 4 good, bad, 4 good, bad: three bad frames without a clean run of 5 → lost.
     let mut r = R::new(None);
@@ -567,11 +612,14 @@ fn init_needs_every_input_valid_and_the_mask_has_one_bit_per_input() {
 
 #[test]
 fn arming_needs_standby_fresh_inputs_and_a_live_operator() {
-    // Refused in INIT.
+    // Refused in INIT, and the reason is the state even when the operator input is stale too.
     let mut r = R::new(None);
     assert!(!r.sup.arm(0.0));
     assert_eq!(r.sup.state(), State::Init);
-    assert!(r.sup.events()[0].reason.contains("arm refused in INIT"));
+    assert_eq!(r.sup.events()[0].reason, "arm refused in INIT");
+    let mut r = R::new(Some(0.25));
+    assert!(!r.sup.arm(0.0));
+    assert_eq!(r.sup.events()[0].reason, "arm refused in INIT");
     // Refused in STANDBY once the inputs are stale, even before a tick notices.
     let mut r = R::new(None).standby();
     let last = r.t - P;
