@@ -1024,24 +1024,6 @@ impl Supervisor {
         None
     }
 
-    /// Independent check of the limited command, written apart from [`limit_command`].
-    fn verify(&self, v: &[f64; N_OUT], prev: &[f64; N_OUT]) -> Option<String> {
-        let tol = 1e-9;
-        let (vmax, step) = (self.cfg.v_max, self.cfg.max_step());
-        for (i, (&x, &p)) in v.iter().zip(prev.iter()).enumerate() {
-            if !x.is_finite() || x.abs() > vmax + tol {
-                return Some(format!("limited command {i} = {x} outside ±{vmax}"));
-            }
-            if (x - p).abs() > step + tol {
-                return Some(format!(
-                    "limited command {i} moved {} > {step} in one period",
-                    x - p
-                ));
-            }
-        }
-        None
-    }
-
     /// One tick at `now`: check the controller's speed command (None: it failed)
     /// and return what to send. `inputs_time`: when this tick's inputs were complete.
     pub fn step(&mut self, command: Option<&[f64]>, inputs_time: Option<f64>, now: f64) -> Output {
@@ -1061,7 +1043,7 @@ impl Supervisor {
                 }
             }
             let lim = limit_command(&desired, &self.prev, self.cfg.v_max, self.cfg.max_step());
-            match self.verify(&lim, &self.prev) {
+            match verify_command(&lim, &self.prev, self.cfg.v_max, self.cfg.max_step()) {
                 Some(bad) => self.trip(now, Fault::LimitCheck, bad),
                 None => {
                     speeds = lim;
@@ -1126,6 +1108,30 @@ impl Supervisor {
     pub fn interrupt(&mut self, now: f64, reason: &str) -> Output {
         self.shutdown(now, reason, false)
     }
+}
+
+/// The independent check of a limited command, written apart from [`limit_command`]: every
+/// entry finite, within ±`v_max`, and at most `max_step` from `prev` (1e-9 slack). `None`: it
+/// holds; else the first violation. The supervisor latches `LIMIT_CHECK` on a violation.
+pub fn verify_command(
+    v: &[f64; N_OUT],
+    prev: &[f64; N_OUT],
+    v_max: f64,
+    max_step: f64,
+) -> Option<String> {
+    let tol = 1e-9;
+    for (i, (&x, &p)) in v.iter().zip(prev.iter()).enumerate() {
+        if !x.is_finite() || x.abs() > v_max + tol {
+            return Some(format!("limited command {i} = {x} outside ±{v_max}"));
+        }
+        if (x - p).abs() > max_step + tol {
+            return Some(format!(
+                "limited command {i} moved {} > {max_step} in one period",
+                x - p
+            ));
+        }
+    }
+    None
 }
 
 /// The invariant violations in a sequence of supervised outputs (empty: none).

@@ -9,8 +9,8 @@
 use taps_deploy::codec::{Decoded, MAX_SIGNALS};
 use taps_deploy::error::DeployError;
 use taps_deploy::supervisor::{
-    check_outputs, Event, EventKind, Fault, InputSpec, Mode, OperatorSpec, Output, State,
-    Supervisor, SupervisorConfig, FAULTS, N_OUT,
+    check_outputs, verify_command, Event, EventKind, Fault, InputSpec, Mode, OperatorSpec, Output,
+    State, Supervisor, SupervisorConfig, FAULTS, N_OUT,
 };
 
 /// The control period and every input's period, s (exact in binary).
@@ -1061,4 +1061,36 @@ fn check_outputs_finds_each_kind_of_violation() {
     // A jump from SAFE to a large ACTIVE command is one problem, not a speed step.
     let p = check_outputs(&[safe, act([0.5; 4])], 1.0, STEP);
     assert_eq!(p.len(), 1, "{p:?}");
+}
+
+/// The limiter's independent re-check catches every way a broken limiter could be wrong: no
+/// clamp, a rate limit exceeded, a non-finite entry; each at 1e-9 beyond its bound, not at it.
+#[test]
+fn the_independent_check_catches_a_broken_limiter() {
+    let (vmax, step) = (0.3, 0.2);
+    let prev = [0.1, -0.1, 0.0, 0.0];
+    assert_eq!(
+        verify_command(&[0.3, -0.1, 0.2, -0.2], &prev, vmax, step),
+        None
+    );
+    assert_eq!(verify_command(&prev, &prev, vmax, step), None);
+    let bad: [([f64; N_OUT], &str); 5] = [
+        ([0.3 + 2e-9, 0.0, 0.0, 0.0], "outside"),  // not clamped
+        ([0.0, -0.3 - 2e-9, 0.0, 0.0], "outside"), // not clamped, negative side
+        ([0.1, -0.1, 0.0, 0.2 + 2e-9], "moved"),   // rate limit broken within v_max
+        ([0.1, -0.1, -0.2 - 2e-9, 0.0], "moved"),
+        ([0.1, -0.1, f64::NAN, 0.0], "outside"), // non-finite
+    ];
+    for (v, why) in bad {
+        let got = verify_command(&v, &prev, vmax, step);
+        assert!(
+            got.as_deref().is_some_and(|m| m.contains(why)),
+            "{v:?}: {got:?}"
+        );
+    }
+    let at_edge = [0.3, -0.3 + 1e-12, 0.2, -0.2];
+    assert_eq!(
+        verify_command(&at_edge, &[0.1, -0.1, 0.0, 0.0], vmax, step),
+        None
+    );
 }
