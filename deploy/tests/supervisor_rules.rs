@@ -1093,4 +1093,10 @@ fn the_independent_check_catches_a_broken_limiter() {
         verify_command(&at_edge, &[0.1, -0.1, 0.0, 0.0], vmax, step),
         None
     );
+    // Exactly at the slack (the same float expressions as the check): still allowed.
+    let at_slack = [vmax + 1e-9, 0.0, step + 1e-9, 0.0];
+    assert_eq!(
+        verify_command(&at_slack, &[0.3, 0.0, 0.0, 0.0], vmax, step),
+        None
+    );
 }
