@@ -12,13 +12,22 @@ maximum rate and the median of the per-round ratios to the baseline (native N = 
 one thread, copy=False), and the kernel's rate as a fraction of the store bandwidth
 (numpy ``fill`` of the same N × 232 float32 buffer) measured in the same rounds.
 Usage: ``python benchmarks/throughput.py [--seconds 6] [--rounds 9]``.
+
+``--against DIR`` compares this build with another one in the same run instead: DIR holds
+that build's ``taps_gym`` package (e.g. ``git archive main py/taps_gym`` plus its
+``_core.abi3.so``). Each round runs the kernel configurations once under each build, in
+separate processes and alternating order, and the table gives the median of the per-round
+ratios (this build / the other).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
+import subprocess
+import sys
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -130,11 +139,60 @@ def store_runner(n: int, dim: int) -> tuple[Callable[[], object], int]:
 BASELINE = "native N=1024, 1 thread, copy=False"
 
 
+def kernel_runners() -> dict[str, tuple[Callable[[], object], int]]:
+    """The kernel configurations of a build comparison (``--against``)."""
+    dim = FullCarVectorEnv(num_envs=1, scenario=SCENARIO).single_observation_space.shape[0]
+    return {
+        BASELINE: native_runner(1024, 1, copy=False),
+        "native N=1024, 1 thread": native_runner(1024, 1),
+        "native N=1024, 1 thread, per-car randomized m_b, k_s, c_s": native_runner(1024, 1, RANDOMIZE),
+        "native N=64, 1 thread, nonlinear plant": nonlinear_runner(64),
+        "numpy fill of N=1024 observations (store bandwidth)": store_runner(1024, dim),
+    }
+
+
+def nonlinear_runner(n: int) -> tuple[Callable[[], object], int]:
+    env = FullCarVectorEnv(num_envs=n, scenario=SCENARIO, threads=1, plant="nonlinear", copy=False)
+    env.reset(seed=0)
+    actions = np.zeros((n, 4), dtype=np.float32)
+    return (lambda: env.step(actions)), n
+
+
+def compare(against: str, rounds: int, seconds: float) -> None:
+    """Kernel rates of this build and of the build in ``against``, alternating in one run."""
+    here = os.path.dirname(os.path.abspath(taps_gym.__file__))
+    builds = {"this": os.environ.get("PYTHONPATH", ""), "other": against}
+    rates: dict[str, dict[str, list[float]]] = {b: {} for b in builds}
+    for r in range(rounds):
+        for b in list(builds)[r % 2 :] + list(builds)[: r % 2]:
+            env = dict(os.environ, PYTHONPATH=builds[b])
+            cmd = [sys.executable, os.path.abspath(__file__), "--kernel-round", str(seconds / rounds)]
+            out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
+            for name, v in json.loads(out.splitlines()[-1]).items():
+                rates[b].setdefault(name, []).append(v)
+    print(f"this build: {here}; other: {against}; {rounds} alternating rounds of {seconds / rounds:.2f} s\n")
+    print("| configuration | this, median env-steps/s | other, median | this / other, median of rounds |")
+    print("|---|---:|---:|---:|")
+    for name, mine in rates["this"].items():
+        other = rates["other"][name]
+        ratio = statistics.median(a / b for a, b in zip(mine, other, strict=True))
+        print(f"| {name} | {statistics.median(mine):,.0f} | {statistics.median(other):,.0f} | {ratio:.3f} |")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=6.0, help="measurement time per configuration")
     p.add_argument("--rounds", type=int, default=9, help="interleaved rounds")
+    p.add_argument("--against", metavar="DIR", help="compare the kernel with the taps_gym build in DIR")
+    p.add_argument("--kernel-round", type=float, help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.kernel_round is not None:
+        res = interleaved(kernel_runners(), 1, args.kernel_round)
+        print(json.dumps({name: sp.median for name, sp in res.items()}))
+        return
+    if args.against:
+        compare(args.against, args.rounds, args.seconds)
+        return
     cores = os.cpu_count() or 1
     runners: dict[str, tuple[Callable[[], object], int]] = {}
     for n in (1, 64, 1024, 4096):
@@ -143,6 +201,7 @@ def main() -> None:
     runners["native N=256, 1 thread, copy=False"] = native_runner(256, 1, copy=False)
     runners[BASELINE] = native_runner(1024, 1, copy=False)
     runners["native N=1024, 1 thread, per-car randomized m_b, k_s, c_s"] = native_runner(1024, 1, RANDOMIZE)
+    runners["native N=64, 1 thread, nonlinear plant"] = nonlinear_runner(64)
     dim = FullCarVectorEnv(num_envs=1, scenario=SCENARIO).single_observation_space.shape[0]
     runners["numpy fill of N=1024 observations (store bandwidth)"] = store_runner(1024, dim)
     sync_env = gym.vector.SyncVectorEnv([lambda: taps_gym.FullCarEnv(scenario=SCENARIO) for _ in range(64)])

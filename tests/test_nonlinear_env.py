@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import taps_gym
 from gymnasium.utils.env_checker import check_env
+from taps_gym.config import STATE, STATE_NAMES
 from taps_gym.errors import ConfigError, UnknownNameError
 
 
@@ -92,3 +93,61 @@ def test_bad_plant_options_are_named():
         taps_gym.FullCarEnv("flat/zero", plant="nonlinear", plant_options={"delay": 0.1})
     with pytest.raises(ConfigError, match=r"0\.2"):
         taps_gym.FullCarEnv("flat/zero", plant="nonlinear", plant_options={"actuator_delay": 0.5})
+
+
+# A narrow car (0.3 m track) commanded left up, right down: it rolls past the nonlinear
+# plant's 45° validity envelope, which terminates the episode (docs/model.md).
+_ROLL_OVER = {"plant": "nonlinear", "params": {"b_f": 0.3, "b_r": 0.3}, "duration": 4.0}
+_ROLL = np.array([1.0, -1.0, 1.0, -1.0], dtype=np.float32)
+_LIMIT = np.pi / 4
+_PHI = STATE["phi"]
+
+
+def test_rolling_past_the_envelope_terminates_the_single_env():
+    env = taps_gym.FullCarEnv("flat/zero", **_ROLL_OVER)
+    env.reset(seed=0)
+    for k in range(400):
+        obs, _, terminated, truncated, _ = env.step(_ROLL)
+        assert np.isfinite(obs).all()
+        assert terminated == (abs(env.state[_PHI]) > _LIMIT), k
+        if terminated:
+            break
+    assert terminated and not truncated and k > 5
+    assert env.state[_PHI] > _LIMIT  # left side up
+    # The linear plant with the same command never terminates (it rolls as far as it likes).
+    lin = taps_gym.FullCarEnv("flat/zero", params={"b_f": 0.3, "b_r": 0.3}, duration=4.0)
+    lin.reset(seed=0)
+    assert not any(lin.step(_ROLL)[2] for _ in range(400))
+    assert abs(lin.state[_PHI]) > _LIMIT
+
+
+def test_the_vector_env_and_the_sb3_adapter_see_the_termination():
+    from taps_gym.vector import FullCarVectorEnv
+
+    venv = FullCarVectorEnv(num_envs=2, scenario="flat/zero", **_ROLL_OVER)
+    venv.reset(seed=0)
+    acts = np.stack([_ROLL, np.zeros(4, dtype=np.float32)])
+    for _ in range(400):
+        _, _, terminated, truncated, _ = venv.step(acts)
+        if terminated.any():
+            break
+    assert terminated.tolist() == [True, False] and not truncated.any()
+    # NEXT_STEP: the following step resets car 0 (reward 0, state at rest).
+    obs, rewards, terminated, truncated, _ = venv.step(acts)
+    assert not terminated.any() and rewards[0] == 0.0
+    assert np.all(venv.state(0) == 0.0)
+
+    pytest.importorskip("stable_baselines3")
+    from taps_gym.sb3 import TapsVecEnv
+
+    sb3 = TapsVecEnv(num_envs=2, scenario="flat/zero", **_ROLL_OVER)
+    sb3.reset()
+    for _ in range(400):
+        sb3.step_async(acts)
+        obs, _, dones, infos = sb3.step_wait()
+        if dones.any():
+            break
+    assert dones.tolist() == [True, False]
+    assert infos[0]["TimeLimit.truncated"] is False
+    assert infos[0]["terminal_observation"][_PHI] > _LIMIT  # the rolled-over state
+    assert np.all(obs[0, : len(STATE_NAMES)] == 0.0)  # the same-step reset

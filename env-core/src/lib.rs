@@ -11,6 +11,7 @@ pub mod model;
 pub mod nonlinear;
 pub mod observation;
 pub mod params;
+pub mod plant;
 pub mod randomize;
 pub mod reference;
 pub mod reward;

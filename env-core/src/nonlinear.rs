@@ -90,6 +90,10 @@ pub const MAX_SUBSTEPS: usize = 1000;
 pub const MAX_DELAY_SAMPLES: usize = 1 << 20;
 /// The largest allowed `ω_max · h` of an RK4 substep: the fastest mode must be resolved.
 pub const MAX_OMEGA_H: f64 = 1.0;
+/// The validity envelope's attitude bound, rad (45°): a car whose pitch or roll goes beyond
+/// it has rolled or pitched over, where the model's assumptions (wheels that stay vertical
+/// under their mounts, no gyroscopic terms) no longer hold. Its episode terminates.
+pub const MAX_ATTITUDE: f64 = std::f64::consts::FRAC_PI_4;
 /// Names of the IMU channels, in order.
 pub const IMU_NAMES: [&str; 9] = [
     "z",
@@ -267,10 +271,17 @@ pub struct NonlinearReport {
     pub end_stop: [bool; 4],
     /// An actuator acceleration, speed or travel limit acted in the step.
     pub actuator_limited: [bool; 4],
+    /// The actuator's speed limit |u̇'| ≤ v_max acted in the step.
+    pub speed_limited: [bool; 4],
+    /// The actuator's hard stop at ±travel acted in the step.
+    pub travel_limited: [bool; 4],
     /// Vehicle-frame lateral specific force at the end of the step, m/s²: `(g + z̈) cosθ sinφ`.
     pub lateral_acc: f64,
     /// Total vertical tyre force at the end of the step, static load included, N.
     pub tyre_load: [f64; 4],
+    /// The car left the validity envelope in this step: |θ| or |φ| > [`MAX_ATTITUDE`], or a
+    /// state that is not finite (the car then keeps its last finite state).
+    pub left_envelope: bool,
 }
 
 /// Limit flags gathered over the derivative evaluations of one step.
@@ -279,6 +290,8 @@ struct Flags {
     lift: [bool; 4],
     stop: [bool; 4],
     act: [bool; 4],
+    speed: [bool; 4],
+    travel: [bool; 4],
 }
 
 /// The plant's constants and its right-hand side.
@@ -425,12 +438,14 @@ impl Plant {
                 if (vel >= v_max && a > 0.0) || (vel <= -v_max && a < 0.0) {
                     a = 0.0;
                     flags.act[i] = true;
+                    flags.speed[i] = true;
                 }
                 v = v.clamp(-v_max, v_max);
             }
             if (pos >= self.travel && v >= 0.0) || (pos <= -self.travel && v <= 0.0) {
                 if v != 0.0 || a * pos > 0.0 {
                     flags.act[i] = true;
+                    flags.travel[i] = true;
                 }
                 v = 0.0;
                 if a * pos > 0.0 {
@@ -451,15 +466,18 @@ impl Plant {
                 if vel.abs() > v_max {
                     vel = vel.clamp(-v_max, v_max);
                     flags.act[i] = true;
+                    flags.speed[i] = true;
                 }
             }
             if pos.abs() > self.travel {
                 pos = pos.clamp(-self.travel, self.travel);
                 flags.act[i] = true;
+                flags.travel[i] = true;
             }
             if pos.abs() >= self.travel && vel * pos > 0.0 {
                 vel = 0.0;
                 flags.act[i] = true;
+                flags.travel[i] = true;
             }
             x[UP + i] = pos;
             x[UPD + i] = vel;
@@ -649,7 +667,11 @@ impl NonlinearCar {
             }
             p.project(&mut x, &mut flags);
         }
-        self.x = x;
+        let finite = x.iter().all(|v| v.is_finite());
+        if finite {
+            self.x = x;
+        }
+        let left_envelope = !finite || self.outside_envelope();
         self.w = w_k1;
         self.k += 1;
         let (acc, _) = self.plant.body(&x, &mut flags);
@@ -665,9 +687,17 @@ impl NonlinearCar {
             lift_off: flags.lift,
             end_stop: flags.stop,
             actuator_limited: flags.act,
+            speed_limited: flags.speed,
+            travel_limited: flags.travel,
             lateral_acc: self.lateral_from(acc[0]),
             tyre_load,
+            left_envelope,
         }
+    }
+
+    /// Whether the state is outside the validity envelope: |θ| or |φ| > [`MAX_ATTITUDE`].
+    pub fn outside_envelope(&self) -> bool {
+        self.x[TH].abs() > MAX_ATTITUDE || self.x[PH].abs() > MAX_ATTITUDE
     }
 
     fn lateral_from(&self, z_ddot: f64) -> f64 {

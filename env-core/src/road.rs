@@ -442,9 +442,11 @@ pub struct RoadStream {
     delay_frac: f64,
     /// Front samples kept ahead of the current step (preview + the FOH sample).
     lookahead: usize,
-    /// Front samples at x < 0 (index −1, −2, …) that the rear wheels start on:
-    /// zero for the built-in roads, the measured heights for a profile.
-    behind: Vec<[f64; 2]>,
+    /// Front samples at x < 0 (index −1, −2, …, −(delay_whole + 2)) that the rear wheels
+    /// start on: zero for the built-in roads, the measured heights for a profile. They are
+    /// held in the rings at their index modulo the ring length, like every other sample, so
+    /// the previews are plain copies from the first step on.
+    behind: usize,
     /// Factor on every height (a randomized car's road roughness; 1 by default).
     scale: f64,
 }
@@ -492,7 +494,7 @@ impl RoadStream {
             delay_whole,
             delay_frac,
             lookahead,
-            behind: vec![[0.0; 2]; delay_whole + 2],
+            behind: delay_whole + 2,
             scale: 1.0,
         };
         s.fill_behind(road);
@@ -503,19 +505,23 @@ impl RoadStream {
     fn fill_behind(&mut self, road: &Road) {
         let mut cursor = 0;
         let k = self.scale;
-        for (i, v) in self.behind.iter_mut().enumerate() {
-            *v = match road {
+        for i in 0..self.behind {
+            let v = match road {
                 Road::Profile(p) => p
                     .at(-((i + 1) as f64) * self.dx, &mut cursor)
                     .map(|h| h * k),
                 _ => [0.0, 0.0],
             };
+            // Index −(i + 1) modulo the ring length; the ring holds lookahead + behind samples.
+            let at = self.mask - i;
+            self.ring[at] = v;
+            self.ring32[at] = [v[0] as f32, v[1] as f32];
         }
     }
 
     /// Heap bytes this stream holds (its ring buffers and the samples behind the start).
     pub fn heap_bytes(&self) -> usize {
-        self.ring.len() * (16 + 8) + self.behind.len() * 16
+        self.ring.len() * (16 + 8)
     }
 
     /// Scales every height of the next [`RoadStream::reset`] by `scale` (> 0).
@@ -549,16 +555,10 @@ impl RoadStream {
         self.fill_ahead(k);
     }
 
+    /// Front sample `n` (n >= −(delay_whole + 2)): from the ring, also for x < 0.
     #[inline]
     fn front(&self, n: isize) -> [f64; 2] {
-        if n < 0 {
-            self.behind
-                .get((-n - 1) as usize)
-                .copied()
-                .unwrap_or([0.0, 0.0])
-        } else {
-            self.ring[n as usize & self.mask]
-        }
+        self.ring[n as usize & self.mask]
     }
 
     /// Heights under the four contact points [FL, FR, RL, RR] at step `k`
@@ -582,8 +582,8 @@ impl RoadStream {
     #[inline]
     pub fn preview_into(&self, k: usize, out: &mut [f32]) {
         let rows = out.len() / NW;
-        if self.delay_frac != 0.0 || k < self.delay_whole + 1 {
-            // Early in the episode (rear wheels before the start) or a fractional delay.
+        if self.delay_frac != 0.0 {
+            // A fractional delay: the rear wheels interpolate between samples.
             for (i, o) in out.chunks_exact_mut(NW).enumerate() {
                 let c = self.contact(k + i);
                 for j in 0..NW {
@@ -593,10 +593,11 @@ impl RoadStream {
             return;
         }
         let mask = self.mask;
-        let rear0 = k - self.delay_whole;
+        // Before the rear wheels reach x = 0 this index wraps to the samples behind the start.
+        let rear0 = k.wrapping_sub(self.delay_whole);
         for (i, o) in out.chunks_exact_mut(NW).take(rows).enumerate() {
             let f = self.ring32[(k + i) & mask];
-            let r = self.ring32[(rear0 + i) & mask];
+            let r = self.ring32[rear0.wrapping_add(i) & mask];
             o[..2].copy_from_slice(&f);
             o[2..].copy_from_slice(&r);
         }

@@ -10,10 +10,15 @@ use rayon::prelude::*;
 
 use crate::discretize::{DiscreteModel, RoadHold};
 use crate::error::{EnvError, Result};
-use crate::model::{ContinuousModel, NU, NW, NX, NY, PH, PHD, TH, THD, UP, UPD, Z, ZD};
-use crate::nonlinear::{NonlinearCar, NonlinearParams, NonlinearReport};
+use crate::model::{NU, NW, NX, NY, UP};
+use crate::nonlinear::{NonlinearCar, NonlinearParams};
 use crate::observation::{ObsLayout, ObsMode};
 use crate::params::VehicleParams;
+use crate::plant::{
+    BlockPlant, CarModel, LaneLimits, LaneModel, LinearBlock, NonlinearBlock, IN_U, IN_WK, IN_WK1,
+    NIN,
+};
+pub use crate::plant::{Lane, LaneReport, LANES};
 use crate::randomize::{ModelCache, Randomization};
 use crate::reference::Reference;
 use crate::reward::CostWeights;
@@ -21,10 +26,6 @@ use crate::rng::Rng;
 use crate::road::RoadStream;
 use crate::scenario::Scenario;
 use std::sync::Arc;
-
-/// Cars per SoA block.
-pub const LANES: usize = 8;
-type Lane = [f64; LANES];
 
 /// Batches at least this large are split across threads.
 pub const PARALLEL_THRESHOLD: usize = 256;
@@ -79,7 +80,9 @@ pub mod stat {
 pub mod done {
     /// The episode reached its duration.
     pub const TRUNCATED: u8 = 1;
-    /// The episode failed (never set by the linear plant).
+    /// The car left its plant's validity envelope (the nonlinear plant: |θ| or |φ| beyond
+    /// [`crate::nonlinear::MAX_ATTITUDE`], or a state that is not finite); never set by the
+    /// linear plant. The episode ends like a truncated one (autoreset included).
     pub const TERMINATED: u8 = 2;
     /// This step was a NEXT_STEP reset: its action was ignored.
     pub const RESET: u8 = 4;
@@ -304,274 +307,6 @@ impl RefWindow {
     }
 }
 
-/// Input vector of the state update: [x, u, w_k, w_{k+1}].
-const NIN: usize = NX + NU + 2 * NW;
-const IN_U: usize = NX;
-const IN_WK: usize = NX + NU;
-const IN_WK1: usize = NX + NU + NW;
-
-/// The state update `[A_d | B_d | D_k | D_{k+1}]` over the inputs `[x, u, w_k, w_{k+1}]`.
-///
-/// Body and wheel rows are dense. Each actuator's LPF rows depend only on its
-/// own extension, speed and demand, so they are stored as 2 × 3 blocks; the
-/// constructor checks that structure. Products use `mul_add`, which is fused
-/// (one rounding) in SIMD and scalar code alike, so every lane is bit-identical.
-#[derive(Debug, Clone)]
-struct UpdateMatrix {
-    body: Box<[[f64; NIN]; UP]>,
-    /// Per corner: rows (extension, speed) × columns (extension, speed, demand).
-    actuator: [[[f64; 3]; 2]; NU],
-}
-
-impl UpdateMatrix {
-    fn new(at: impl Fn(usize, usize) -> f64) -> Result<Self> {
-        let mut body = Box::new([[0.0; NIN]; UP]);
-        for (i, row) in body.iter_mut().enumerate() {
-            for (j, v) in row.iter_mut().enumerate() {
-                *v = at(i, j);
-            }
-        }
-        let mut actuator = [[[0.0; 3]; 2]; NU];
-        for c in 0..NU {
-            let cols = [UP + c, UPD + c, IN_U + c];
-            for (r, row) in [UP + c, UPD + c].into_iter().enumerate() {
-                for j in 0..NIN {
-                    let v = at(row, j);
-                    match cols.iter().position(|&k| k == j) {
-                        Some(k) => actuator[c][r][k] = v,
-                        None if v != 0.0 => {
-                            return Err(EnvError::Numerical {
-                                what: "state update",
-                                detail: format!("actuator row {row} depends on input {j} ({v:e}); the LPF must be decoupled"),
-                            })
-                        }
-                        None => {}
-                    }
-                }
-            }
-        }
-        Ok(Self { body, actuator })
-    }
-
-    #[inline]
-    fn apply(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]) {
-        apply_update(&self.body, &self.actuator, inp, out);
-    }
-}
-
-/// A coefficient seen from one lane: the same scalar for every car, or one per car.
-trait LaneCoef: Copy {
-    fn at(self, lane: usize) -> f64;
-}
-
-impl LaneCoef for &f64 {
-    #[inline(always)]
-    fn at(self, _lane: usize) -> f64 {
-        *self
-    }
-}
-
-impl LaneCoef for &Lane {
-    #[inline(always)]
-    fn at(self, lane: usize) -> f64 {
-        self[lane]
-    }
-}
-
-/// `out = [A_d | B_d | D_k | D_{k+1}]·inp` lane-wise: dense body rows, 2 × 3 actuator blocks.
-/// One implementation for shared and per-car coefficients, so both give the same bits.
-#[inline(always)]
-fn apply_update<C>(
-    body: &[[C; NIN]; UP],
-    actuator: &[[[C; 3]; 2]; NU],
-    inp: &[Lane; NIN],
-    out: &mut [Lane; NX],
-) where
-    for<'a> &'a C: LaneCoef,
-{
-    for (o, row) in out.iter_mut().zip(body.iter()) {
-        let mut acc = [0.0; LANES];
-        for (c, src) in row.iter().zip(inp.iter()) {
-            for l in 0..LANES {
-                acc[l] = c.at(l).mul_add(src[l], acc[l]);
-            }
-        }
-        *o = acc;
-    }
-    for (c, m) in actuator.iter().enumerate() {
-        let (pos, vel, dem) = (&inp[UP + c], &inp[UPD + c], &inp[IN_U + c]);
-        for (r, row) in [UP + c, UPD + c].into_iter().enumerate() {
-            let k = &m[r];
-            let mut acc = [0.0; LANES];
-            for l in 0..LANES {
-                acc[l] = k[0]
-                    .at(l)
-                    .mul_add(pos[l], k[1].at(l).mul_add(vel[l], k[2].at(l) * dem[l]));
-            }
-            out[row] = acc;
-        }
-    }
-}
-
-/// `y = C·x` lane-wise, for shared or per-car coefficients.
-#[inline(always)]
-fn apply_output<C>(c: &[[C; NX]; NY], xb: &[Lane; NX]) -> [Lane; NY]
-where
-    for<'a> &'a C: LaneCoef,
-{
-    let mut y = [[0.0; LANES]; NY];
-    for (yi, row) in y.iter_mut().zip(c.iter()) {
-        for (c, src) in row.iter().zip(xb.iter()) {
-            for l in 0..LANES {
-                yi[l] = c.at(l).mul_add(src[l], yi[l]);
-            }
-        }
-    }
-    y
-}
-
-/// y = C·x, dense, with the same fused arithmetic for one lane or all.
-#[derive(Debug, Clone)]
-struct OutputMatrix {
-    c: [[f64; NX]; NY],
-}
-
-impl OutputMatrix {
-    #[inline]
-    fn lanes(&self, xb: &[Lane; NX]) -> [Lane; NY] {
-        apply_output(&self.c, xb)
-    }
-
-    fn lane(&self, xb: &[Lane; NX], lane: usize) -> [f64; NY] {
-        let mut y = [0.0; NY];
-        for (yi, row) in y.iter_mut().zip(self.c.iter()) {
-            for (c, src) in row.iter().zip(xb.iter()) {
-                *yi = c.mul_add(src[lane], *yi);
-            }
-        }
-        y
-    }
-}
-
-/// The plant of one parameter set: built once per set (a matrix exponential), then shared.
-#[derive(Debug, Clone)]
-struct CarModel {
-    params: VehicleParams,
-    update: UpdateMatrix,
-    output: OutputMatrix,
-    /// Static equilibrium x = E·w for a level road under each wheel.
-    equilibrium: [[f64; NW]; NX],
-}
-
-impl CarModel {
-    fn new(params: &VehicleParams, dt: f64, hold: RoadHold) -> Result<(Self, DiscreteModel)> {
-        let model = DiscreteModel::new(params, dt)?;
-        let continuous = ContinuousModel::new(params)?;
-        let (dk, dk1) = model.road_weights(hold);
-        let update = UpdateMatrix::new(|i, j| match j {
-            j if j < IN_U => model.ad[(i, j)],
-            j if j < IN_WK => model.bd[(i, j - IN_U)],
-            j if j < IN_WK1 => dk[(i, j - IN_WK)],
-            j => dk1[(i, j - IN_WK1)],
-        })?;
-        let mut c = [[0.0; NX]; NY];
-        for (i, row) in c.iter_mut().enumerate() {
-            for (j, v) in row.iter_mut().enumerate() {
-                *v = model.c[(i, j)];
-            }
-        }
-        let mut equilibrium = [[0.0; NW]; NX];
-        for w in 0..NW {
-            let mut unit = [0.0; NW];
-            unit[w] = 1.0;
-            let x = continuous.equilibrium(&[0.0; NU], &unit)?;
-            for i in 0..NX {
-                // Exact zeros where the equilibrium is structurally zero (rates, actuators).
-                equilibrium[i][w] = if x[i].abs() < 1e-12 { 0.0 } else { x[i] };
-            }
-        }
-        Ok((
-            Self {
-                params: *params,
-                update,
-                output: OutputMatrix { c },
-                equilibrium,
-            },
-            model,
-        ))
-    }
-}
-
-/// The coefficients of a block's cars, one value per lane: a randomized batch.
-#[derive(Debug, Clone)]
-struct LaneModel {
-    body: Box<[[Lane; NIN]; UP]>,
-    actuator: [[[Lane; 3]; 2]; NU],
-    output: [[Lane; NX]; NY],
-}
-
-impl LaneModel {
-    fn new() -> Self {
-        Self {
-            body: Box::new([[[0.0; LANES]; NIN]; UP]),
-            actuator: [[[[0.0; LANES]; 3]; 2]; NU],
-            output: [[[0.0; LANES]; NX]; NY],
-        }
-    }
-
-    fn set_lane(&mut self, l: usize, m: &CarModel) {
-        for (row, src) in self.body.iter_mut().zip(m.update.body.iter()) {
-            for (c, v) in row.iter_mut().zip(src) {
-                c[l] = *v;
-            }
-        }
-        for (a, src) in self.actuator.iter_mut().zip(&m.update.actuator) {
-            for (r, sr) in a.iter_mut().zip(src) {
-                for (c, v) in r.iter_mut().zip(sr) {
-                    c[l] = *v;
-                }
-            }
-        }
-        for (row, src) in self.output.iter_mut().zip(&m.output.c) {
-            for (c, v) in row.iter_mut().zip(src) {
-                c[l] = *v;
-            }
-        }
-    }
-}
-
-/// The state update and output of a block: shared by every car, or one set per lane.
-/// Both use the same fused arithmetic in the same order, so a car's result does not
-/// depend on which it runs under.
-trait Coefs {
-    fn update(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]);
-    fn output(&self, x: &[Lane; NX]) -> [Lane; NY];
-}
-
-impl Coefs for CarModel {
-    #[inline]
-    fn update(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]) {
-        self.update.apply(inp, out);
-    }
-
-    #[inline]
-    fn output(&self, x: &[Lane; NX]) -> [Lane; NY] {
-        self.output.lanes(x)
-    }
-}
-
-impl Coefs for LaneModel {
-    #[inline]
-    fn update(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]) {
-        apply_update(&self.body, &self.actuator, inp, out);
-    }
-
-    #[inline]
-    fn output(&self, x: &[Lane; NX]) -> [Lane; NY] {
-        apply_output(&self.output, x)
-    }
-}
-
 /// Precomputed, read-only data shared by all blocks.
 #[derive(Debug)]
 struct Kernel {
@@ -584,10 +319,8 @@ struct Kernel {
 
 #[derive(Debug, Clone)]
 struct Car {
-    /// This car's plant (the nominal one unless randomized).
+    /// This car's model and parameters (the nominal ones unless randomized).
     model: Arc<CarModel>,
-    /// The nonlinear plant's state, when the batch runs it.
-    nonlinear: Option<Box<NonlinearCar>>,
     road: RoadStream,
     /// Reference rows past the shared table.
     refs: RefWindow,
@@ -607,8 +340,8 @@ pub struct BatchSim {
     kernel: Kernel,
     n: usize,
     state: Vec<[Lane; NX]>,
-    /// Per-block lane coefficients of a randomized batch (`None`: the nominal plant).
-    lanes: Vec<Option<Box<LaneModel>>>,
+    /// The plant of each block, behind [`BlockPlant`]: the step has no branch on its kind.
+    plants: Vec<Box<dyn BlockPlant>>,
     cars: Vec<Car>,
     terminal_obs: Vec<f32>,
     pool: Option<rayon::ThreadPool>,
@@ -639,14 +372,23 @@ fn try_vec<T: Clone>(what: &str, value: T, len: usize) -> Result<Vec<T>> {
 }
 
 /// Bytes a batch of `n` cars takes, with the caller's obs (f32), stats (f64) and done buffers.
-fn memory_estimate(cfg: &SimConfig, n: usize, dim: usize, car: &Car, shared: usize) -> u128 {
+fn memory_estimate(
+    cfg: &SimConfig,
+    n: usize,
+    dim: usize,
+    car: &Car,
+    nonlinear: Option<&NonlinearCar>,
+    shared: usize,
+) -> u128 {
     let mut per_car = std::mem::size_of::<Car>() + car.road.heap_bytes() + car.refs.heap_bytes();
-    if let Some(nl) = &car.nonlinear {
-        per_car += std::mem::size_of::<NonlinearCar>() + nl.heap_bytes();
+    if let Some(nl) = nonlinear {
+        per_car += NonlinearBlock::bytes_per_car(nl);
     }
     // terminal_obs here, the obs buffer of the caller and the copy Gymnasium returns.
     per_car += 3 * dim * std::mem::size_of::<f32>() + stat::N * 8 + 1;
-    let mut per_block = std::mem::size_of::<[Lane; NX]>() + std::mem::size_of::<usize>();
+    let mut per_block = std::mem::size_of::<[Lane; NX]>()
+        + std::mem::size_of::<Box<dyn BlockPlant>>()
+        + std::mem::size_of::<LinearBlock>().max(std::mem::size_of::<NonlinearBlock>());
     if !cfg.randomize.is_empty() {
         per_block += std::mem::size_of::<LaneModel>() + std::mem::size_of::<[[Lane; NIN]; UP]>();
     }
@@ -719,12 +461,11 @@ impl BatchSim {
                     ..*np
                 };
                 np.validate(cfg.dt)?;
-                Some(Box::new(NonlinearCar::new(&np, cfg.dt)?))
+                Some(NonlinearCar::new(&np, cfg.dt)?)
             }
         };
         let car = Car {
             model: Arc::clone(&nominal),
-            nonlinear,
             road,
             refs: reference.window(cfg.preview_steps),
             rng: Rng::new(0),
@@ -745,7 +486,14 @@ impl BatchSim {
             _ => None,
         };
         let blocks = n.div_ceil(LANES);
-        let estimate = memory_estimate(&cfg, n, layout.dim, &car, reference.bytes());
+        let estimate = memory_estimate(
+            &cfg,
+            n,
+            layout.dim,
+            &car,
+            nonlinear.as_ref(),
+            reference.bytes(),
+        );
         if estimate > cfg.memory_limit as u128 {
             return Err(EnvError::MemoryLimit {
                 what: format!(
@@ -759,11 +507,22 @@ impl BatchSim {
             });
         }
         let randomized = !cfg.randomize.is_empty();
-        let mut lanes = try_vec("lane models", None, blocks)?;
-        if randomized {
-            lanes
-                .iter_mut()
-                .for_each(|l| *l = Some(Box::new(LaneModel::new())));
+        let mut plants: Vec<Box<dyn BlockPlant>> = Vec::new();
+        plants
+            .try_reserve_exact(blocks)
+            .map_err(|e| EnvError::MemoryLimit {
+                what: format!("the plants of {blocks} blocks: {e}"),
+                estimate: estimate as u64,
+                limit: cfg.memory_limit as u64,
+            })?;
+        for b in 0..blocks {
+            let lanes = (n - b * LANES).min(LANES);
+            plants.push(match &cfg.plant {
+                Plant::Linear => Box::new(LinearBlock::new(Arc::clone(&nominal), randomized)),
+                Plant::Nonlinear(np) => {
+                    Box::new(NonlinearBlock::new(np, &cfg.params, cfg.dt, lanes)?)
+                }
+            });
         }
         Ok(Self {
             model,
@@ -776,7 +535,7 @@ impl BatchSim {
             },
             n,
             state: try_vec("states", [[0.0; LANES]; NX], blocks)?,
-            lanes,
+            plants,
             cars: try_vec("cars", car, n)?,
             terminal_obs: try_vec("terminal observations", 0.0, n * layout.dim)?,
             layout,
@@ -873,16 +632,12 @@ impl BatchSim {
             cfg: &self.cfg,
             layout: &self.layout,
         };
-        reset_car(
-            &ctx,
-            &mut self.cars[i],
-            &mut self.state[b],
-            self.lanes[b].as_deref_mut(),
-            l,
-            seed,
-        )?;
-        let y = self.cars[i].model.output.lane(&self.state[b], l);
-        write_obs(&ctx, &self.state[b], l, &y, &mut self.cars[i], obs);
+        let plant = self.plants[b].as_mut();
+        let car = &mut self.cars[i];
+        let xb = &mut self.state[b];
+        reset_car(&ctx, car, xb, plant, l, seed)?;
+        let y = plant.output_lane(l, &car.model, xb);
+        write_obs(&ctx, xb, l, &y, car, plant, obs);
         Ok(())
     }
 
@@ -944,7 +699,7 @@ impl BatchSim {
             let mut run = || {
                 self.state
                     .par_iter_mut()
-                    .zip(self.lanes.par_iter_mut())
+                    .zip(self.plants.par_iter_mut())
                     .zip(self.cars.par_chunks_mut(LANES))
                     .zip(actions.par_chunks(LANES * NU))
                     .zip(out.obs.par_chunks_mut(LANES * dim))
@@ -963,7 +718,7 @@ impl BatchSim {
         } else {
             self.state
                 .iter_mut()
-                .zip(self.lanes.iter_mut())
+                .zip(self.plants.iter_mut())
                 .zip(self.cars.chunks_mut(LANES))
                 .zip(actions.chunks(LANES * NU))
                 .zip(out.obs.chunks_mut(LANES * dim))
@@ -984,7 +739,7 @@ type BlockArgs<'a, T> = (
         (
             (
                 (
-                    (&'a mut [Lane; NX], &'a mut Option<Box<LaneModel>>),
+                    (&'a mut [Lane; NX], &'a mut Box<dyn BlockPlant>),
                     &'a mut [Car],
                 ),
                 &'a [T],
@@ -1007,7 +762,7 @@ fn reset_car(
     ctx: &Ctx<'_>,
     car: &mut Car,
     xb: &mut [Lane; NX],
-    lane_model: Option<&mut LaneModel>,
+    plant: &mut dyn BlockPlant,
     lane: usize,
     seed: u64,
 ) -> Result<()> {
@@ -1030,19 +785,7 @@ fn reset_car(
             )?;
         }
         car.road.set_scale(draw.road_scale.unwrap_or(1.0));
-        if let Some(lm) = lane_model {
-            lm.set_lane(lane, &model);
-        }
-        if let (Plant::Nonlinear(np), Some(nl)) = (&ctx.cfg.plant, car.nonlinear.as_mut()) {
-            let np = NonlinearParams {
-                base: p,
-                actuator_delay: delay.unwrap_or(np.actuator_delay),
-                ..*np
-            };
-            if *nl.params() != np {
-                **nl = NonlinearCar::new(&np, ctx.cfg.dt)?;
-            }
-        }
+        plant.set_lane(lane, &model, delay)?;
         car.model = model;
     }
     car.road
@@ -1051,20 +794,7 @@ fn reset_car(
     car.ready = true;
     car.pending_reset = false;
     let w = car.road.contact(0);
-    if let Some(nl) = car.nonlinear.as_mut() {
-        nl.reset(w, Rng::derive(seed, 4).next_u64());
-        for (i, v) in nl.state().iter().enumerate() {
-            xb[i][lane] = *v;
-        }
-        return Ok(());
-    }
-    for (i, row) in car.model.equilibrium.iter().enumerate() {
-        let mut v = 0.0;
-        for j in 0..NW {
-            v += row[j] * w[j];
-        }
-        xb[i][lane] = v;
-    }
+    plant.reset_lane(lane, &car.model, &w, Rng::derive(seed, 4).next_u64(), xb);
     Ok(())
 }
 
@@ -1074,6 +804,7 @@ fn write_obs(
     lane: usize,
     y: &[f64; NY],
     car: &mut Car,
+    plant: &mut dyn BlockPlant,
     obs: &mut [f32],
 ) {
     let h = ctx.layout.preview_steps;
@@ -1085,28 +816,14 @@ fn write_obs(
             NX
         }
         ObsMode::Sensor => {
-            // The nonlinear plant's IMU adds its noise and bias; the linear one reads true values.
-            let sensors = match car.nonlinear.as_mut() {
-                Some(nl) => nl.imu(),
-                None => [
-                    xb[Z][lane],
-                    xb[TH][lane],
-                    xb[PH][lane],
-                    xb[ZD][lane],
-                    xb[THD][lane],
-                    xb[PHD][lane],
-                    y[1],
-                    y[3],
-                    y[5],
-                ],
-            };
+            let sensors = plant.imu(lane, xb, y);
             for (o, v) in obs.iter_mut().zip(sensors) {
                 *o = v as f32;
             }
             let at = sensors.len();
             for j in 0..NU {
-                obs[at + j] = xb[UP + j][lane] as f32;
-                obs[at + NU + j] = xb[UPD + j][lane] as f32;
+                obs[at + j] = xb[crate::model::UP + j][lane] as f32;
+                obs[at + NU + j] = xb[crate::model::UPD + j][lane] as f32;
             }
             at + 2 * NU
         }
@@ -1130,7 +847,7 @@ fn write_obs(
 fn step_block<T: Copy + Into<f64>>(
     ctx: &Ctx<'_>,
     xb: &mut [Lane; NX],
-    lane_model: &mut Option<Box<LaneModel>>,
+    plant: &mut Box<dyn BlockPlant>,
     cars: &mut [Car],
     acts: &[T],
     obs: &mut [f32],
@@ -1138,27 +855,32 @@ fn step_block<T: Copy + Into<f64>>(
     done: &mut [u8],
     term: &mut [f32],
 ) -> Result<()> {
+    let plant = plant.as_mut();
     let dim = ctx.layout.dim;
-    let dt = ctx.cfg.dt;
     let mut inp = [[0.0; LANES]; NIN];
     let mut clipped = [0u32; LANES];
-    let mut skip = [false; LANES];
-    let mut travel = [ctx.k.nominal.params.travel_limit; LANES];
-    let mut vmax = [ctx.k.nominal.params.speed_limit; LANES];
+    // Lanes whose result is not used: being reset (NEXT_STEP), or padding.
+    let mut skip = [true; LANES];
+    let nominal = &ctx.k.nominal.params;
+    let mut limits = LaneLimits {
+        travel: [nominal.travel_limit; LANES],
+        speed: [nominal.speed_limit; LANES],
+    };
     inp[..NX].copy_from_slice(xb);
     for (l, car) in cars.iter().enumerate() {
+        skip[l] = car.pending_reset;
         if car.pending_reset {
-            skip[l] = true;
             continue;
         }
-        travel[l] = car.model.params.travel_limit;
-        vmax[l] = car.model.params.speed_limit;
+        let travel = car.model.params.travel_limit;
+        limits.travel[l] = travel;
+        limits.speed[l] = car.model.params.speed_limit;
         for j in 0..NU {
             let a: f64 = acts[l * NU + j].into();
             if !(-1.0..=1.0).contains(&a) {
                 clipped[l] += 1;
             }
-            inp[IN_U + j][l] = a.clamp(-1.0, 1.0) * travel[l];
+            inp[IN_U + j][l] = a.clamp(-1.0, 1.0) * travel;
         }
         let wk = car.road.contact(car.k);
         let wk1 = car.road.contact(car.k + 1);
@@ -1168,72 +890,17 @@ fn step_block<T: Copy + Into<f64>>(
         }
     }
     let mut next = [[0.0; LANES]; NX];
-    let mut nl_report = [NonlinearReport::default(); LANES];
-    let nonlinear = matches!(ctx.cfg.plant, Plant::Nonlinear(_));
-    if nonlinear {
-        for (l, car) in cars.iter_mut().enumerate() {
-            if let (false, Some(nl)) = (skip[l], car.nonlinear.as_mut()) {
-                let u = std::array::from_fn(|j| inp[IN_U + j][l]);
-                let wk = std::array::from_fn(|j| inp[IN_WK + j][l]);
-                let wk1 = std::array::from_fn(|j| inp[IN_WK1 + j][l]);
-                nl_report[l] = nl.step(u, wk, wk1);
-                for (i, v) in nl.state().iter().enumerate() {
-                    next[i][l] = *v;
-                }
-            }
-        }
-    } else {
-        match lane_model.as_deref() {
-            Some(lm) => lm.update(&inp, &mut next),
-            None => ctx.k.nominal.update(&inp, &mut next),
-        }
-    }
-    // Actuator limits act on the actuator state: the servo stops at its end stop or speed limit.
-    let mut sat_travel = [0u32; LANES];
-    let mut sat_speed = [0u32; LANES];
-    // The nonlinear plant enforces its own actuator limits inside the step.
-    for j in (0..NU).filter(|_| !nonlinear) {
-        for l in 0..LANES {
-            let (mut pos, mut vel) = (next[UP + j][l], next[UPD + j][l]);
-            if let Some(vmax) = vmax[l] {
-                // The servo cannot move faster than v_max: bound both the speed state and
-                // the extension travelled over the sample.
-                let max_move = vmax * dt;
-                let prev = inp[UP + j][l];
-                let moved = pos - prev;
-                if moved > max_move || moved < -max_move || vel > vmax || vel < -vmax {
-                    pos = prev + moved.clamp(-max_move, max_move);
-                    vel = vel.clamp(-vmax, vmax);
-                    sat_speed[l] += 1;
-                }
-            }
-            let t = travel[l];
-            if pos > t || pos < -t {
-                pos = pos.clamp(-t, t);
-                if vel * pos > 0.0 {
-                    vel = 0.0;
-                }
-                sat_travel[l] += 1;
-            }
-            next[UP + j][l] = pos;
-            next[UPD + j][l] = vel;
-        }
-    }
-    let mut y_all = match lane_model.as_deref() {
-        Some(lm) => lm.output(&next),
-        None => ctx.k.nominal.output(&next),
-    };
-    if nonlinear {
-        for (l, car) in cars.iter().enumerate() {
-            if let (false, Some(nl)) = (skip[l], car.nonlinear.as_ref()) {
-                for (i, v) in nl.outputs().iter().enumerate() {
-                    y_all[i][l] = *v;
-                }
-                let r = &nl_report[l];
-                sat_travel[l] = r.actuator_limited.iter().filter(|b| **b).count() as u32;
-            }
-        }
-    }
+    let mut y_all = [[0.0; LANES]; NY];
+    let mut report = [LaneReport::default(); LANES];
+    plant.step(
+        &inp,
+        &skip,
+        &limits,
+        ctx.cfg.dt,
+        &mut next,
+        &mut y_all,
+        &mut report,
+    );
     // Lanes being reset are overwritten below; padding lanes stay at zero.
     *xb = next;
     for (l, car) in cars.iter_mut().enumerate() {
@@ -1241,9 +908,9 @@ fn step_block<T: Copy + Into<f64>>(
         let obs_row = &mut obs[l * dim..(l + 1) * dim];
         if skip[l] {
             let seed = car.rng.next_u64();
-            reset_car(ctx, car, xb, lane_model.as_deref_mut(), l, seed)?;
-            let y = car.model.output.lane(xb, l);
-            write_obs(ctx, xb, l, &y, car, obs_row);
+            reset_car(ctx, car, xb, plant, l, seed)?;
+            let y = plant.output_lane(l, &car.model, xb);
+            write_obs(ctx, xb, l, &y, car, plant, obs_row);
             row.iter_mut().for_each(|v| *v = 0.0);
             fill_signals(row, &y, &ctx.k.reference.row(0), &car.road.contact(0));
             done[l] = done::RESET;
@@ -1264,27 +931,28 @@ fn step_block<T: Copy + Into<f64>>(
         let w_now: [f64; NW] = std::array::from_fn(|j| inp[IN_WK1 + j][l]);
         fill_signals(row, &y, y_ref, &w_now);
         row[stat::U..stat::U + NU].copy_from_slice(&u);
+        let r = &report[l];
         row[stat::CLIPPED] = f64::from(clipped[l]);
-        row[stat::SAT_TRAVEL] = f64::from(sat_travel[l]);
-        row[stat::SAT_SPEED] = f64::from(sat_speed[l]);
+        row[stat::SAT_TRAVEL] = f64::from(r.sat_travel);
+        row[stat::SAT_SPEED] = f64::from(r.sat_speed);
         row[stat::STEP] = car.k as f64;
-        let r = &nl_report[l];
-        row[stat::LIFT_OFF] = r.lift_off.iter().filter(|b| **b).count() as f64;
-        row[stat::END_STOP] = r.end_stop.iter().filter(|b| **b).count() as f64;
+        row[stat::LIFT_OFF] = f64::from(r.lift_off);
+        row[stat::END_STOP] = f64::from(r.end_stop);
         row[stat::LATERAL_ACC] = r.lateral_acc;
-        write_obs(ctx, xb, l, &y, car, obs_row);
+        write_obs(ctx, xb, l, &y, car, plant, obs_row);
         let truncated = car.k >= ctx.k.steps;
-        done[l] = if truncated { done::TRUNCATED } else { 0 };
-        if truncated {
+        done[l] = if truncated { done::TRUNCATED } else { 0 }
+            | if r.terminated { done::TERMINATED } else { 0 };
+        if truncated || r.terminated {
             match ctx.cfg.autoreset {
                 AutoReset::Disabled => {}
                 AutoReset::NextStep => car.pending_reset = true,
                 AutoReset::SameStep => {
                     term[l * dim..(l + 1) * dim].copy_from_slice(obs_row);
                     let seed = car.rng.next_u64();
-                    reset_car(ctx, car, xb, lane_model.as_deref_mut(), l, seed)?;
-                    let y0 = car.model.output.lane(xb, l);
-                    write_obs(ctx, xb, l, &y0, car, obs_row);
+                    reset_car(ctx, car, xb, plant, l, seed)?;
+                    let y0 = plant.output_lane(l, &car.model, xb);
+                    write_obs(ctx, xb, l, &y0, car, plant, obs_row);
                 }
             }
         }

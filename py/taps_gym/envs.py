@@ -58,7 +58,9 @@ class FullCarEnv(gym.Env):
 
     ## Episode End
     Truncation after the scenario's duration (15 s, 1500 steps by default).
-    The linear plant never terminates.
+    The linear plant never terminates; ``plant="nonlinear"`` terminates when the car
+    leaves its validity envelope (pitch or roll beyond 45°, or a non-finite state;
+    docs/model.md).
 
     ## Arguments
     - ``scenario``: ``"{road}/{reference}"``, e.g. ``"single-side/zero"``, ``"iso-c/step"``.
@@ -135,8 +137,10 @@ class FullCarEnv(gym.Env):
             raise ActionError(f"`action` has the wrong shape: expected (4,), got {action.shape}")
         self._sim.step(np.ascontiguousarray(action), self._obs, self._stats, self._done)
         stats = self._stats[0].copy()
+        # terminated: the nonlinear car left its validity envelope (docs/model.md); truncated: the time limit.
+        terminated = bool(self._done[0] & _core.DONE_TERMINATED)
         truncated = bool(self._done[0] & _core.DONE_TRUNCATED)
-        return self._obs[0].copy(), float(stats[STAT["REWARD"]]), False, truncated, info_from_stats(stats)
+        return self._obs[0].copy(), float(stats[STAT["REWARD"]]), terminated, truncated, info_from_stats(stats)
 
     def render(self):
         """With ``render_mode="rgb_array"``: front and side views of the body (displacements x5)."""
