@@ -42,11 +42,16 @@ class Spread:
 
 
 def interleaved(
-    runners: dict[str, tuple[Callable[[], object], int]], rounds: int, seconds: float
+    runners: dict[str, tuple[Callable[[], object], int]],
+    rounds: int,
+    seconds: float,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> dict[str, Spread]:
     """Rates (units/s) of every ``name: (step, batch)``, measured in ``rounds`` round-robin
     windows of ``seconds / rounds`` each, so that the machine's drift hits every configuration
-    alike; the order rotates each round. Each runner is warmed up first."""
+    alike; the order rotates each round. Each runner is warmed up first. ``clock`` may be
+    ``time.thread_time`` (rates per second of this thread's CPU time, for one-thread runs on a
+    busy machine)."""
     for step, _ in runners.values():
         for _ in range(3):
             step()
@@ -56,8 +61,8 @@ def interleaved(
     for r in range(rounds):
         for name in names[r % len(names) :] + names[: r % len(names)]:
             step, batch = runners[name]
-            n, t0 = 0, time.perf_counter()
-            while (dt := time.perf_counter() - t0) < window:
+            n, t0 = 0, clock()
+            while (dt := clock() - t0) < window:
                 step()
                 n += 1
             out[name].rates.append(n * batch / dt)

@@ -16,8 +16,8 @@ Usage: ``python benchmarks/throughput.py [--seconds 6] [--rounds 9]``.
 ``--against DIR`` compares this build with another one in the same run instead: DIR holds
 that build's ``taps_gym`` package (e.g. ``git archive main py/taps_gym`` plus its
 ``_core.abi3.so``). Each round runs the kernel configurations once under each build, in
-separate processes and alternating order, and the table gives the median of the per-round
-ratios (this build / the other).
+separate processes and alternating order, timed by this thread's CPU time, and the table
+gives the median of the per-round ratios (this build / the other).
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ import os
 import statistics
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -170,13 +171,24 @@ def compare(against: str, rounds: int, seconds: float) -> None:
             out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
             for name, v in json.loads(out.splitlines()[-1]).items():
                 rates[b].setdefault(name, []).append(v)
-    print(f"this build: {here}; other: {against}; {rounds} alternating rounds of {seconds / rounds:.2f} s\n")
+    print(
+        f"this build: {here}; other: {against}; {rounds} alternating rounds of {seconds / rounds:.2f} s "
+        "of CPU time per configuration (every configuration runs on one thread, so rates are per "
+        "CPU second and a busy machine changes them little)\n"
+    )
     print("| configuration | this, median env-steps/s | other, median | this / other, median of rounds |")
     print("|---|---:|---:|---:|")
     for name, mine in rates["this"].items():
         other = rates["other"][name]
         ratio = statistics.median(a / b for a, b in zip(mine, other, strict=True))
         print(f"| {name} | {statistics.median(mine):,.0f} | {statistics.median(other):,.0f} | {ratio:.3f} |")
+    store = "numpy fill of N=1024 observations (store bandwidth)"
+    for b in builds:
+        frac = statistics.median(x / y for x, y in zip(rates[b][BASELINE], rates[b][store], strict=True))
+        copy = statistics.median(
+            x / y for x, y in zip(rates[b][BASELINE], rates[b]["native N=1024, 1 thread"], strict=True)
+        )
+        print(f"{b}: baseline at {frac:.1%} of the store bandwidth; copy=True {copy:.2f}x slower than copy=False")
 
 
 def main() -> None:
@@ -187,7 +199,7 @@ def main() -> None:
     p.add_argument("--kernel-round", type=float, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.kernel_round is not None:
-        res = interleaved(kernel_runners(), 1, args.kernel_round)
+        res = interleaved(kernel_runners(), 1, args.kernel_round, clock=time.thread_time)
         print(json.dumps({name: sp.median for name, sp in res.items()}))
         return
     if args.against:

@@ -57,7 +57,12 @@
 //!   - Hard stops at ±travel: the extension is clamped and the outward speed
 //!     zeroed.
 //!
-//!   Any active limit sets `actuator_limited[i]`.
+//!   Any active limit sets `actuator_limited[i]`; the speed limit also sets
+//!   `speed_limited[i]` and the hard stops `travel_limited[i]` (the batch's `SAT_SPEED` and
+//!   `SAT_TRAVEL`).
+//! * **Validity envelope.** A step that ends with |θ| or |φ| > [`MAX_ATTITUDE`] (45°), or with
+//!   a state that is not finite (the car then keeps its last finite state), sets
+//!   `left_envelope`: the batch terminates that car's episode.
 //! * **Lateral acceleration.** This is the specific force (what an accelerometer
 //!   at the CoM reads), expressed in the vehicle frame: `f_b = Rᵀ (a_CoM − g⃗)`,
 //!   with `g⃗ = (0, 0, −g)`. The CoM accelerates only vertically, so

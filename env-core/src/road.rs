@@ -647,6 +647,33 @@ mod tests {
     }
 
     #[test]
+    fn rear_wheels_start_on_the_profile_behind_the_start_in_contact_and_preview() {
+        // Heights at x < 0 differ per position, so a wrong ring index for the samples behind
+        // the start shows up; the expected values are the profile's own interpolation.
+        let p = Profile::parse_csv("-3,0.3,-0.1\n0,0.0,0.2\n5,0.5,0.0\n", "t.csv").unwrap();
+        let road = Road::Profile(Arc::new(p.clone()));
+        for scale in [1.0, 0.5] {
+            let mut s = RoadStream::new(&road, 0.01, 1.3, 20, 0).unwrap();
+            s.set_scale(scale);
+            s.reset(&road, 0).unwrap();
+            let mut out = vec![0.0f32; 21 * 4];
+            for k in 0..200 {
+                s.advance_to(k);
+                s.preview_into(k, &mut out);
+                for i in 0..21 {
+                    let n = (k + i) as f64 - 130.0;
+                    let mut cursor = 0;
+                    let want = p.at(n * 0.01, &mut cursor).map(|h| h * scale);
+                    let c = s.contact(k + i);
+                    assert_eq!([c[2], c[3]], want, "k {k} i {i}");
+                    assert_eq!(out[i * 4 + 2], want[0] as f32, "k {k} i {i}");
+                    assert_eq!(out[i * 4 + 3], want[1] as f32, "k {k} i {i}");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn preview_into_equals_contact() {
         for (dx, seed) in [(0.01, 1u64), (0.013, 2)] {
             let road = Road::Iso {
