@@ -188,7 +188,9 @@ def compare(against: str, rounds: int, seconds: float) -> None:
         copy = statistics.median(
             x / y for x, y in zip(rates[b][BASELINE], rates[b]["native N=1024, 1 thread"], strict=True)
         )
-        print(f"{b}: baseline at {frac:.1%} of the store bandwidth; copy=True {copy:.2f}x slower than copy=False")
+        print(
+            f"{b}: baseline at {frac:.1%} of the store bandwidth; copy=True {copy:.2f}x slower than copy=False"
+        )
 
 
 def main() -> None:

@@ -88,7 +88,8 @@ pub mod done {
     pub const RESET: u8 = 4;
 }
 
-/// Which plant the batch integrates.
+/// Which plant the batch integrates: it picks, once at construction, the
+/// [`crate::plant`] implementation every block of the batch runs behind the plant trait.
 // A config value built once per batch: its size does not matter.
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

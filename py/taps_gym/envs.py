@@ -140,7 +140,13 @@ class FullCarEnv(gym.Env):
         # terminated: the nonlinear car left its validity envelope (docs/model.md); truncated: the time limit.
         terminated = bool(self._done[0] & _core.DONE_TERMINATED)
         truncated = bool(self._done[0] & _core.DONE_TRUNCATED)
-        return self._obs[0].copy(), float(stats[STAT["REWARD"]]), terminated, truncated, info_from_stats(stats)
+        return (
+            self._obs[0].copy(),
+            float(stats[STAT["REWARD"]]),
+            terminated,
+            truncated,
+            info_from_stats(stats),
+        )
 
     def render(self):
         """With ``render_mode="rgb_array"``: front and side views of the body (displacements x5)."""

@@ -35,7 +35,9 @@ class FullCarVectorEnv(VectorEnv):
 
     Same observation, action, reward and options as :class:`taps_gym.envs.FullCarEnv`;
     episodes autoreset with Gymnasium's ``NEXT_STEP`` mode (the step after a
-    truncation resets that car, ignores its action and returns reward 0).
+    truncation or a termination resets that car, ignores its action and returns reward 0).
+    ``terminated`` is set when a nonlinear car leaves its validity envelope (docs/model.md),
+    ``truncated`` at the time limit.
     ``threads`` (None: all cores) sets the Rust worker threads; results do not depend on it.
 
     With ``copy=True`` (default, as in Gymnasium's ``SyncVectorEnv``) observations and
