@@ -151,3 +151,18 @@ def test_the_vector_env_and_the_sb3_adapter_see_the_termination():
     assert infos[0]["TimeLimit.truncated"] is False
     assert infos[0]["terminal_observation"][_PHI] > _LIMIT  # the rolled-over state
     assert np.all(obs[0, : len(STATE_NAMES)] == 0.0)  # the same-step reset
+
+
+def test_the_nonlinear_plant_reports_speed_saturation():
+    # Full-travel reversals every 0.2 s need 2.5 m/s; the vehicle preset's servo does 0.3 m/s.
+    # Before the plant trait the nonlinear batch never reported it (always 0).
+    env = taps_gym.FullCarEnv("flat/zero", plant="nonlinear", preset="vehicle", duration=2.0)
+    env.reset(seed=0)
+    counts = []
+    for k in range(200):
+        a = np.full(4, 1.0 if (k // 20) % 2 == 0 else -1.0, dtype=np.float32)
+        info = env.step(a)[4]
+        counts.append(info["saturated_speed"])
+        assert info["saturated_travel"] == 0  # the speed limit keeps it off its end stops
+        assert abs(env.state[STATE["actuator_speed"]]).max() <= 0.3 + 1e-12
+    assert 0 <= min(counts) and max(counts) == 4 and sum(counts) > 100
