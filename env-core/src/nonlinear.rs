@@ -57,9 +57,9 @@
 //!   - Hard stops at ±travel: the extension is clamped and the outward speed
 //!     zeroed.
 //!
-//!   Any active limit sets `actuator_limited[i]`; the speed limit also sets
-//!   `speed_limited[i]` and the hard stops `travel_limited[i]` (the batch's `SAT_SPEED` and
-//!   `SAT_TRAVEL`).
+//!   Any active limit sets `actuator_limited[i]`. An actuator at its speed limit or its hard
+//!   stop at the end of a substep (after the projection) sets `speed_limited[i]` or
+//!   `travel_limited[i]` (the batch's `SAT_SPEED` and `SAT_TRAVEL`).
 //! * **Validity envelope.** A step that ends with |θ| or |φ| > [`MAX_ATTITUDE`] (45°), or with
 //!   a state that is not finite (the car then keeps its last finite state), sets
 //!   `left_envelope`: the batch terminates that car's episode.
@@ -276,9 +276,9 @@ pub struct NonlinearReport {
     pub end_stop: [bool; 4],
     /// An actuator acceleration, speed or travel limit acted in the step.
     pub actuator_limited: [bool; 4],
-    /// The actuator's speed limit |u̇'| ≤ v_max acted in the step.
+    /// The actuator was held at its speed limit |u̇'| = v_max at the end of a substep.
     pub speed_limited: [bool; 4],
-    /// The actuator's hard stop at ±travel acted in the step.
+    /// The actuator was held at its hard stop |u'| = travel at the end of a substep.
     pub travel_limited: [bool; 4],
     /// Vehicle-frame lateral specific force at the end of the step, m/s²: `(g + z̈) cosθ sinφ`.
     pub lateral_acc: f64,
@@ -443,14 +443,12 @@ impl Plant {
                 if (vel >= v_max && a > 0.0) || (vel <= -v_max && a < 0.0) {
                     a = 0.0;
                     flags.act[i] = true;
-                    flags.speed[i] = true;
                 }
                 v = v.clamp(-v_max, v_max);
             }
             if (pos >= self.travel && v >= 0.0) || (pos <= -self.travel && v <= 0.0) {
                 if v != 0.0 || a * pos > 0.0 {
                     flags.act[i] = true;
-                    flags.travel[i] = true;
                 }
                 v = 0.0;
                 if a * pos > 0.0 {
@@ -471,18 +469,24 @@ impl Plant {
                 if vel.abs() > v_max {
                     vel = vel.clamp(-v_max, v_max);
                     flags.act[i] = true;
+                }
+                // Held at the speed limit at the end of the substep (clamped, or its
+                // acceleration zeroed at the limit by `deriv`).
+                if vel.abs() >= v_max {
                     flags.speed[i] = true;
                 }
             }
             if pos.abs() > self.travel {
                 pos = pos.clamp(-self.travel, self.travel);
                 flags.act[i] = true;
-                flags.travel[i] = true;
             }
-            if pos.abs() >= self.travel && vel * pos > 0.0 {
-                vel = 0.0;
-                flags.act[i] = true;
+            if pos.abs() >= self.travel {
+                // Held at the hard stop at the end of the substep.
                 flags.travel[i] = true;
+                if vel * pos > 0.0 {
+                    vel = 0.0;
+                    flags.act[i] = true;
+                }
             }
             x[UP + i] = pos;
             x[UPD + i] = vel;
