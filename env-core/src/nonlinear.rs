@@ -57,7 +57,12 @@
 //!   - Hard stops at ±travel: the extension is clamped and the outward speed
 //!     zeroed.
 //!
-//!   Any active limit sets `actuator_limited[i]`.
+//!   Any active limit sets `actuator_limited[i]`. An actuator at its speed limit or its hard
+//!   stop at the end of a substep (after the projection) sets `speed_limited[i]` or
+//!   `travel_limited[i]` (the batch's `SAT_SPEED` and `SAT_TRAVEL`).
+//! * **Validity envelope.** A step that ends with |θ| or |φ| > [`MAX_ATTITUDE`] (45°), or with
+//!   a state that is not finite (the car then keeps its last finite state), sets
+//!   `left_envelope`: the batch terminates that car's episode.
 //! * **Lateral acceleration.** This is the specific force (what an accelerometer
 //!   at the CoM reads), expressed in the vehicle frame: `f_b = Rᵀ (a_CoM − g⃗)`,
 //!   with `g⃗ = (0, 0, −g)`. The CoM accelerates only vertically, so
@@ -90,6 +95,10 @@ pub const MAX_SUBSTEPS: usize = 1000;
 pub const MAX_DELAY_SAMPLES: usize = 1 << 20;
 /// The largest allowed `ω_max · h` of an RK4 substep: the fastest mode must be resolved.
 pub const MAX_OMEGA_H: f64 = 1.0;
+/// The validity envelope's attitude bound, rad (45°): a car whose pitch or roll goes beyond
+/// it has rolled or pitched over, where the model's assumptions (wheels that stay vertical
+/// under their mounts, no gyroscopic terms) no longer hold. Its episode terminates.
+pub const MAX_ATTITUDE: f64 = std::f64::consts::FRAC_PI_4;
 /// Names of the IMU channels, in order.
 pub const IMU_NAMES: [&str; 9] = [
     "z",
@@ -267,10 +276,17 @@ pub struct NonlinearReport {
     pub end_stop: [bool; 4],
     /// An actuator acceleration, speed or travel limit acted in the step.
     pub actuator_limited: [bool; 4],
+    /// The actuator was held at its speed limit |u̇'| = v_max at the end of a substep.
+    pub speed_limited: [bool; 4],
+    /// The actuator was held at its hard stop |u'| = travel at the end of a substep.
+    pub travel_limited: [bool; 4],
     /// Vehicle-frame lateral specific force at the end of the step, m/s²: `(g + z̈) cosθ sinφ`.
     pub lateral_acc: f64,
     /// Total vertical tyre force at the end of the step, static load included, N.
     pub tyre_load: [f64; 4],
+    /// The car left the validity envelope in this step: |θ| or |φ| > [`MAX_ATTITUDE`], or a
+    /// state that is not finite (the car then keeps its last finite state).
+    pub left_envelope: bool,
 }
 
 /// Limit flags gathered over the derivative evaluations of one step.
@@ -279,6 +295,8 @@ struct Flags {
     lift: [bool; 4],
     stop: [bool; 4],
     act: [bool; 4],
+    speed: [bool; 4],
+    travel: [bool; 4],
 }
 
 /// The plant's constants and its right-hand side.
@@ -452,14 +470,23 @@ impl Plant {
                     vel = vel.clamp(-v_max, v_max);
                     flags.act[i] = true;
                 }
+                // Held at the speed limit at the end of the substep (clamped, or its
+                // acceleration zeroed at the limit by `deriv`).
+                if vel.abs() >= v_max {
+                    flags.speed[i] = true;
+                }
             }
             if pos.abs() > self.travel {
                 pos = pos.clamp(-self.travel, self.travel);
                 flags.act[i] = true;
             }
-            if pos.abs() >= self.travel && vel * pos > 0.0 {
-                vel = 0.0;
-                flags.act[i] = true;
+            if pos.abs() >= self.travel {
+                // Held at the hard stop at the end of the substep.
+                flags.travel[i] = true;
+                if vel * pos > 0.0 {
+                    vel = 0.0;
+                    flags.act[i] = true;
+                }
             }
             x[UP + i] = pos;
             x[UPD + i] = vel;
@@ -649,7 +676,11 @@ impl NonlinearCar {
             }
             p.project(&mut x, &mut flags);
         }
-        self.x = x;
+        let finite = x.iter().all(|v| v.is_finite());
+        if finite {
+            self.x = x;
+        }
+        let left_envelope = !finite || self.outside_envelope();
         self.w = w_k1;
         self.k += 1;
         let (acc, _) = self.plant.body(&x, &mut flags);
@@ -665,9 +696,17 @@ impl NonlinearCar {
             lift_off: flags.lift,
             end_stop: flags.stop,
             actuator_limited: flags.act,
+            speed_limited: flags.speed,
+            travel_limited: flags.travel,
             lateral_acc: self.lateral_from(acc[0]),
             tyre_load,
+            left_envelope,
         }
+    }
+
+    /// Whether the state is outside the validity envelope: |θ| or |φ| > [`MAX_ATTITUDE`].
+    pub fn outside_envelope(&self) -> bool {
+        self.x[TH].abs() > MAX_ATTITUDE || self.x[PH].abs() > MAX_ATTITUDE
     }
 
     fn lateral_from(&self, z_ddot: f64) -> f64 {
