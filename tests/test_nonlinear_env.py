@@ -182,3 +182,29 @@ def test_the_nonlinear_plant_reports_speed_saturation():
         assert info["saturated_travel"] == 0  # the speed limit keeps it off its end stops
         assert abs(env.state[STATE["actuator_speed"]]).max() <= 0.3 + 1e-12
     assert 0 <= min(counts) and max(counts) == 4 and sum(counts) > 100
+
+
+def test_a_rollout_and_the_leaderboard_record_the_termination():
+    """rollout() marks the step at which each car left its envelope, stops once every car is done,
+    and the leaderboard row counts the terminated seeds (their J runs on into the next episode)."""
+    from taps_gym.leaderboard import evaluate
+    from taps_gym.registry import resolve_agent
+    from taps_gym.rollout import rollout
+    from taps_gym.scenarios import ScenarioSpec
+
+    class _Roll:
+        def predict(self, obs, deterministic=True):
+            return np.tile(_ROLL, (len(obs), 1)), None
+
+    spec = ScenarioSpec(
+        "flat/zero", duration=4.0, fit_window=(0.0, 4.0), plant="nonlinear", params={"b_f": 0.3, "b_r": 0.3}
+    )
+    traj = rollout(spec, _Roll(), [0, 1])
+    k = int(traj.terminated_step[0])
+    assert 5 < k < 399 and (traj.terminated_step == k).all()  # a deterministic road: both at once
+    assert traj.y.shape[0] == k + 1  # it stopped at the termination
+    assert abs(traj.y[k, 0, 4]) > _LIMIT >= np.abs(traj.y[:k, 0, 4]).max()
+    passive = rollout(spec, None, [0])
+    assert (passive.terminated_step == -1).all() and passive.y.shape[0] == 400
+    row, _ = evaluate(spec, resolve_agent("passive"), [0, 1])
+    assert row.metrics["terminated"] == 0

@@ -123,6 +123,9 @@ def evaluate(spec: ScenarioSpec, factory: AgentFactory, seeds: Sequence[int]) ->
     # The robustness track's tail: the mean J of the worst 10 % of seeds (at least one).
     worst = np.sort(j)[::-1][: max(1, math.ceil(0.1 * j.size))]
     row.metrics["J_worst_decile"] = float(worst.mean())
+    # Seeds whose car left its validity envelope (the nonlinear plant's termination): their J
+    # runs on into the autoreset episode, so the row says how many there were.
+    row.metrics["terminated"] = int((traj.terminated_step >= 0).sum())
     return row, traj
 
 

@@ -54,10 +54,14 @@ class Trajectory:
     actuator: np.ndarray
     step_seconds: np.ndarray
     lateral_acc: np.ndarray
+    #: Per env, the step at which the car left its validity envelope (the nonlinear plant's
+    #: termination, docs/model.md), or −1; the env's later steps are a fresh episode.
+    terminated_step: np.ndarray
 
     @property
     def cost(self) -> np.ndarray:
-        """Episode cost J per env (the sum of eᵀQe + uᵀRu over the episode)."""
+        """Episode cost J per env (the sum of eᵀQe + uᵀRu over the episode; after a termination
+        the env's later steps are its next episode, see ``terminated_step``)."""
         return (self.cost_tracking + self.cost_control).sum(axis=0)
 
 
@@ -76,6 +80,7 @@ def rollout(
     layout = env.obs_layout
     rec: dict[str, list[np.ndarray]] = {k: [] for k in (*INFO_KEYS, "reward", "actuator")}
     step_seconds = np.zeros(steps)
+    terminated_step = np.full(n, -1, dtype=np.int64)
     zeros = np.zeros((n, 4), dtype=np.float32)
     act_cols = slice(14, 22)
     for k in range(steps):
@@ -85,7 +90,10 @@ def rollout(
         else:
             action, _ = policy.predict(obs, deterministic=True)
         step_seconds[k] = time.perf_counter() - t0
-        obs, reward, _, truncated, info = env.step(np.asarray(action, dtype=np.float32).reshape(n, 4))
+        obs, reward, terminated, truncated, info = env.step(
+            np.asarray(action, dtype=np.float32).reshape(n, 4)
+        )
+        terminated_step[(terminated_step < 0) & np.asarray(terminated, dtype=bool)] = k
         for key in INFO_KEYS:
             rec[key].append(np.asarray(info[key]))
         rec["reward"].append(reward)
@@ -96,9 +104,12 @@ def rollout(
         )
         if on_step is not None:
             on_step(k + 1, steps)
-        if truncated.all():
+        if (np.asarray(truncated, dtype=bool) | (terminated_step >= 0)).all():
             break
     arrays = {k: np.stack(v) for k, v in rec.items()}
     t = np.arange(1, arrays["y"].shape[0] + 1) * env.dt
     env.close()
-    return Trajectory(scenario=spec.name, seeds=seeds, t=t, step_seconds=step_seconds[: t.size], **arrays)
+    return Trajectory(
+        scenario=spec.name, seeds=seeds, t=t, step_seconds=step_seconds[: t.size],
+        terminated_step=terminated_step, **arrays,
+    )  # fmt: skip
