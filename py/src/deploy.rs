@@ -298,8 +298,8 @@ impl DeploySupervisor {
         self.sup.reset(now);
     }
 
-    /// E-stop with this fault code (default OPERATOR_ESTOP), latched until a reset.
-    #[pyo3(signature = (now, reason, fault=Fault::OperatorEstop as u8))]
+    /// E-stop with this fault code (default 12, OPERATOR_ESTOP), latched until a reset.
+    #[pyo3(signature = (now, reason, fault=12))]
     fn estop(&mut self, now: f64, reason: &str, fault: u8) -> PyResult<()> {
         let fault = Fault::from_code(fault)
             .ok_or_else(|| deploy_err(DeployError::invalid("fault", fault, "0..=15")))?;
