@@ -8,7 +8,10 @@ re-use it.
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
+import subprocess
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -21,6 +24,7 @@ import taps_gym
 from taps_gym import FullCarEnv
 
 ENV_ID = "taps_gym/FullCar-v0"
+ROOT = Path(__file__).resolve().parents[1]
 
 # Default cost weights of docs/design.md §6.
 Q_DEFAULT = np.diag([4e4, 0.04, 4e4, 0.04, 4e4, 0.04])
@@ -171,6 +175,24 @@ def only_acceptable_warnings() -> Iterator[list[warnings.WarningMessage]]:
 
 
 # --------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="session")
+def binary() -> Path:
+    """The debug build of this checkout's `taps-deploy` (incremental: a no-op after `cargo test`);
+    the package finds it through ``TAPS_DEPLOY_BIN`` from here on."""
+    if shutil.which("cargo") is None:
+        pytest.skip("cargo is not installed")
+    run = subprocess.run(
+        ["cargo", "build", "-q", "-p", "taps-deploy"], cwd=ROOT, capture_output=True, text=True, timeout=900
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    path = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "debug" / "taps-deploy"
+    os.environ["TAPS_DEPLOY_BIN"] = str(path)
+    from taps_gym.deploy.rust import find_binary
+
+    assert find_binary() == path
+    return path
 
 
 @pytest.fixture

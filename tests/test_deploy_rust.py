@@ -8,8 +8,6 @@ documented exit code.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -21,7 +19,7 @@ import numpy as np
 import pytest
 from taps_gym.deploy.harness import run_closed_loop
 from taps_gym.deploy.hub import SocketcandHub
-from taps_gym.deploy.rust import EXIT_CODES, deploy_command, find_binary
+from taps_gym.deploy.rust import EXIT_CODES, deploy_command
 
 #: These loops run in real time against a real-time car (threads or processes). On a loaded
 #: machine a run can miss periods and trip a timeout the test did not inject, so a failing run is
@@ -29,21 +27,6 @@ from taps_gym.deploy.rust import EXIT_CODES, deploy_command, find_binary
 pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=1)
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def binary() -> Path:
-    """The debug build of this checkout (incremental: a no-op after `cargo test`)."""
-    if shutil.which("cargo") is None:
-        pytest.skip("cargo is not installed")
-    run = subprocess.run(
-        ["cargo", "build", "-q", "-p", "taps-deploy"], cwd=ROOT, capture_output=True, text=True, timeout=900
-    )
-    assert run.returncode == 0, run.stderr[-3000:]
-    path = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "debug" / "taps-deploy"
-    os.environ["TAPS_DEPLOY_BIN"] = str(path)
-    assert find_binary() == path
-    return path
 
 
 @pytest.mark.parametrize(
@@ -72,6 +55,24 @@ def test_bad_arguments_exit_2_with_one_line(binary: Path, args: list[str]):
     if args != ["--rate", "abc"]:  # clap's own usage error has a usage block
         assert len(run.stderr.strip().splitlines()) == 1, run.stderr
         assert "invalid value for" in run.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["--reference", "sine:theta=nan"], "reference.theta"),
+        (["--reference", "sine:theta"], "reference"),
+        (["--reference", "sine:amp=1"], "amp"),
+        (["--reference", "zero:z=1"], "`z`"),
+        (["--reference", "custom"], "reference"),
+        (["--reference", "sine:period=0"], "reference.period"),
+        (["--road-profile", "/nonexistent/road.csv"], "/nonexistent/road.csv"),
+    ],
+)
+def test_a_bad_reference_or_road_profile_exits_2_naming_it(binary: Path, args: list[str], named: str):
+    run = subprocess.run([str(binary), *args, "--duration", "1"], capture_output=True, text=True, timeout=30)
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1 and named in run.stderr, run.stderr
 
 
 def test_no_hub_is_a_fatal_bus_error_exit_1(binary: Path):

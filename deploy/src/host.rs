@@ -2,9 +2,14 @@
 //! build the observation (previews from the scenario spec, no simulator), run
 //! the agent (built from the model), map the demand to a speed, supervise, encode.
 
+use std::path::Path;
+use std::sync::Arc;
 use taps_agents::{Agent, ControlModel, Lqr, LqrMode, Mpc, MpcOptions, OnnxPolicy, Passive};
 use taps_env_core::model::{NU, NX, NY};
-use taps_env_core::{CostWeights, DiscreteModel, ObsLayout, ObsMode, Reference, VehicleParams};
+
+use taps_env_core::road::{Profile, RoadStream};
+use taps_env_core::spec::reference_from_spec;
+use taps_env_core::{CostWeights, DiscreteModel, ObsLayout, ObsMode, Road, VehicleParams};
 
 use crate::codec::{CanFrame, Decoded};
 use crate::error::{DeployError, Result};
@@ -22,7 +27,8 @@ pub struct HostConfig {
     /// `onnx:PATH`, a policy from `taps export POLICY --onnx PATH` (its metadata sets the
     /// preview steps and the observation scaling).
     pub agent: String,
-    /// `zero`, `step`, `sine` (or sums, `step+sine`).
+    /// `zero`, `step`, `sine` (or sums, `step+sine`), with options:
+    /// `sine:theta=0.05,phi=0.05,z=0` (the keys of `reference_options`).
     pub reference: String,
     /// `default` or `vehicle`.
     pub preset: String,
@@ -32,6 +38,9 @@ pub struct HostConfig {
     pub preview_steps: usize,
     /// Seconds of ACTIVE control.
     pub duration: f64,
+    /// A CSV road profile (`x,left,right` in m) the car drives at the preset's speed: the road
+    /// preview is the profile's heights ahead of the wheels, as the env's `profile` road gives them.
+    pub road_profile: Option<String>,
     /// Without a profile: `hold` the estimated road over the preview, or `zero`.
     pub road_preview: String,
     /// Supervisor speed limit (None: the preset's, else 0.3).
@@ -55,6 +64,7 @@ impl Default for HostConfig {
             dt: 0.01,
             preview_steps: 20,
             duration: 20.0,
+            road_profile: None,
             road_preview: "hold".into(),
             v_max: None,
             a_max: 20.0,
@@ -135,7 +145,14 @@ pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<
         }
         "mpc" => {
             let mut horizon = taps_agents::DEFAULT_HORIZON;
-            let mut options = MpcOptions::default();
+            // As the Python MpcAgent on the host's linear model: a declared speed limit is
+            // enforced as constraints (speed and travel rows) unless the spec says otherwise.
+            let limited = cm.speed_limit.is_some();
+            let mut options = MpcOptions {
+                speed_constraints: limited,
+                travel_state_constraints: limited,
+                ..MpcOptions::default()
+            };
             for (k, v) in &kv {
                 let flag = || matches!(v.as_str(), "1" | "true" | "True" | "yes");
                 match k.as_str() {
@@ -218,6 +235,8 @@ pub struct Host {
     reference: Vec<[f64; NY]>,
     layout: ObsLayout,
     hold_road: bool,
+    /// The road profile's stream (None: the estimated road or zero over the preview).
+    road: Option<RoadStream>,
     travel: f64,
     sensors: [f64; N_SENSORS],
     latest: [f64; N_SENSORS],
@@ -283,6 +302,19 @@ impl Host {
                     (layout, agent, None)
                 }
             };
+        let road = match cfg.road_profile.as_deref() {
+            Some(path) => {
+                let profile = Road::Profile(Arc::new(Profile::read_csv(Path::new(path))?));
+                Some(RoadStream::new(
+                    &profile,
+                    params.speed * cfg.dt,
+                    params.wheelbase(),
+                    layout.preview_steps,
+                    0,
+                )?)
+            }
+            None => None,
+        };
         let proto = Protocol::new()?;
         let mut resolution = [0.0; N_SENSORS];
         for (k, &(pos, sig)) in proto.sensor_sigs.iter().enumerate() {
@@ -312,7 +344,7 @@ impl Host {
         sc.timeout_periods = cfg.timeout_periods;
         sc.deadline = cfg.deadline;
         let sup = Supervisor::new(sc)?;
-        let reference = Reference::parse(&cfg.reference)?;
+        let reference = reference_from_spec(&cfg.reference, cfg.dt)?;
         let steps = (cfg.duration / cfg.dt).round() as usize;
         let table = reference.table(cfg.dt, steps + layout.preview_steps + 2);
         let obs = vec![0.0f32; layout.dim];
@@ -327,6 +359,7 @@ impl Host {
             reference: table,
             layout,
             hold_road,
+            road,
             travel: params.travel_limit,
             sensors: [0.0; N_SENSORS],
             latest: [0.0; N_SENSORS],
@@ -386,11 +419,16 @@ impl Host {
                 at += 1;
             }
         }
-        let road = self.kf.road();
-        for _ in 0..h1 {
-            for w in 0..4 {
-                self.obs[at] = if self.hold_road { road[w] as f32 } else { 0.0 };
-                at += 1;
+        if let Some(stream) = self.road.as_mut() {
+            stream.advance_to(k);
+            stream.preview_into(k, &mut self.obs[at..at + h1 * 4]);
+        } else {
+            let road = self.kf.road();
+            for _ in 0..h1 {
+                for w in 0..4 {
+                    self.obs[at] = if self.hold_road { road[w] as f32 } else { 0.0 };
+                    at += 1;
+                }
             }
         }
         if let Some(inv) = &self.obs_unscale {
@@ -475,6 +513,11 @@ impl Host {
     ) -> Result<[CanFrame; 2]> {
         let out = self.sup.shutdown(now, reason, clean);
         self.proto.command_frames(&out, 0.0, self.late_ticks)
+    }
+
+    /// The observation of the last tick, in the agent's units (the layout's order).
+    pub fn observation(&self) -> &[f32] {
+        &self.obs
     }
 
     /// The estimated road under the four wheels, m (for logs).

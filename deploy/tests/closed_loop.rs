@@ -344,3 +344,51 @@ fn socketcand_client_survives_non_hex_ids_and_garbage() {
     bus.send(&CanFrame::new(0x100, &[0xAB, 1])).unwrap();
     assert_eq!(server.join().unwrap().trim(), "< send 100 2 AB 01 >");
 }
+
+/// `--road-profile`: the road preview is the profile's heights ahead of the wheels. On a ramp
+/// (left = x, right = −x, linear between its rows) the preview at step k has the closed form
+/// FL = (k + i)·dx, RL = (k + i)·dx − L, with dx = speed·dt and L the wheelbase.
+#[test]
+fn a_road_profile_gives_the_preview_ahead_of_the_wheels() {
+    let path = std::env::temp_dir().join(format!("taps-ramp-{}.csv", std::process::id()));
+    std::fs::write(&path, "x,left,right\n-10,-10,10\n100,100,-100\n").unwrap();
+    let cfg = HostConfig {
+        road_profile: Some(path.to_string_lossy().into_owned()),
+        ..host_cfg("passive", 5.0)
+    };
+    let mut host = Host::new(&cfg).unwrap();
+    let params = preset_params("default").unwrap();
+    let (dx, wheelbase) = (params.speed * DT, params.wheelbase());
+    let h = cfg.preview_steps;
+    let layout = ObsLayout::new(ObsMode::Full, h).unwrap();
+    let road_at = layout.dim - (h + 1) * 4;
+    let clock = || 0.0;
+    for k in [0u64, 1, 2, 50, 200, 201] {
+        host.active_ticks = k;
+        host.tick(0.0, &clock).unwrap();
+        let obs = host.observation();
+        for i in 0..=h {
+            let xf = (k as f64 + i as f64) * dx;
+            let want = [xf, -xf, xf - wheelbase, wheelbase - xf];
+            for (w, &v) in want.iter().enumerate() {
+                let got = f64::from(obs[road_at + 4 * i + w]);
+                assert!(
+                    (got - v).abs() < 1e-5,
+                    "k {k} row {i} wheel {w}: {got} vs {v}"
+                );
+            }
+        }
+    }
+    // A missing file or a bad row is a named error, never a panic.
+    let missing = HostConfig {
+        road_profile: Some("/nonexistent/road.csv".into()),
+        ..host_cfg("passive", 5.0)
+    };
+    assert!(Host::new(&missing)
+        .unwrap_err()
+        .to_string()
+        .contains("road.csv"));
+    std::fs::write(&path, "0,0,0\n1,abc,0\n").unwrap();
+    assert!(Host::new(&cfg).unwrap_err().to_string().contains("line 2"));
+    std::fs::remove_file(&path).ok();
+}

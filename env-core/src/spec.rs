@@ -750,6 +750,40 @@ fn reference_from(name: &str, o: &Map<String, Value>, dt: f64) -> Result<Referen
     Ok(r)
 }
 
+/// A reference from its compact spec `NAME[:key=value,...]`, the keys and numbers of
+/// `reference_options`: `sine:theta=0.05,phi=0.05,z=0` is a 0.05 rad roll and pitch sine
+/// without heave, `step:t_step=2`. What the deploy runtime's `--reference` takes.
+pub fn reference_from_spec(spec: &str, dt: f64) -> Result<Reference> {
+    const FORM: &str = "NAME[:key=value,...] with real numbers, e.g. sine:theta=0.05,phi=0.05,z=0";
+    let (name, opts) = spec.split_once(':').unwrap_or((spec, ""));
+    let mut o = Map::new();
+    for item in opts.split(',').filter(|s| !s.trim().is_empty()) {
+        let (k, v) = item
+            .split_once('=')
+            .ok_or_else(|| EnvError::invalid("reference", spec, FORM))?;
+        let x: f64 = v
+            .trim()
+            .parse()
+            .map_err(|_| EnvError::invalid(format!("reference.{}", k.trim()), v.trim(), FORM))?;
+        if !x.is_finite() {
+            return Err(EnvError::invalid(
+                format!("reference.{}", k.trim()),
+                x,
+                "a finite number",
+            ));
+        }
+        o.insert(k.trim().to_string(), Value::from(x));
+    }
+    if name.trim() == "custom" {
+        return Err(EnvError::invalid(
+            "reference",
+            spec,
+            "zero, step or sine (a custom reference needs arrays)",
+        ));
+    }
+    reference_from(name.trim(), &o, dt)
+}
+
 /// A scenario from its name and options.
 pub fn scenario_from(
     name: &str,
@@ -852,6 +886,40 @@ mod tests {
         assert!(msg.contains("did you mean `preview_steps`?"), "{msg}");
         assert!(msg.contains("road_options"), "{msg}");
         assert!(matches!(e, EnvError::UnknownName { kind: "option", .. }));
+    }
+
+    #[test]
+    fn compact_reference_specs_set_the_options_or_name_the_bad_one() {
+        let r = reference_from_spec("sine:theta=0.05,phi=0.05,z=0", 0.01).unwrap();
+        assert_eq!(
+            r,
+            Reference::Sine {
+                z: 0.0,
+                theta: 0.05,
+                phi: 0.05,
+                period: 2.0
+            }
+        );
+        assert_eq!(
+            reference_from_spec("step", 0.01).unwrap(),
+            Reference::paper_step()
+        );
+        let r = reference_from_spec("step: t_step = 2 ", 0.01).unwrap();
+        assert!(matches!(r, Reference::Step { t_step, .. } if t_step == 2.0));
+        for (bad, field) in [
+            ("sine:theta=nan", "reference.theta"),
+            ("sine:theta=inf", "reference.theta"),
+            ("sine:theta=x", "reference.theta"),
+            ("sine:theta", "reference"),
+            ("sine:period=0", "reference.period"),
+            ("sine:amp=1", "amp"),
+            ("zero:z=1", "z"),
+            ("custom", "reference"),
+            ("ramp", "ramp"),
+        ] {
+            let msg = reference_from_spec(bad, 0.01).unwrap_err().to_string();
+            assert!(msg.contains(field), "{bad}: {msg}");
+        }
     }
 
     #[test]

@@ -142,10 +142,23 @@ def leaderboard(
 def paper(
     out: str = typer.Option("docs", help="folder for paper-reproduction.md and figures/"),
     quick: bool = typer.Option(False, "--quick", help="1 seed per case and no figures"),
+    real_car: bool = typer.Option(
+        False,
+        "--real-car",
+        help="also run §4.2's real-car tests (Tables 12–15) through taps-deploy and sim-car",
+    ),
 ) -> None:
-    """Run the paper's simulation cases (§4.1) and print our numbers next to its Tables 2–10."""
-    from taps_gym import paper as repro
+    """Run the paper's simulation cases (§4.1) and print our numbers next to its Tables 2–11.
 
+    With --real-car, also the real-car tests of §4.2 through the deploy path: the taps-deploy
+    binary against taps sim-car (nonlinear plant, vehicle preset) over a local socketcand hub,
+    in real time (about 3 minutes; needs the deploy extra and the binary).
+    """
+    from taps_gym import paper as repro
+    from taps_gym.deploy.rust import BinaryNotFound
+
+    if real_car:
+        _need("deploy", "`taps paper --real-car`")
     try:
         suite = load_suite("paper")
         with progress_bar() as bar:
@@ -159,9 +172,24 @@ def paper(
                 agents = repro.agents_for(suite[name])
                 bar.update(tasks[name], completed=agents.index(agent) + k / n)
 
-            rep = repro.reproduce(out, quick=quick, suite=suite, on_step=step)
+            car_task = None
+            if real_car:
+                from taps_gym.paper.realcar import REALCAR_CASES
+
+                car_task = bar.add_task("real car (§4.2)", total=sum(len(c.agents) for c in REALCAR_CASES))
+
+            def car_step(case, agent: str) -> None:
+                if car_task is not None:
+                    bar.update(car_task, advance=1, description=f"real car: {case.key} {agent}")
+
+            rep = repro.reproduce(
+                out, quick=quick, suite=suite, on_step=step, real_car=real_car, on_real_car=car_step
+            )
     except TapsError as e:
         _print_error(e)
+        raise typer.Exit(2) from None
+    except BinaryNotFound as e:
+        console.print(f"[red]error:[/red] {e}")
         raise typer.Exit(2) from None
     for comp in rep.comparisons:
         console.print(repro.rich_table(comp))
@@ -187,6 +215,30 @@ def paper(
     for row in repro.table11_rows(rep.table11):
         t11.add_row(*row)
     console.print(t11)
+    if rep.realcar is not None:
+        from taps_gym.paper import realcar
+
+        for title, head, rows in (
+            (
+                "§4.2 Table 12: steps, stationary car (HIL, taps-deploy)",
+                realcar.STEP_HEAD,
+                realcar.step_rows(rep.realcar),
+            ),
+            ("§4.2 Table 13: 0.1 rad sine", realcar.SINE_HEAD, realcar.sine_rows(rep.realcar, 13)),
+            ("§4.2 Table 14: 0.05 rad sine", realcar.SINE_HEAD, realcar.sine_rows(rep.realcar, 14)),
+            ("§4.2 Table 15: single-side pavement", realcar.RMS_HEAD, realcar.rms_rows(rep.realcar)),
+        ):
+            tab = Table(title=title, title_justify="left")
+            for col in head:
+                tab.add_column(col, justify="right")
+            for row in rows:
+                tab.add_row(*row)
+            console.print(tab)
+        for st in realcar.statements(rep.realcar):
+            verdict = "[green]agrees[/green]" if st.agrees else "[red]differs[/red]"
+            console.print(f"Table {st.table}: {st.paper}: {verdict} ({st.ours})")
+        if rep.realcar.failed:
+            console.print("[red]sessions that failed:[/red] " + ", ".join(rep.realcar.failed))
     figs = f" and {len(rep.figures)} figures in {out}/figures/" if rep.figures else ""
     console.print(f"wrote {rep.markdown}{figs} in {rep.runtime_s:.1f} s")
 
@@ -634,7 +686,10 @@ def deploy(
     channel: str = typer.Option("car0", help="bus channel (kvaser: the channel number)"),
     bitrate: int = typer.Option(500_000, help="bit rate (interfaces that take one)"),
     bus_arg: list[str] = typer.Option([], "--bus-arg", help="extra bus argument key=value (repeatable)"),  # noqa: B008
-    reference: str = typer.Option("step", help="reference: zero, step, sine"),
+    reference: str = typer.Option(
+        "step",
+        help="reference: zero, step, sine, with options NAME:key=value,... (sine:theta=0.05,phi=0.05,z=0)",
+    ),
     duration: float = typer.Option(20.0, help="seconds of ACTIVE control (the scenario's length)"),
     rate: float = typer.Option(100.0, help="loop rate, Hz"),
     preset: str = typer.Option("vehicle", help="model parameter preset of the agent and estimator"),
@@ -665,8 +720,8 @@ def deploy(
     runtime: str = typer.Option(
         "auto",
         help="rust: the taps-deploy binary (shipped policies run as their ONNX export); python: the "
-        "Python loop; auto: rust unless --road-profile, --sim-car or an SB3 zip needs the "
-        "Python loop (or no binary is built)",
+        "Python loop; auto: rust unless --sim-car or an SB3 zip needs the Python loop (or no "
+        "binary is built)",
     ),
 ) -> None:
     """Run an agent on the car over CAN: estimate, predict, supervise, send, at a fixed rate."""
@@ -679,7 +734,7 @@ def deploy(
             f"[red]error:[/red] invalid value for `--runtime`: {runtime!r} (allowed: auto, rust, python)"
         )
         raise typer.Exit(2)
-    needs_python = bool(road_profile or sim_car or agent.endswith(".zip"))
+    needs_python = bool(sim_car or agent.endswith(".zip"))
     if runtime == "auto":
         try:
             rust_rt.find_binary()

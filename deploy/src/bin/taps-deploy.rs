@@ -41,7 +41,8 @@ struct Args {
     /// extra bus argument key=value (socketcand: host=127.0.0.1, port=29536)
     #[arg(long = "bus-arg")]
     bus_arg: Vec<String>,
-    /// reference: zero, step, sine (or sums: step+sine)
+    /// reference: zero, step, sine (or sums: step+sine); with options NAME:key=value,...:
+    /// sine:theta=0.05,phi=0.05,z=0,period=2 or step:z=0,theta=0.1,phi=0.1,t_step=1
     #[arg(long, default_value = "step")]
     reference: String,
     /// seconds of ACTIVE control (the scenario's length)
@@ -65,7 +66,8 @@ struct Args {
     /// controller output deadline after its inputs, s (0: one period)
     #[arg(long, default_value_t = 0.0)]
     deadline: f64,
-    /// CSV road profile for the road preview (not supported by this runtime yet)
+    /// CSV road profile (x,left,right in m) the car drives at the preset's speed: the road
+    /// preview reads it ahead of the wheels
     #[arg(long, default_value = "")]
     road_profile: String,
     /// without a profile: hold the estimated road, or zero
@@ -186,13 +188,6 @@ fn config(args: &Args) -> Result<RunConfig> {
         }
         None => (arm == ArmMode::Operator).then_some(0.5),
     };
-    if !args.road_profile.is_empty() {
-        return Err(DeployError::invalid(
-            "--road-profile",
-            &args.road_profile,
-            "none: the Rust runtime holds the estimated road; use the Python loop for a profile",
-        ));
-    }
     if !args.sim_car.is_empty() && (args.sim_car != "flat" || args.interface != "virtual") {
         return Err(DeployError::invalid(
             "--sim-car",
@@ -250,6 +245,7 @@ fn config(args: &Args) -> Result<RunConfig> {
             dt: 0.01,
             preview_steps: 20,
             duration: args.duration,
+            road_profile: (!args.road_profile.is_empty()).then(|| args.road_profile.clone()),
             road_preview: args.road_preview.clone(),
             v_max: (v_max > 0.0).then_some(v_max),
             a_max: args.a_max,
@@ -385,7 +381,7 @@ fn main() -> ExitCode {
             "duration": args.duration, "rate": args.rate, "preset": args.preset,
             "interface": args.interface, "channel": args.channel, "v_max": host.v_max,
             "a_max": args.a_max, "timeout_periods": args.timeout_periods,
-            "road_preview": args.road_preview,
+            "road_preview": args.road_preview, "road_profile": args.road_profile,
         });
         match SessionLog::create(std::path::Path::new(&args.log), "deploy", config) {
             Ok(l) => Some(l),

@@ -94,6 +94,7 @@ class Session:
     rt_priority: int
     runtime: str
     deploy_args: tuple[str, ...]
+    car_args: tuple[str, ...] = ()
 
 
 @dataclass
@@ -177,6 +178,7 @@ class _Socketcand:
                 "sim-car", *bus, "--road", s.road, "--idle-exit", "0.5", "--max-time", str(s.timeout),
                 "--report", str(car_rep), "--noise", str(s.noise), *_opt("--log", s.car_log),
                 *[a for f in s.faults for a in ("--fault", f)], "--rt-priority", str(s.rt_priority),
+                *s.car_args,
             )  # fmt: skip
             head = (
                 [str(_rust_binary()), *bus]
@@ -245,6 +247,7 @@ def run_closed_loop(
     rt_priority: int = 0,
     runtime: str = "python",
     deploy_args: Sequence[str] = (),
+    car_args: Sequence[str] = (),
 ) -> ClosedLoopRun:
     """One closed-loop session; returns both reports (as dicts) and the log paths.
 
@@ -262,6 +265,8 @@ def run_closed_loop(
         runtime: ``"rust"`` runs the ``taps-deploy`` binary as the host (socketcand transport
             only; its MCAP log has the Python loop's topics and schemas).
         deploy_args: extra arguments of the deploy command (socketcand transport).
+        car_args: extra arguments of ``taps sim-car`` (socketcand transport), e.g.
+            ``("--plant", "nonlinear")``.
 
     Raises:
         ValueError: an unknown transport or runtime, or a runtime the transport cannot run.
@@ -273,6 +278,8 @@ def run_closed_loop(
     carrier = TRANSPORTS[transport]
     if runtime not in carrier.runtimes:
         raise ValueError("the Rust runtime runs as its own process: use transport 'socketcand'")
+    if transport != "socketcand" and (deploy_args or car_args):
+        raise ValueError("deploy_args and car_args are command-line arguments: use transport 'socketcand'")
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
     tag = uuid.uuid4().hex[:8]
@@ -281,7 +288,7 @@ def run_closed_loop(
         faults=tuple(faults), deploy_log=work / f"deploy-{tag}.mcap" if log else None,
         car_log=work / f"car-{tag}.mcap" if car_log else None, fault_exit=fault_exit, timeout=timeout,
         rate=rate, noise=noise, timeout_periods=timeout_periods, deadline=deadline,
-        rt_priority=int(rt_priority), runtime=runtime, deploy_args=tuple(deploy_args),
+        rt_priority=int(rt_priority), runtime=runtime, deploy_args=tuple(deploy_args), car_args=tuple(car_args),
     )  # fmt: skip
     t0 = time.perf_counter()
     ends = carrier.run(session)

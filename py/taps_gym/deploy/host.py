@@ -20,6 +20,7 @@ the deterministic reference for the closed loop over a real bus.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
@@ -41,9 +42,32 @@ from taps_gym.deploy.supervisor import Event, Frame, Mode, Output, State, Superv
 from taps_gym.errors import ConfigError
 from taps_gym.model import linear_system
 
-__all__ = ["CarConfig", "CarModel", "HostConfig", "HostPipeline", "TickResult", "run_lockstep"]
+__all__ = [
+    "CarConfig", "CarModel", "HostConfig", "HostPipeline", "TickResult", "run_lockstep", "split_reference_spec",
+]  # fmt: skip
 
 DBC_V_MAX = 0.5
+
+
+def split_reference_spec(spec: str) -> tuple[str, dict[str, float]]:
+    """``"sine:theta=0.05,z=0"`` → ``("sine", {"theta": 0.05, "z": 0.0})``: the compact reference
+    spec of ``taps deploy --reference`` (the Rust runtime reads the same form, ``reference_from_spec``
+    in env-core; the env checks the names and values)."""
+    name, _, opts = spec.partition(":")
+    out: dict[str, float] = {}
+    for item in filter(str.strip, opts.split(",")):
+        key, sep, value = item.partition("=")
+        try:
+            x = float(value)
+        except ValueError:
+            x = math.nan
+        if not sep or not math.isfinite(x):
+            raise ConfigError(
+                f"invalid value for `reference.{key.strip()}`: {value.strip()!r} "
+                "(allowed: NAME[:key=value,...] with finite numbers, e.g. sine:theta=0.05,phi=0.05,z=0)"
+            )
+        out[key.strip()] = x
+    return name.strip(), out
 
 
 @dataclass
@@ -118,11 +142,12 @@ class HostPipeline:
         }
         if cfg.params:
             opts["params"] = dict(cfg.params)
-        if cfg.reference_options:
-            opts["reference_options"] = dict(cfg.reference_options)
+        reference, spec_options = split_reference_spec(cfg.reference)
+        if cfg.reference_options or spec_options:
+            opts["reference_options"] = {**(cfg.reference_options or {}), **spec_options}
         opts.update(factory.env_options)
         opts.pop("obs_mode", None)
-        self.env = FullCarEnv(f"flat/{cfg.reference}", **opts)
+        self.env = FullCarEnv(f"flat/{reference}", **opts)
         self.agent = factory.build(self.env)
         self.layout = self.env.obs_layout
         self.params = dict(self.env.params)
@@ -137,7 +162,7 @@ class HostPipeline:
         self.lpf = ActuatorLpf.from_system(self.system)
         self.builder = ObservationBuilder(
             self.layout,
-            cfg.reference,
+            reference,
             dt=self.dt,
             duration=cfg.duration,
             preset=opts.get("preset", "default"),

@@ -1,4 +1,4 @@
-"""Reproduction of the paper's simulation study (Jia et al., §4.1: Tables 2–11, Figs. 11–21).
+"""Reproduction of the paper's simulation study (Jia et al., §4.1: Tables 2–11, Figs. 11–21) and its real-car tests (§4.2).
 
 ``taps paper`` runs the passive car, LQR (frozen, the default) and MPC (horizon 20)
 on the ``paper`` suite's cases, computes the metrics each of the paper's tables
@@ -15,6 +15,9 @@ The package has three parts, all re-exported here:
   (:func:`check_claims`, :func:`paper_statements`), the road-hold diagnosis and Table 11.
 - :mod:`taps_gym.paper.report`: the figures and the report (:func:`plot_case`,
   :func:`render_markdown`) and :func:`reproduce`, all of the above as ``taps paper`` runs it.
+- :mod:`taps_gym.paper.realcar` (not re-exported): §4.2's real-car tests (Tables 12–15)
+  through the deploy path, ``taps-deploy`` against the hardware-in-the-loop car, as
+  ``taps paper --real-car`` runs them.
 
 Symbols: the paper's D_V (vertical displacement) is our heave z, A_R (roll angle)
 is φ and A_P (pitch angle) is θ.

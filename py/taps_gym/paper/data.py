@@ -246,3 +246,31 @@ def paper_cell(key: str, agent: str, signal: str, metric: str) -> float:
     if v is None:
         raise KeyError(f"{key} gives no {metric} for {agent} {signal}")
     return float(v)
+
+
+# --------------------------------------------------------------------------- §4.2, Tables 12–15
+
+#: The real-car tests (§4.2), stationary car. Table 12 (steps of 0.05 and 0.1 rad on roll and
+#: on pitch at t = 1 s: stable value, overshoot, stability time) keeps only its title in the text;
+#: its prose: MPC has the smaller overshoot and the shorter stability time, LQR the better stable value.
+#: Table 13 is the 0.1 rad, T = 2 s sine on roll and pitch together, which the actuators could not
+#: follow; Table 14 the same at 0.05 rad. Cells: the fit (A [rad], φ [rad], ω [rad/s], SSE).
+#: Table 14's rows carry no labels in the text; they are read in Table 13's order (LQR roll,
+#: pitch, then MPC), which the prose's "LQR has the better amplitude" confirms.
+PAPER_REALCAR_SINE: dict[str, dict[str, dict[str, tuple[float, float, float, float]]]] = {
+    "table13": {
+        "lqr": {"roll": (0.0768, -2.024, 3.142, 0.0082), "pitch": (0.0656, -1.984, 3.139, 0.0048)},
+        "mpc": {"roll": (0.0761, -1.499, 3.129, 0.0445), "pitch": (0.0652, -1.567, 3.144, 0.0191)},
+    },
+    "table14": {
+        "lqr": {"roll": (0.0516, -0.4034, _PI, 1.0e-3), "pitch": (0.0497, -0.3267, _PI, 4.3e-4)},
+        "mpc": {"roll": (0.0428, -0.8649, _PI, 1.1e-3), "pitch": (0.0391, -0.8289, _PI, 7.7e-4)},
+    },
+}
+#: Table 15 (the car driving on the single-side sine pavement, reference 0): RMS [rad] of roll
+#: and pitch; the reductions the table prints are 1 − RMS/RMS_passive of these.
+PAPER_TABLE15: dict[str, dict[str, float]] = {
+    "passive": {"roll": 0.0486, "pitch": 0.0314},
+    "lqr": {"roll": 0.0203, "pitch": 0.0189},
+    "mpc": {"roll": 0.0196, "pitch": 0.0185},
+}

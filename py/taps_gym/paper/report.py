@@ -44,6 +44,7 @@ from taps_gym.paper.data import (
     paper_cell,
     paper_value,
 )
+from taps_gym.paper.realcar import RealCarCase, RealCarResult, analyse, realcar_markdown, run_realcar
 from taps_gym.scenarios import ScenarioSpec, Suite
 
 _REDUCTION_TABLE = {"sine/zero": "table4", "single-side/zero": "table7"}
@@ -449,8 +450,9 @@ def _differences(
         "road as the plant integrates it (FOH) and are stronger on the periodic roads."
     )
     out.append(
-        "**Not reproduced here.** §4.1.5 (Simscape, Table 11) runs on the nonlinear plant in its own section "
-        "below; §4.2 (Tables 12–13) is the real car, which is the deploy path's business."
+        "**Elsewhere.** §4.1.5 (Simscape, Table 11) runs on the nonlinear plant in its own section below. "
+        "§4.2 (Tables 12–15) is the real car: `taps paper --real-car` runs those tests through the deploy path "
+        "(the `taps-deploy` binary against the hardware-in-the-loop car) and adds their section at the end."
     )
     return out
 
@@ -709,6 +711,7 @@ class Reproduction:
     markdown: Path | None
     figures: dict[str, Path] = field(default_factory=dict)
     runtime_s: float = 0.0
+    realcar: RealCarResult | None = None
 
 
 def reproduce(
@@ -717,10 +720,14 @@ def reproduce(
     suite: str | Suite = "paper",
     scenarios: Iterable[str] | None = None,
     on_step: Callable[[str, str, int, int], None] | None = None,
+    real_car: bool = False,
+    on_real_car: Callable[[RealCarCase, str], None] | None = None,
 ) -> Reproduction:
     """Run the cases, compare, check the claims, plot (unless ``quick``) and write the report.
 
-    ``quick`` uses 1 seed and no figures. ``out`` None writes nothing.
+    ``quick`` uses 1 seed and no figures. ``out`` None writes nothing. ``real_car`` also runs
+    §4.2's tests through the deploy path (:mod:`taps_gym.paper.realcar`: the ``taps-deploy``
+    binary against ``taps sim-car``, in real time, a few minutes) and adds their section.
     """
     t0 = time.perf_counter()
     results = run_cases(suite, seeds=1 if quick else None, scenarios=scenarios, on_step=on_step)
@@ -729,6 +736,12 @@ def reproduce(
     statements = paper_statements(results)
     ablation = road_hold_ablation(results)
     t11 = table11(seeds=1)
+    car: RealCarResult | None = None
+    car_md = ""
+    if real_car:
+        t_car = time.perf_counter()
+        car = analyse(run_realcar(on_run=on_real_car))
+        car_md = realcar_markdown(car, wall_s=time.perf_counter() - t_car)
     figures: dict[str, Path] = {}
     md_path = None
     if out is not None:
@@ -741,7 +754,8 @@ def reproduce(
         md_path = out / "paper-reproduction.md"
         rel = {n: p.relative_to(out).as_posix() for n, p in figures.items()}
         text = render_markdown(results, comps, claims, statements, rel, runtime, quick, ablation)
-        md_path.write_text(text.rstrip("\n") + "\n\n" + table11_markdown(t11))
+        parts = [text, table11_markdown(t11)] + ([car_md] if car_md else [])
+        md_path.write_text("\n\n".join(p.rstrip("\n") for p in parts) + "\n")
     return Reproduction(
-        results, comps, claims, statements, ablation, t11, md_path, figures, time.perf_counter() - t0
+        results, comps, claims, statements, ablation, t11, md_path, figures, time.perf_counter() - t0, car
     )
