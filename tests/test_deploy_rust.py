@@ -313,3 +313,22 @@ def test_the_binary_writes_the_session_log_on_the_shared_schemas(binary: Path, t
     assert any("INIT->STANDBY" in e for e in events) and any("STANDBY->ACTIVE" in e for e in events)
     stamps = [t for t, _ in data.topics["/timing"]]
     assert stamps == sorted(stamps) and (stamps[-1] - stamps[0]) / 1e9 >= 0.9 * d["ticks"] * 0.01
+    # /can/frames: two frames sent per tick, SUSP_CMD then HOST_STATUS; each SUSP_CMD decodes to the
+    # speeds the supervised command logged; the car's seven sensor messages were received.
+    import can
+    from taps_gym.deploy.codec import Codec
+
+    frames = [m for _, m in data.topics["/can/frames"]]
+    tx = [m for m in frames if m["dir"] == "tx"]
+    assert [m["name"] for m in tx] == ["SUSP_CMD", "HOST_STATUS"] * d["ticks"]
+    codec = Codec()
+    cmd = [
+        codec.decode(can.Message(arbitration_id=m["id"], data=bytes.fromhex(m["data"]), is_extended_id=False), 0.0)
+        for m in tx
+        if m["name"] == "SUSP_CMD"
+    ]
+    assert all(f is not None and f.crc_ok for f in cmd)
+    v_frames = np.array([[f.signals[f"V_CMD_{i}"] for i in range(1, 5)] for f in cmd if f is not None])
+    np.testing.assert_allclose(v_frames, [m["v"] for m in sup], atol=1e-3)
+    rx_names = {m["name"] for m in frames if m["dir"] == "rx"}
+    assert {"BODY_ATTITUDE", "BODY_RATES", "BODY_ACCEL", *(f"ACT_STATUS_{i}" for i in range(1, 5))} <= rx_names

@@ -101,8 +101,9 @@ def test_sine_fits_give_the_amplitude_and_the_lag():
     assert f.omega == pytest.approx(w, rel=1e-6)
     assert realcar.lag(f) == pytest.approx(0.6, abs=1e-6)
     assert realcar.lag(res.sines[(14, "mpc", "pitch")]) == pytest.approx(0.27, abs=1e-6)
-    # A lag beyond half a period still reads as a lag, not a lead.
-    assert realcar.lag(metrics.SineFit(1.0, 0.5, w, 0.0, 0.0)) == pytest.approx(2.0 - 0.5 / w)
+    # A small positive phase is a lead (negative lag), not a lag of almost a period.
+    assert realcar.lag(metrics.SineFit(1.0, 0.05, w, 0.0, 0.0)) == pytest.approx(-0.05 / w)
+    assert realcar.lag(metrics.SineFit(1.0, 0.05 - 2 * w, w, 0.0, 0.0)) == pytest.approx(-0.05 / w)
     st = {(x.table, x.paper): x.agrees for x in realcar.statements(res)}
     assert st[(13, "the 0.1 rad, T = 2 s sine cannot be reached")] is True
     assert st[(13, "the LQR lags more than the MPC")] is True

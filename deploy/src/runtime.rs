@@ -23,6 +23,7 @@ use nix::time::{clock_gettime, clock_nanosleep, ClockId, ClockNanosleepFlags};
 use serde_json::{json, Value};
 
 use crate::bus::Bus;
+use crate::codec::CanFrame;
 use crate::error::{DeployError, Result};
 use crate::host::{Host, HostConfig, TickResult};
 use crate::log::{attitude_quaternion, json_list, SessionLog};
@@ -283,6 +284,31 @@ impl Logger {
             .saturating_add(((t - self.start).max(0.0) * 1e9) as u64)
     }
 
+    /// `/can/frames`: the frames of one tick, received (`rx`, each at its time) or sent (`tx`).
+    fn frames<'a>(
+        &mut self,
+        dir: &str,
+        frames: impl IntoIterator<Item = (f64, &'a CanFrame)>,
+        host: &Host,
+    ) {
+        for (t, f) in frames {
+            if self.failed.is_some() {
+                return;
+            }
+            let ns = self.ns(t);
+            let name = host.proto.codec.index_of_id(f.id).map(|i| host.proto.codec.name(i));
+            let data: String = f.data[..usize::from(f.len.min(8))]
+                .iter()
+                .map(|b| format!("{b:02x}"))
+                .collect();
+            let msg = json!({"dir": dir, "id": f.id, "name": name, "data": data,
+                "bus_time": ns as f64 * 1e-9});
+            if let Err(e) = self.log.write("/can/frames", ns, msg) {
+                self.failed = Some(e.to_string());
+            }
+        }
+    }
+
     /// One tick's messages (the Python loop's `_log_tick` and `timing`).
     fn tick(&mut self, tick: u64, t: f64, res: &TickResult, host: &Host, timing: Value) {
         if self.failed.is_some() {
@@ -420,6 +446,9 @@ pub fn run_host_logged(
         events_written: 0,
         failed: None,
     });
+    // The frames a tick received, for `/can/frames` (reserved once: the tick takes at most 256).
+    let mut rx_frames: Vec<(f64, CanFrame)> =
+        Vec::with_capacity(if logger.is_some() { 256 } else { 0 });
     let mut prev_send: Option<f64> = None;
     let mut window = start;
     let mut standby_since: Option<f64> = None;
@@ -440,6 +469,7 @@ pub fn run_host_logged(
         let mut arrival = now_s();
         let mut taken = arrival;
         let mut got_complete = false;
+        rx_frames.clear();
         for _ in 0..256 {
             let now = now_s();
             let timeout = if host.complete() {
@@ -461,6 +491,9 @@ pub fn run_host_logged(
                 continue;
             };
             let t_rx = now_s();
+            if rx_frames.len() < rx_frames.capacity() {
+                rx_frames.push((t_rx, frame));
+            }
             let was = host.complete();
             host.on_frame(&frame, t_rx);
             if host.complete() && !was {
@@ -513,6 +546,8 @@ pub fn run_host_logged(
                 "window_offset_s": complete.then_some(arrival - window),
                 "queue_s": complete.then_some(taken - arrival),
             });
+            lg.frames("rx", rx_frames.iter().map(|(t, f)| (*t, f)), &host);
+            lg.frames("tx", res.frames.iter().map(|f| (t_sent, f)), &host);
             lg.tick(rep.ticks, t_sent, &res, &host, timing);
         }
         prev_send = Some(t_sent);

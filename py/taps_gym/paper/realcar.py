@@ -190,11 +190,9 @@ class RealCarResult:
 
 
 def lag(fit: metrics.SineFit) -> float:
-    """The delay (s) of ``A sin(ωt + φ)`` behind the reference ``sin(ωt)``: −φ/ω with φ in (−2π, 0]."""
-    phase = metrics.wrap_phase(fit.phase)
-    if phase > 0:
-        phase -= 2 * math.pi
-    return -phase / fit.omega
+    """The delay (s) of ``A sin(ωt + φ)`` behind the reference ``sin(ωt)``: −φ/ω with φ in (−π, π],
+    so within half a period; negative is a lead (a controller that previews the reference can lead it)."""
+    return -metrics.wrap_phase(fit.phase) / fit.omega
 
 
 def analyse(runs: Iterable[RealCarRun]) -> RealCarResult:
@@ -296,7 +294,7 @@ STEP_HEAD = [
     "overshoot [%]",
     f"stability time [s, ±{SETTLE_BAND:.0%}]",
 ]
-SINE_HEAD = ["agent, signal", "A ours", "A paper", "lag ours [s]", "lag paper [s]", "ω ours", "ω paper",
+SINE_HEAD = ["agent, signal", "A ours", "A paper", "lag ours [s] (< 0: lead)", "lag paper [s]", "ω ours", "ω paper",
              "SSE ours", "SSE paper"]  # fmt: skip
 RMS_HEAD = ["agent, signal", "RMS ours [rad]", "RMS paper [rad]", "reduction ours [%]", "reduction paper [%]"]
 
@@ -537,6 +535,15 @@ def _explanations(res: RealCarResult) -> list[str]:
         "one period, so our lags and stability times are lower bounds on the car's. The robustness track "
         "(dead time 0–30 ms) is where a controller is tested against delay."
     )
+    leads = {k: lag(f) for k, f in res.sines.items() if k[1] == "mpc" and lag(f) < 0}
+    if leads:
+        (table, _, sig), v = min(leads.items(), key=lambda kv: kv[1])
+        out.append(
+            f"**Our MPC previews the reference.** It plans over y_d 20 steps (0.2 s) ahead (the frozen LQR holds "
+            f"y_d(k+1) instead), and on the sines it can lead them: {-v * 1000:.0f} ms ahead on {sig} in Table {table}. The car's "
+            "MPC lagged by a quarter to half a second, so its prediction did not use the known reference "
+            "ahead the same way, or the actuator delay ate the preview."
+        )
     sat = {k: v for k, v in res.saturated_speed.items() if v > 0}
     if sat:
         worst = max(sat, key=lambda k: sat[k])
