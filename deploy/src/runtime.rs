@@ -11,10 +11,14 @@
 //!   continuous and the shutdown's SAFE frames follow a complete tick.
 //! - `--fault-exit`: after a latched FAULT/ESTOP, SAFE frames for that long,
 //!   then exit 3; the hold restarts after every reset and re-arm.
-//! - `--log`: the MCAP session log (the Python loop's topics and schemas), written after each
-//!   tick's send so it is off the latency path; a write that fails stops the log, not the car.
+//! - `--log`: the MCAP session log (the Python loop's topics and schemas). After each tick's
+//!   send the loop hands a plain-data record of the tick to a writer thread over a bounded
+//!   queue; the writer builds the JSON and writes the MCAP at normal priority. A full queue
+//!   drops that tick's record (counted in the report's reason); a write that fails stops the
+//!   log, never the car.
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -28,6 +32,7 @@ use crate::error::{DeployError, Result};
 use crate::host::{Host, HostConfig, TickResult};
 use crate::log::{attitude_quaternion, json_list, SessionLog};
 use crate::supervisor::{Event, EventKind, Fault, State};
+use taps_env_core::model::NX;
 
 /// Exit codes (as `taps deploy`).
 pub mod exit {
@@ -269,52 +274,102 @@ pub fn run_host(
     run_host_logged(cfg, host, bus, stop, None)
 }
 
-/// The session log's writer inside the loop: wall-clock stamps, the events already written.
+/// Frames of one tick kept for `/can/frames` (a tick normally receives the car's seven).
+const RX_LOG: usize = 64;
+/// Tick records the log writer may lag behind the loop before the loop drops records.
+const LOG_QUEUE: usize = 256;
+
+/// One tick as the log needs it: plain data, so the loop neither formats nor allocates for
+/// the log; the writer thread builds the JSON and writes the MCAP.
+#[derive(Debug, Clone, Copy)]
+struct TickRecord {
+    tick: u64,
+    t_sent: f64,
+    res: TickResult,
+    x_hat: [f64; NX],
+    road_hat: [f64; 4],
+    period_s: Option<f64>,
+    latency_s: Option<f64>,
+    exec_s: f64,
+    complete: bool,
+    window_offset_s: Option<f64>,
+    queue_s: Option<f64>,
+    rx: [(f64, CanFrame); RX_LOG],
+    n_rx: usize,
+}
+
+/// What the loop sends the writer. Not boxed: a box would allocate every tick, while the
+/// bounded queue's slots are allocated once.
+#[allow(clippy::large_enum_variant)]
+enum LogMsg {
+    Tick(TickRecord),
+    /// A supervisor event (formatted on the loop thread: events are rare and already allocate).
+    Event {
+        t: f64,
+        level: u8,
+        message: String,
+    },
+}
+
+/// The loop's end of the session log: a bounded queue to the writer thread. A full queue
+/// drops the tick's record (counted), never blocks the car; a failed writer stops the log.
 struct Logger {
+    tx: Option<SyncSender<LogMsg>>,
+    writer: std::thread::JoinHandle<(SessionLog, Option<String>)>,
+    events_sent: usize,
+    dropped: u64,
+}
+
+/// The writer thread's state: the log, the wall-clock origin, the message names by id.
+struct LogWriter {
     log: SessionLog,
     wall_start_ns: u64,
     start: f64,
-    events_written: usize,
+    names: Vec<(u32, String)>,
     failed: Option<String>,
 }
 
-impl Logger {
+impl LogWriter {
     fn ns(&self, t: f64) -> u64 {
         self.wall_start_ns
             .saturating_add(((t - self.start).max(0.0) * 1e9) as u64)
     }
 
-    /// `/can/frames`: the frames of one tick, received (`rx`, each at its time) or sent (`tx`).
-    fn frames<'a>(
-        &mut self,
-        dir: &str,
-        frames: impl IntoIterator<Item = (f64, &'a CanFrame)>,
-        host: &Host,
-    ) {
-        for (t, f) in frames {
-            if self.failed.is_some() {
-                return;
-            }
-            let ns = self.ns(t);
-            let name = host.proto.codec.index_of_id(f.id).map(|i| host.proto.codec.name(i));
-            let data: String = f.data[..usize::from(f.len.min(8))]
-                .iter()
-                .map(|b| format!("{b:02x}"))
-                .collect();
-            let msg = json!({"dir": dir, "id": f.id, "name": name, "data": data,
-                "bus_time": ns as f64 * 1e-9});
-            if let Err(e) = self.log.write("/can/frames", ns, msg) {
+    fn write(&mut self, topic: &str, ns: u64, msg: Value) {
+        if self.failed.is_none() {
+            if let Err(e) = self.log.write(topic, ns, msg) {
                 self.failed = Some(e.to_string());
             }
         }
     }
 
-    /// One tick's messages (the Python loop's `_log_tick` and `timing`).
-    fn tick(&mut self, tick: u64, t: f64, res: &TickResult, host: &Host, timing: Value) {
-        if self.failed.is_some() {
-            return;
-        }
+    /// `/can/frames`: one frame received (`rx`, at its time) or sent (`tx`).
+    fn frame(&mut self, dir: &str, t: f64, f: &CanFrame) {
         let ns = self.ns(t);
+        let name = self
+            .names
+            .iter()
+            .find(|(id, _)| *id == f.id)
+            .map(|(_, n)| n.clone());
+        let data: String = f.data[..usize::from(f.len.min(8))]
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        let msg = json!({"dir": dir, "id": f.id, "name": name, "data": data,
+            "bus_time": ns as f64 * 1e-9});
+        self.write("/can/frames", ns, msg);
+    }
+
+    /// One tick's messages (the Python loop's `_log_tick` and `timing`).
+    fn tick(&mut self, r: &TickRecord) {
+        for (t, f) in &r.rx[..r.n_rx.min(RX_LOG)] {
+            self.frame("rx", *t, f);
+        }
+        for f in &r.res.frames {
+            self.frame("tx", r.t_sent, f);
+        }
+        let ns = self.ns(r.t_sent);
+        let (res, tick) = (&r.res, r.tick);
         let out = &res.output;
         let sensors: Vec<f64> = if res.complete {
             res.sensors.to_vec()
@@ -349,8 +404,8 @@ impl Logger {
             ),
             (
                 "/estimate",
-                json!({"tick": tick, "episode": 0, "x": json_list(&host.x_hat()),
-                "road": json_list(&host.road_hat())}),
+                json!({"tick": tick, "episode": 0, "x": json_list(&r.x_hat),
+                "road": json_list(&r.road_hat)}),
             ),
             (
                 "/command/agent",
@@ -364,35 +419,134 @@ impl Logger {
                 "state": out.state.name(), "fault": out.fault.name(), "v": json_list(&res.v_sent),
                 "u_applied": json_list(&res.u_applied), "limited": out.limited}),
             ),
-            ("/timing", timing),
+            (
+                "/timing",
+                json!({"tick": tick, "period_s": r.period_s, "latency_s": r.latency_s,
+                "exec_s": r.exec_s, "complete": r.complete, "window_offset_s": r.window_offset_s,
+                "queue_s": r.queue_s}),
+            ),
         ];
         for (topic, msg) in messages {
-            if let Err(e) = self.log.write(topic, ns, msg) {
-                self.failed = Some(e.to_string());
-                return;
-            }
+            self.write(topic, ns, msg);
         }
-        self.events(host.sup.events());
     }
 
-    /// The supervisor events not yet written, as foxglove.Log (the Python loop's levels).
-    fn events(&mut self, events: &[Event]) {
-        for e in events.iter().skip(self.events_written) {
-            if self.failed.is_some() {
-                return;
+    /// Writes what the loop sends until it hangs up; returns the log and the first error.
+    fn run(mut self, rx: Receiver<LogMsg>) -> (SessionLog, Option<String>) {
+        // Inherited SCHED_FIFO would let the writer compete with the loop: back to normal.
+        let _ = normal_priority();
+        for msg in rx {
+            match msg {
+                LogMsg::Tick(r) => self.tick(&r),
+                LogMsg::Event { t, level, message } => {
+                    let ns = self.ns(t);
+                    let msg = json!({"level": level, "message": message, "name": "supervisor",
+                        "file": "", "line": 0});
+                    self.write("/supervisor/events", ns, msg);
+                }
             }
+            if self.failed.is_some() {
+                break; // the loop sees the hang-up and stops sending
+            }
+        }
+        (self.log, self.failed)
+    }
+}
+
+impl Logger {
+    fn start(log: SessionLog, wall_start_ns: u64, start: f64, host: &Host) -> Result<Self> {
+        let names = host
+            .proto
+            .codec
+            .messages()
+            .iter()
+            .map(|m| (m.id, m.name.clone()))
+            .collect();
+        let writer = LogWriter {
+            log,
+            wall_start_ns,
+            start,
+            names,
+            failed: None,
+        };
+        let (tx, rx) = sync_channel(LOG_QUEUE);
+        let handle = std::thread::Builder::new()
+            .name("taps-log".into())
+            .spawn(move || writer.run(rx))
+            .map_err(|e| DeployError::Log(format!("log writer thread: {e}")))?;
+        Ok(Self {
+            tx: Some(tx),
+            writer: handle,
+            events_sent: 0,
+            dropped: 0,
+        })
+    }
+
+    fn send(&mut self, msg: LogMsg) {
+        let Some(tx) = &self.tx else { return };
+        match tx.try_send(msg) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) => self.dropped += 1,
+            Err(TrySendError::Disconnected(_)) => self.tx = None,
+        }
+    }
+
+    /// The supervisor events not yet sent, as foxglove.Log (the Python loop's levels).
+    fn events(&mut self, events: &[Event]) {
+        for e in events.iter().skip(self.events_sent) {
             // The Python loop's levels: transitions and notes WARNING, the rest INFO.
             let level = match e.kind {
                 EventKind::Transition | EventKind::Note => 3,
                 EventKind::Input | EventKind::Operator => 2,
             };
-            let msg = json!({"level": level, "message": e.message(), "name": "supervisor", "file": "", "line": 0});
-            if let Err(err) = self.log.write("/supervisor/events", self.ns(e.t), msg) {
-                self.failed = Some(err.to_string());
-            }
+            self.send(LogMsg::Event {
+                t: e.t,
+                level,
+                message: e.message(),
+            });
         }
-        self.events_written = events.len();
+        self.events_sent = events.len();
     }
+
+    /// Hangs up, waits for the writer and closes the log: (messages, what went wrong).
+    fn finish(mut self) -> (Option<(String, u64)>, Option<String>) {
+        self.tx = None;
+        let dropped = self.dropped;
+        let Ok((log, failed)) = self.writer.join() else {
+            return (None, Some("the log writer thread panicked".into()));
+        };
+        let path = log.path().to_string();
+        let mut problem = failed;
+        let done = match log.finish() {
+            Ok(n) => Some((path, n)),
+            Err(e) => {
+                problem.get_or_insert(e.to_string());
+                None
+            }
+        };
+        if dropped > 0 {
+            let note = format!("{dropped} tick records dropped (the writer fell behind)");
+            problem = Some(match problem {
+                Some(p) => format!("{p}; {note}"),
+                None => note,
+            });
+        }
+        (done, problem)
+    }
+}
+
+fn normal_priority() -> std::result::Result<(), String> {
+    use thread_priority::unix::{
+        set_thread_priority_and_policy, thread_native_id, NormalThreadSchedulePolicy,
+        ThreadSchedulePolicy,
+    };
+    use thread_priority::ThreadPriority;
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(0u8.try_into().map_err(|e| format!("{e:?}"))?),
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+    )
+    .map_err(|e| format!("{e:?}"))
 }
 
 /// [`run_host`] that also writes the MCAP session log `log` (see the module docs).
@@ -439,16 +593,12 @@ pub fn run_host_logged(
     let wall_start_ns = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
-    let mut logger = log.map(|log| Logger {
-        log,
-        wall_start_ns,
-        start,
-        events_written: 0,
-        failed: None,
-    });
-    // The frames a tick received, for `/can/frames` (reserved once: the tick takes at most 256).
-    let mut rx_frames: Vec<(f64, CanFrame)> =
-        Vec::with_capacity(if logger.is_some() { 256 } else { 0 });
+    let mut logger = match log {
+        Some(log) => Some(Logger::start(log, wall_start_ns, start, &host)?),
+        None => None,
+    };
+    // The frames a tick received, for `/can/frames` (the first RX_LOG of them).
+    let mut rx_frames = [(0.0, CanFrame::default()); RX_LOG];
     let mut prev_send: Option<f64> = None;
     let mut window = start;
     let mut standby_since: Option<f64> = None;
@@ -469,7 +619,7 @@ pub fn run_host_logged(
         let mut arrival = now_s();
         let mut taken = arrival;
         let mut got_complete = false;
-        rx_frames.clear();
+        let mut n_rx = 0usize;
         for _ in 0..256 {
             let now = now_s();
             let timeout = if host.complete() {
@@ -491,8 +641,9 @@ pub fn run_host_logged(
                 continue;
             };
             let t_rx = now_s();
-            if rx_frames.len() < rx_frames.capacity() {
-                rx_frames.push((t_rx, frame));
+            if logger.is_some() && n_rx < RX_LOG {
+                rx_frames[n_rx] = (t_rx, frame);
+                n_rx += 1;
             }
             let was = host.complete();
             host.on_frame(&frame, t_rx);
@@ -537,18 +688,22 @@ pub fn run_host_logged(
             ]);
         }
         if let Some(lg) = logger.as_mut() {
-            let timing = json!({
-                "tick": rep.ticks,
-                "period_s": prev_send.map(|p| t_sent - p),
-                "latency_s": complete.then_some(t_sent - arrival),
-                "exec_s": t_sent - taken,
-                "complete": complete,
-                "window_offset_s": complete.then_some(arrival - window),
-                "queue_s": complete.then_some(taken - arrival),
-            });
-            lg.frames("rx", rx_frames.iter().map(|(t, f)| (*t, f)), &host);
-            lg.frames("tx", res.frames.iter().map(|f| (t_sent, f)), &host);
-            lg.tick(rep.ticks, t_sent, &res, &host, timing);
+            lg.send(LogMsg::Tick(TickRecord {
+                tick: rep.ticks,
+                t_sent,
+                res,
+                x_hat: host.x_hat(),
+                road_hat: host.road_hat(),
+                period_s: prev_send.map(|p| t_sent - p),
+                latency_s: complete.then_some(t_sent - arrival),
+                exec_s: t_sent - taken,
+                complete,
+                window_offset_s: complete.then_some(arrival - window),
+                queue_s: complete.then_some(taken - arrival),
+                rx: rx_frames,
+                n_rx,
+            }));
+            lg.events(host.sup.events());
         }
         prev_send = Some(t_sent);
         let state = res.output.state;
@@ -659,16 +814,13 @@ pub fn run_host_logged(
     }
     if let Some(mut lg) = logger {
         lg.events(host.sup.events());
-        let path = lg.log.path().to_string();
-        match (lg.failed.take(), lg.log.finish()) {
-            (None, Ok(n)) => {
-                rep.log = Some(path);
-                rep.log_messages = n;
-            }
-            (Some(e), _) | (None, Err(DeployError::Log(e))) => {
-                rep.reason.push_str(&format!("; log stopped: {e}"));
-            }
-            (None, Err(e)) => rep.reason.push_str(&format!("; log stopped: {e}")),
+        let (done, problem) = lg.finish();
+        if let Some((path, n)) = done {
+            rep.log = Some(path);
+            rep.log_messages = n;
+        }
+        if let Some(e) = problem {
+            rep.reason.push_str(&format!("; log: {e}"));
         }
     }
     rep.active_ticks = host.active_ticks;
