@@ -149,8 +149,17 @@ pub fn parse_frame_line(body: &str) -> std::result::Result<Option<CanFrame>, &'s
     if nibbles % 2 != 0 {
         return Err("frame data has an odd number of hex digits");
     }
-    let mut f = CanFrame::new(id & 0x1FFF_FFFF, &data[..nibbles / 2]);
-    f.extended = id_s.len() > 3;
+    // socketcand writes a standard id with 3 digits and an extended one with 8: an id beyond
+    // its width (0x7FF, 0x1FFFFFFF) is garbage, not a frame to read modulo the width.
+    let extended = id_s.len() > 3;
+    if !extended && id > 0x7FF {
+        return Err("standard frame id above 0x7FF");
+    }
+    if id > 0x1FFF_FFFF {
+        return Err("extended frame id above 0x1FFFFFFF");
+    }
+    let mut f = CanFrame::new(id, &data[..nibbles / 2]);
+    f.extended = extended;
     Ok(Some(f))
 }
 
@@ -437,5 +446,32 @@ impl Bus for SocketCanBus {
 
     fn describe(&self) -> String {
         format!("socketcan {}", self.name)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::parse_frame_line;
+
+    #[test]
+    fn frame_lines_parse_or_name_what_is_wrong() {
+        let f = parse_frame_line("frame 110 1.5 0102").unwrap().unwrap();
+        assert_eq!((f.id, f.len, f.extended), (0x110, 2, false));
+        assert_eq!(&f.data[..2], &[1, 2]);
+        let f = parse_frame_line("frame 1FFFFFFF 0 ").unwrap().unwrap();
+        assert_eq!((f.id, f.len, f.extended), (0x1FFF_FFFF, 0, true));
+        assert_eq!(parse_frame_line("ok").unwrap(), None);
+        for (line, why) in [
+            ("frame 1G0 0 00", "not hex"),
+            ("frame 800 0 00", "above 0x7FF"),
+            ("frame FFF 0 00", "above 0x7FF"),
+            ("frame 20000000 0 00", "above 0x1FFFFFFF"),
+            ("frame 110 0 0", "odd number"),
+            ("frame 110 0 000102030405060708", "longer than 8"),
+            ("frame 110", "time stamp"),
+        ] {
+            assert!(parse_frame_line(line).unwrap_err().contains(why), "{line}");
+        }
     }
 }

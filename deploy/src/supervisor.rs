@@ -448,6 +448,9 @@ impl InputState {
     }
 }
 
+/// The name of the operator input in [`Supervisor::input_stats`].
+pub const OPERATOR_INPUT: &str = "OPERATOR_CMD";
+
 /// Per-input statistics.
 #[derive(Debug, Clone, PartialEq)]
 pub struct InputStats {
@@ -491,7 +494,6 @@ pub struct Supervisor {
     deadline: f64,
     limited_count: u64,
     foreign_frames: u64,
-    operator_frames_rejected: u64,
     noted: Vec<Fault>,
 }
 
@@ -515,7 +517,6 @@ impl Supervisor {
             deadline,
             limited_count: 0,
             foreign_frames: 0,
-            operator_frames_rejected: 0,
             noted: Vec::new(),
         })
     }
@@ -557,7 +558,7 @@ impl Supervisor {
 
     /// Rejected operator frames.
     pub fn operator_frames_rejected(&self) -> u64 {
-        self.operator_frames_rejected
+        self.operator.rejected
     }
 
     fn timeout(&self, i: usize) -> f64 {
@@ -605,8 +606,15 @@ impl Supervisor {
             .fold(0, |m, i| m | (1 << i))
     }
 
-    /// Per input: accepted and rejected frames, and whether it is valid now.
+    /// Per input: accepted and rejected frames, and whether it is valid now; the operator
+    /// input (`OPERATOR_CMD`) last, when one is configured.
     pub fn input_stats(&self, now: f64) -> Vec<InputStats> {
+        let operator = self.cfg.operator.as_ref().map(|_| InputStats {
+            name: OPERATOR_INPUT.into(),
+            accepted: self.operator.accepted,
+            rejected: self.operator.rejected,
+            valid: self.operator_valid(now),
+        });
         (0..self.inputs.len())
             .map(|i| InputStats {
                 name: self.cfg.inputs[i].name.clone(),
@@ -614,6 +622,7 @@ impl Supervisor {
                 rejected: self.inputs[i].rejected,
                 valid: self.valid(i, now),
             })
+            .chain(operator)
             .collect()
     }
 
@@ -824,7 +833,6 @@ impl Supervisor {
             s.rejected += 1;
             s.bad += 1;
             s.good_streak = 0;
-            self.operator_frames_rejected += 1;
             let lost = s.link_ok && s.bad >= limit;
             let bad = s.bad;
             if lost {

@@ -378,7 +378,11 @@ fn a_gap_of_exactly_the_timeout_is_valid_and_one_beyond_is_a_single_timeout() {
             .iter()
             .map(|s| (s.name.as_str(), s.accepted, s.valid))
             .collect::<Vec<_>>(),
-        [("IMU", 1, false), ("ACT", 2, true)]
+        [
+            ("IMU", 1, false),
+            ("ACT", 2, true),
+            ("OPERATOR_CMD", 0, true)
+        ]
     );
 }
 
@@ -695,6 +699,11 @@ fn bad_operator_frames_block_arming_until_it_recovers() {
     d.length_ok = false;
     assert!(!r.feed(d));
     assert_eq!(r.sup.operator_frames_rejected(), 5);
+    // The report's input statistics carry the operator input too.
+    let op = r.sup.input_stats(r.t).pop().unwrap();
+    assert_eq!((op.name.as_str(), op.rejected), ("OPERATOR_CMD", 5));
+    // Accepted: the standby period's heartbeat, five arm requests and the disarm.
+    assert_eq!(op.accepted, 7);
 
     // In ACTIVE the third bad operator frame latches OPERATOR_BAD_FRAMES.
     let mut r = R::new(None).active();

@@ -86,15 +86,27 @@ fuzz_target!(|bytes: &[u8]| {
         );
         return;
     };
-    assert!(!frame.extended && !frame.special, "decoded a special/extended frame");
+    assert!(
+        !frame.extended && !frame.special,
+        "decoded a special/extended frame"
+    );
     assert_eq!(Some(d.msg), known, "wrong message for id {id:#x}");
-    let spec = codec.spec(d.msg).expect("decoded message index is in the codec");
+    let spec = codec
+        .spec(d.msg)
+        .expect("decoded message index is in the codec");
     assert_eq!(spec.id, id);
     let payload = frame.payload();
     assert!(payload.len() <= 8);
-    assert_eq!(d.length_ok, payload.len() == spec.len, "length_ok for len {len}");
+    assert_eq!(
+        d.length_ok,
+        payload.len() == spec.len,
+        "length_ok for len {len}"
+    );
     if !d.length_ok {
-        assert_eq!(d.counter, None, "a counter from a frame of the wrong length");
+        assert_eq!(
+            d.counter, None,
+            "a counter from a frame of the wrong length"
+        );
         assert!(!d.crc_ok, "crc_ok on a frame of the wrong length");
         assert_eq!(d.raw, [0; MAX_SIGNALS]);
         return;
@@ -108,7 +120,11 @@ fuzz_target!(|bytes: &[u8]| {
             d.raw[i],
             s.size
         );
-        assert!(codec.value(&d, i).is_finite(), "{}: non-finite value", s.name);
+        assert!(
+            codec.value(&d, i).is_finite(),
+            "{}: non-finite value",
+            s.name
+        );
     }
     for i in spec.signals.len()..MAX_SIGNALS {
         assert_eq!(d.raw[i], 0, "raw entry {i} past the message's signals");
@@ -129,11 +145,18 @@ fuzz_target!(|bytes: &[u8]| {
             .encode_raw(d.msg, &d.raw, counter)
             .expect("encode_raw refused in-range raw values");
         let d2 = codec.decode(&f2).expect("an encoded frame decodes");
-        assert!(d2.length_ok && d2.crc_ok, "an encoded frame fails its own CRC");
+        assert!(
+            d2.length_ok && d2.crc_ok,
+            "an encoded frame fails its own CRC"
+        );
         assert_eq!(d2.counter, Some(counter));
         for i in 0..spec.signals.len() {
             if i != spec.crc {
-                assert_eq!(d2.raw[i], d.raw[i], "signal {} changed in the round trip", i);
+                assert_eq!(
+                    d2.raw[i], d.raw[i],
+                    "signal {} changed in the round trip",
+                    i
+                );
             }
         }
         if d.crc_ok {
@@ -145,7 +168,11 @@ fuzz_target!(|bytes: &[u8]| {
             }
             let w = u64::from_le_bytes(frame.data);
             if w & !used == 0 {
-                assert_eq!(f2.payload(), payload, "valid frame did not re-encode to itself");
+                assert_eq!(
+                    f2.payload(),
+                    payload,
+                    "valid frame did not re-encode to itself"
+                );
             }
         }
     }

@@ -21,14 +21,21 @@ fn check(body: &str) {
     };
     let f: CanFrame = f;
     assert!(f.len <= 8, "{} data bytes from {body:?}", f.len);
-    assert!(f.id <= 0x1FFF_FFFF, "id {:#x} beyond 29 bits from {body:?}", f.id);
+    assert!(
+        f.id <= 0x1FFF_FFFF,
+        "id {:#x} beyond 29 bits from {body:?}",
+        f.id
+    );
     assert!(!f.special);
     let id_s = body.split_ascii_whitespace().nth(1).unwrap_or("");
     assert_eq!(f.extended, id_s.len() > 3, "extended flag for id {id_s:?}");
     if !f.extended {
         assert!(f.id <= 0xFFF);
     }
-    assert!(f.data[usize::from(f.len)..].iter().all(|&b| b == 0), "bytes past len");
+    assert!(
+        f.data[usize::from(f.len)..].iter().all(|&b| b == 0),
+        "bytes past len"
+    );
     // Written back the way a socketcand server writes a frame, it parses to the same frame.
     let hex: String = f.payload().iter().map(|b| format!("{b:02X}")).collect();
     let id_txt = if f.extended {
@@ -37,7 +44,11 @@ fn check(body: &str) {
         format!("{:03X}", f.id)
     };
     let again = format!("frame {id_txt} 1234.567890 {hex}");
-    assert_eq!(parse_frame_line(&again), Ok(Some(f)), "round trip of {body:?} via {again:?}");
+    assert_eq!(
+        parse_frame_line(&again),
+        Ok(Some(f)),
+        "round trip of {body:?} via {again:?}"
+    );
 }
 
 fuzz_target!(|bytes: &[u8]| {

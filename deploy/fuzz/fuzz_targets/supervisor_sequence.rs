@@ -142,7 +142,10 @@ impl Rig {
         }
         if now == State::Standby && before == State::Init {
             assert!(allowed.tick, "STANDBY entered from INIT outside a tick");
-            assert!(self.sup.inputs_valid(self.t), "STANDBY with an invalid input");
+            assert!(
+                self.sup.inputs_valid(self.t),
+                "STANDBY with an invalid input"
+            );
         }
     }
 
@@ -151,14 +154,26 @@ impl Rig {
         assert_eq!(out.fault, self.sup.fault());
         for &v in &out.speeds {
             assert!(v.is_finite(), "non-finite speed in {out:?}");
-            assert!(v.abs() <= self.v_max + 1e-9, "speed beyond v_max {} in {out:?}", self.v_max);
+            assert!(
+                v.abs() <= self.v_max + 1e-9,
+                "speed beyond v_max {} in {out:?}",
+                self.v_max
+            );
         }
-        assert_eq!(out.mode == Mode::Active, out.state == State::Active, "{out:?}");
+        assert_eq!(
+            out.mode == Mode::Active,
+            out.state == State::Active,
+            "{out:?}"
+        );
         if out.mode == Mode::Safe {
             assert_eq!(out.speeds, [0.0; N_OUT], "nonzero SAFE speeds");
         }
         let problems = check_outputs(&[self.prev_out, *out], self.v_max, self.max_step);
-        assert!(problems.is_empty(), "{problems:?}: {:?} then {out:?}", self.prev_out);
+        assert!(
+            problems.is_empty(),
+            "{problems:?}: {:?} then {out:?}",
+            self.prev_out
+        );
         self.prev_out = *out;
         // What the host sends next: it must encode (else Host::tick returns Err).
         match self.p.command_frames(out, 0.001, 0) {
@@ -244,11 +259,23 @@ fn any_frame(r: &mut Reader, p: &Protocol) -> CanFrame {
 fn command(r: &mut Reader) -> Option<Vec<f64>> {
     match r.u8() % 8 {
         0 => None,
-        1 => Some((0..usize::from(r.u8() % 8)).map(|_| f64::from(r.u8()) / 100.0).collect()),
+        1 => Some(
+            (0..usize::from(r.u8() % 8))
+                .map(|_| f64::from(r.u8()) / 100.0)
+                .collect(),
+        ),
         2 => Some((0..N_OUT).map(|_| f64::from_bits(r.u64())).collect()),
         3 => Some(vec![f64::NAN, 0.0, f64::INFINITY, -f64::INFINITY]),
-        4 => Some((0..N_OUT).map(|_| f64::from(r.u16() as i16) * 1e-2).collect()),
-        _ => Some((0..N_OUT).map(|_| f64::from(r.u16() as i16) * 1e-5).collect()),
+        4 => Some(
+            (0..N_OUT)
+                .map(|_| f64::from(r.u16() as i16) * 1e-2)
+                .collect(),
+        ),
+        _ => Some(
+            (0..N_OUT)
+                .map(|_| f64::from(r.u16() as i16) * 1e-5)
+                .collect(),
+        ),
     }
 }
 
@@ -319,7 +346,11 @@ fuzz_target!(|bytes: &[u8]| {
                     let bit = r.u8();
                     frames[i].data[usize::from(bit / 8 % 8)] ^= 1 << (bit % 8);
                 }
-                let skip = if op & 8 != 0 { usize::from(r.u8() % 8) } else { 7 };
+                let skip = if op & 8 != 0 {
+                    usize::from(r.u8() % 8)
+                } else {
+                    7
+                };
                 for (i, f) in frames.iter().enumerate() {
                     if i != skip {
                         rig.feed(f);
