@@ -503,9 +503,10 @@ def test_queries():
     car.tick()
     assert sup.rx_valid_mask() == 0x7F and sup.inputs_valid()
     stats = sup.input_stats()
-    assert set(stats) == set(SENSOR_MESSAGES) and all(
-        s["valid"] and s["accepted"] == 1 for s in stats.values()
-    )
+    # The sensors, and the operator input (no frame yet; valid: no heartbeat configured).
+    assert set(stats) == {*SENSOR_MESSAGES, "OPERATOR_CMD"}
+    assert all(stats[m]["valid"] and stats[m]["accepted"] == 1 for m in SENSOR_MESSAGES)
+    assert stats["OPERATOR_CMD"] == {"accepted": 0, "rejected": 0, "valid": True}
 
 
 @pytest.mark.parametrize(

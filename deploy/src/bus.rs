@@ -163,6 +163,14 @@ pub fn parse_frame_line(body: &str) -> std::result::Result<Option<CanFrame>, &'s
     Ok(Some(f))
 }
 
+/// The next `< … >` element of a socketcand stream: its body (between the brackets) and the
+/// bytes it used up to its `>`; None until one is complete. Bytes before the `<` are skipped.
+pub fn next_body(buf: &[u8]) -> Option<(&[u8], usize)> {
+    let start = buf.iter().position(|&b| b == b'<')?;
+    let len = buf[start..].iter().position(|&b| b == b'>')?;
+    Some((&buf[start + 1..start + len], start + len + 1))
+}
+
 fn wait_fd(stream: &TcpStream, flags: PollFlags, timeout: Duration) {
     use std::os::fd::AsFd;
     let ms = (timeout.as_secs_f64() * 1e3).floor().clamp(0.0, 60_000.0) as u16;
@@ -247,7 +255,7 @@ impl SocketcandBus {
     fn expect(&mut self, words: &[&str], timeout: Duration) -> Result<()> {
         let deadline = Instant::now() + timeout;
         loop {
-            if let Some(body) = self.next_body() {
+            if let Some(body) = self.take_body() {
                 let first = body.split_ascii_whitespace().next().unwrap_or("");
                 if words.contains(&first) {
                     return Ok(());
@@ -268,14 +276,11 @@ impl SocketcandBus {
         }
     }
 
-    /// The next `< ... >` body in the buffer (bytes outside brackets are skipped).
-    fn next_body(&mut self) -> Option<String> {
-        let start = self.buf.iter().position(|&b| b == b'<')?;
-        let end = start + self.buf[start..].iter().position(|&b| b == b'>')?;
-        let body = String::from_utf8_lossy(&self.buf[start + 1..end])
-            .trim()
-            .to_string();
-        self.buf.drain(..=end);
+    /// The next `< ... >` body in the buffer, taken out of it (bytes outside brackets are skipped).
+    fn take_body(&mut self) -> Option<String> {
+        let (body, used) = next_body(&self.buf)?;
+        let body = String::from_utf8_lossy(body).trim().to_string();
+        self.buf.drain(..used);
         Some(body)
     }
 
@@ -316,16 +321,8 @@ impl SocketcandBus {
 
     fn parse_pending(&mut self) {
         let mut used = 0;
-        loop {
-            let rest = &self.buf[used..];
-            let Some(start) = rest.iter().position(|&b| b == b'<') else {
-                break;
-            };
-            let Some(len) = rest[start..].iter().position(|&b| b == b'>') else {
-                break;
-            };
-            let body = &rest[start + 1..start + len];
-            used += start + len + 1;
+        while let Some((body, n)) = next_body(&self.buf[used..]) {
+            used += n;
             let parsed = match std::str::from_utf8(body) {
                 Ok(text) => parse_frame_line(text.trim()),
                 Err(_) => Err("not UTF-8"),
@@ -452,7 +449,17 @@ impl Bus for SocketCanBus {
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
-    use super::parse_frame_line;
+    use super::{next_body, parse_frame_line};
+
+    #[test]
+    fn elements_are_cut_at_their_brackets() {
+        let buf = b"junk< frame 110 0 01 ><ok>< partial";
+        let (body, n) = next_body(buf).unwrap();
+        assert_eq!((body, n), (&b" frame 110 0 01 "[..], 22));
+        let (body, m) = next_body(&buf[n..]).unwrap();
+        assert_eq!((body, m), (&b"ok"[..], 4));
+        assert_eq!(next_body(&buf[n + m..]), None);
+    }
 
     #[test]
     fn frame_lines_parse_or_name_what_is_wrong() {

@@ -12,9 +12,12 @@
 //! values are all in the DBC range, encode_raw(decode(f)) decodes back to the same values.
 #![no_main]
 
+mod reader;
+
 use std::sync::OnceLock;
 
 use libfuzzer_sys::fuzz_target;
+use reader::Reader;
 use taps_deploy::codec::{CanFrame, Codec, MAX_SIGNALS};
 
 fn codec() -> &'static Codec {
@@ -23,26 +26,6 @@ fn codec() -> &'static Codec {
         Ok(c) => c,
         Err(e) => panic!("the shipped DBC does not parse: {e}"),
     })
-}
-
-struct Reader<'a>(&'a [u8]);
-
-impl Reader<'_> {
-    fn u8(&mut self) -> u8 {
-        match self.0.split_first() {
-            Some((&b, rest)) => {
-                self.0 = rest;
-                b
-            }
-            None => 0,
-        }
-    }
-    fn u16(&mut self) -> u16 {
-        u16::from_le_bytes([self.u8(), self.u8()])
-    }
-    fn u32(&mut self) -> u32 {
-        u32::from_le_bytes([self.u8(), self.u8(), self.u8(), self.u8()])
-    }
 }
 
 fn bit_range(size: u32, signed: bool) -> (i64, i64) {

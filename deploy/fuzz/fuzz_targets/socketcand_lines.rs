@@ -1,9 +1,9 @@
 //! Arbitrary bytes as what a socketcand server sends → the socketcand parser of `bus.rs`.
 //!
-//! `SocketcandBus` needs a TCP socket and its framing (`parse_pending`, `next_body`) is
-//! private, so this target drives the public `parse_frame_line` exactly as `parse_pending`
-//! does: split the byte stream at `<` … `>`, UTF-8 check, trim, parse. It also feeds the
-//! whole input (when UTF-8) and every text line to the parser directly.
+//! `SocketcandBus` needs a TCP socket, so this target drives its two public pieces as
+//! `parse_pending` does: `next_body` splits the byte stream at `<` … `>`, then UTF-8 check,
+//! trim, `parse_frame_line`. It also feeds the whole input (when UTF-8) and every text line
+//! to the parser directly.
 //!
 //! Checks (what `parse_frame_line` promises): no panic; a parsed frame has at most 8 data
 //! bytes, a 29-bit id, `extended` iff the id had more than 3 hex digits, no `special`; a
@@ -12,7 +12,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use taps_deploy::bus::parse_frame_line;
+use taps_deploy::bus::{next_body, parse_frame_line};
 use taps_deploy::codec::CanFrame;
 
 fn check(body: &str) {
@@ -54,16 +54,9 @@ fn check(body: &str) {
 fuzz_target!(|bytes: &[u8]| {
     // The bracket framing of SocketcandBus::parse_pending.
     let mut used = 0;
-    loop {
-        let rest = &bytes[used..];
-        let Some(start) = rest.iter().position(|&b| b == b'<') else {
-            break;
-        };
-        let Some(len) = rest[start..].iter().position(|&b| b == b'>') else {
-            break;
-        };
-        let body = &rest[start + 1..start + len];
-        used += start + len + 1;
+    while let Some((body, n)) = next_body(&bytes[used..]) {
+        assert!(n > body.len() + 1 && used + n <= bytes.len());
+        used += n;
         if let Ok(text) = std::str::from_utf8(body) {
             check(text.trim());
         }

@@ -27,9 +27,12 @@
 //!   STANDBY is entered from INIT only by a tick with every input valid.
 #![no_main]
 
+mod reader;
+
 use std::sync::OnceLock;
 
 use libfuzzer_sys::fuzz_target;
+use reader::Reader;
 use taps_deploy::codec::{crc8_autosar, CanFrame, Decoded, MAX_SIGNALS};
 use taps_deploy::protocol::{Protocol, N_SENSORS};
 use taps_deploy::supervisor::{check_outputs, Fault, Mode, Output, State, Supervisor, N_OUT};
@@ -42,32 +45,6 @@ fn protocol() -> &'static Protocol {
         Ok(p) => p,
         Err(e) => panic!("the shipped DBC does not parse: {e}"),
     })
-}
-
-struct Reader<'a>(&'a [u8]);
-
-impl Reader<'_> {
-    fn empty(&self) -> bool {
-        self.0.is_empty()
-    }
-    fn u8(&mut self) -> u8 {
-        match self.0.split_first() {
-            Some((&b, rest)) => {
-                self.0 = rest;
-                b
-            }
-            None => 0,
-        }
-    }
-    fn u16(&mut self) -> u16 {
-        u16::from_le_bytes([self.u8(), self.u8()])
-    }
-    fn u32(&mut self) -> u32 {
-        u32::from_le_bytes([self.u8(), self.u8(), self.u8(), self.u8()])
-    }
-    fn u64(&mut self) -> u64 {
-        u64::from(self.u32()) | (u64::from(self.u32()) << 32)
-    }
 }
 
 /// What an event was allowed to do to the state machine.

@@ -246,7 +246,8 @@ class Supervisor:
         return int(self._rs.rx_valid_mask(self._clock()))
 
     def input_stats(self) -> dict[str, dict[str, Any]]:
-        """Per input: accepted and rejected frames, and whether it is valid now."""
+        """Per input: accepted and rejected frames, and whether it is valid now (the sensor
+        messages, then ``OPERATOR_CMD``)."""
         return {
             name: {"accepted": acc, "rejected": rej, "valid": valid}
             for name, acc, rej, valid in self._rs.input_stats(self._clock())
