@@ -68,6 +68,82 @@ def test_kalman_is_stable_and_tracks_the_plant():
     assert kf.skipped == 1
 
 
+def _reference_filter(system, noise, road_step_sigma=0.005, road_rho=0.995, process_sigma=1e-5, resolution=None):
+    """The filter rebuilt in NumPy/SciPy from its definition (docs/deploy.md): the augmented
+    model [x; w] with w⁺ = ρ w, the sensor rows, R and Q, the dual DARE, L = P Cᵀ (C P Cᵀ + R)⁻¹."""
+    import scipy.linalg
+
+    n = 26
+    a = np.zeros((n, n))
+    a[:22, :22], a[:22, 22:], a[22:, 22:] = system.Ad, system.Dd, road_rho * np.eye(4)
+    b = np.zeros((n, 4))
+    b[:22] = system.Bd
+    c = np.hstack([sensor_matrix(system), np.zeros((17, 4))])
+    var = np.asarray(noise, dtype=np.float64) ** 2
+    if resolution is not None:
+        var = var + np.asarray(resolution) ** 2 / 12.0
+    r = np.diag(np.maximum(var, 1e-14))
+    q = np.diag(np.r_[np.full(22, process_sigma**2), np.full(4, road_step_sigma**2)])
+    p = scipy.linalg.solve_discrete_are(a.T, c.T, q, r)
+    gain = np.linalg.solve(c @ p @ c.T + r, c @ p).T
+    return a, b, c, gain
+
+
+def test_the_rust_filter_equals_an_independent_numpy_scipy_filter():
+    """The deploy runtime's filter (what both loops run) against the NumPy/SciPy rebuild:
+    the gain, and 200 periods of updates, skipped updates and predictions."""
+    from taps_gym.deploy.codec import Codec, sensor_resolution
+    from taps_gym.deploy.estimator import DEFAULT_SENSOR_NOISE
+
+    system = linear_system(dt=0.01, preset="vehicle")
+    resolution = sensor_resolution(Codec())
+    kf = SteadyStateKalman(system, DEFAULT_SENSOR_NOISE, resolution=resolution)
+    a, b, c, gain = _reference_filter(system, DEFAULT_SENSOR_NOISE, resolution=resolution)
+    # The two DARE solvers agree to ~1e-7 of the gain's scale (the filter DARE with sensor noise
+    # of 1e-5 is ill-conditioned; scipy's and ours differ from each other by that much).
+    np.testing.assert_allclose(kf.L, gain, rtol=0, atol=1e-6 * np.abs(gain).max())
+    assert kf.spectral_radius == pytest.approx(np.abs(np.linalg.eigvals(a - a @ gain @ c)).max(), rel=1e-9)
+    # The Rust default noise is the Python constant.
+    np.testing.assert_array_equal(SteadyStateKalman(system, resolution=resolution).L, kf.L)
+    # The recursion with the filter's own gain (the gain itself is checked above): x̂(k|k) and
+    # the road from the update, skipped updates keep the prediction, predict applies A and B.
+    gain = kf.L
+    rng = np.random.default_rng(5)
+    z_pred = np.zeros(26)
+    for k in range(200):
+        y = rng.normal(0, 1e-3, 17)
+        skip = k % 17 == 5
+        x_hat = kf.update(None if skip else y)
+        z = z_pred if skip else z_pred + gain @ (y - c @ z_pred)
+        np.testing.assert_allclose(x_hat, z[:22], rtol=1e-9, atol=1e-13)
+        np.testing.assert_allclose(kf.road, z[22:], rtol=1e-9, atol=1e-13)
+        u = rng.uniform(-0.05, 0.05, 4)
+        kf.predict(u)
+        z_pred = a @ z + b @ u
+    assert (kf.updates, kf.skipped) == (188, 12)
+
+
+@pytest.mark.parametrize(
+    ("call", "field"),
+    [
+        (lambda kf: kf.update(np.zeros(16)), "y"),
+        (lambda kf: kf.update(np.r_[np.zeros(16), np.nan]), "y"),
+        (lambda kf: kf.predict(np.array([0.0, 0.0, np.inf, 0.0])), "u"),
+        (lambda kf: kf.reset(np.zeros(3)), "x0"),
+    ],
+)
+def test_bad_filter_inputs_are_config_errors_naming_them(call, field: str):
+    from taps_gym.errors import ConfigError
+
+    kf = SteadyStateKalman(linear_system(dt=0.01))
+    with pytest.raises(ConfigError, match=f"`{field}`"):
+        call(kf)
+    with pytest.raises(ConfigError, match="road_rho"):
+        SteadyStateKalman(linear_system(dt=0.01), road_rho=1.0)
+    with pytest.raises(ConfigError, match="sensor_noise"):
+        SteadyStateKalman(linear_system(dt=0.01), sensor_noise=np.ones(3))
+
+
 def test_observation_builder_reproduces_the_env_reference_and_layout():
     env = FullCarEnv("flat/sine", duration=2.0, scaled=True)
     obs, _ = env.reset(seed=0)

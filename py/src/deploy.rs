@@ -1,17 +1,21 @@
-//! Bindings of the Rust deploy runtime (`taps-deploy`): the DBC codec, the CRC and the
-//! safety supervisor on the TAPS message set, so Python (tests, sim-car, replay) can use the
+//! Bindings of the Rust deploy runtime (`taps-deploy`): the DBC codec, the CRC, the
+//! safety supervisor on the TAPS message set and the state estimator, so Python (tests, sim-car, replay) can use the
 //! one Rust implementation. Types and errors are converted here; nothing else.
 
 use std::collections::HashMap;
 
 use pyo3::prelude::*;
-use pyo3::types::PyBytes;
+use pyo3::types::{PyBytes, PyDict};
 use taps_deploy::codec::{CanFrame, Codec, MAX_SIGNALS};
-use taps_deploy::protocol::Protocol;
+use taps_deploy::estimator::{KalmanOptions, SteadyStateKalman};
+use taps_deploy::protocol::{Protocol, N_SENSORS};
 use taps_deploy::supervisor::{Fault, Output, Supervisor};
 use taps_deploy::DeployError;
+use taps_env_core::model::{NU, NX};
+use taps_env_core::DiscreteModel;
 
-use crate::errors::{env_error_class, Class};
+use crate::errors::{env_err, env_error_class, Class};
+use crate::sim::params_from;
 
 fn deploy_err(e: DeployError) -> PyErr {
     let class = match &e {
@@ -409,4 +413,155 @@ impl DeploySupervisor {
             .map(|f| (f.id, PyBytes::new(py, f.payload())))
             .collect())
     }
+}
+
+/// A fixed-length vector argument, finite, or a ConfigError naming it.
+fn finite_array<const N: usize>(field: &str, v: &[f64]) -> PyResult<[f64; N]> {
+    let arr: [f64; N] = v.try_into().map_err(|_| {
+        deploy_err(DeployError::invalid(
+            field,
+            format!("{} entries", v.len()),
+            format!("{N} entries"),
+        ))
+    })?;
+    if let Some(x) = arr.iter().find(|x| !x.is_finite()) {
+        return Err(deploy_err(DeployError::invalid(field, x, "finite numbers")));
+    }
+    Ok(arr)
+}
+
+/// The deploy runtime's steady-state Kalman filter (`taps_deploy::estimator`), on the
+/// discrete model of `params` (every parameter by name, as `linear_system()["params"]`) at `dt`.
+#[pyclass(name = "DeployKalman", module = "taps_gym._core")]
+#[derive(Debug)]
+pub struct DeployKalman {
+    inner: SteadyStateKalman,
+}
+
+#[pymethods]
+impl DeployKalman {
+    #[new]
+    #[pyo3(signature = (params, dt, sensor_noise=None, road_step_sigma=0.005, road_rho=0.995, process_sigma=1e-5, resolution=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        params: &Bound<'_, PyDict>,
+        dt: f64,
+        sensor_noise: Option<Vec<f64>>,
+        road_step_sigma: f64,
+        road_rho: f64,
+        process_sigma: f64,
+        resolution: Option<Vec<f64>>,
+    ) -> PyResult<Self> {
+        let p = params_from("default", Some(params))?;
+        let model = DiscreteModel::new(&p, dt).map_err(env_err)?;
+        let mut opts = KalmanOptions {
+            road_step_sigma,
+            road_rho,
+            process_sigma,
+            ..KalmanOptions::default()
+        };
+        if let Some(n) = sensor_noise {
+            opts.sensor_noise = finite_array("sensor_noise", &n)?;
+        }
+        if let Some(r) = resolution {
+            opts.resolution = Some(finite_array("resolution", &r)?);
+        }
+        for (field, v) in [
+            ("road_step_sigma", road_step_sigma),
+            ("process_sigma", process_sigma),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(deploy_err(DeployError::invalid(
+                    field,
+                    v,
+                    "a finite number >= 0",
+                )));
+            }
+        }
+        let inner = SteadyStateKalman::new(&model, &opts).map_err(deploy_err)?;
+        Ok(Self { inner })
+    }
+
+    /// The measurement update with this period's 17 sensors (None: predict only); returns x̂.
+    #[pyo3(signature = (y=None))]
+    fn update(&mut self, y: Option<Vec<f64>>) -> PyResult<Vec<f64>> {
+        match y {
+            Some(v) => {
+                let arr = finite_array::<N_SENSORS>("y", &v)?;
+                self.inner.update(Some(&arr));
+            }
+            None => self.inner.update(None),
+        }
+        Ok(self.inner.x().to_vec())
+    }
+
+    /// The time update with the demand `u` (4) applied over the period.
+    fn predict(&mut self, u: Vec<f64>) -> PyResult<()> {
+        let arr = finite_array::<NU>("u", &u)?;
+        self.inner.predict(&arr);
+        Ok(())
+    }
+
+    /// Back to zero, or to the state `x0` (22) with a zero road.
+    #[pyo3(signature = (x0=None))]
+    fn reset(&mut self, x0: Option<Vec<f64>>) -> PyResult<()> {
+        match x0 {
+            Some(v) => {
+                let arr = finite_array::<NX>("x0", &v)?;
+                self.inner.reset(Some(&arr));
+            }
+            None => self.inner.reset(None),
+        }
+        Ok(())
+    }
+
+    /// The current state estimate (22).
+    #[getter]
+    fn x(&self) -> Vec<f64> {
+        self.inner.x().to_vec()
+    }
+
+    /// The current road estimate under the wheels (4).
+    #[getter]
+    fn road(&self) -> Vec<f64> {
+        self.inner.road().to_vec()
+    }
+
+    /// The gain L (26 × 17), rows of the augmented state.
+    #[getter]
+    fn gain(&self) -> Vec<Vec<f64>> {
+        let l = self.inner.gain();
+        (0..l.nrows())
+            .map(|i| (0..l.ncols()).map(|j| l[(i, j)]).collect())
+            .collect()
+    }
+
+    /// The spectral radius of the error dynamics A − A L C.
+    #[getter]
+    fn spectral_radius(&self) -> f64 {
+        self.inner.spectral_radius
+    }
+
+    /// Measurement updates done.
+    #[getter]
+    fn updates(&self) -> u64 {
+        self.inner.updates
+    }
+
+    /// Periods without a complete sensor set.
+    #[getter]
+    fn skipped(&self) -> u64 {
+        self.inner.skipped
+    }
+}
+
+/// The sensor matrix (17 × 22) of the car's measurements, on the discrete model of `params` at `dt`.
+#[pyfunction]
+pub fn deploy_sensor_matrix(params: &Bound<'_, PyDict>, dt: f64) -> PyResult<Vec<Vec<f64>>> {
+    let p = params_from("default", Some(params))?;
+    let model = DiscreteModel::new(&p, dt).map_err(env_err)?;
+    let c = taps_deploy::estimator::sensor_matrix(&model);
+    Ok((0..c.nrows())
+        .map(|i| (0..c.ncols()).map(|j| c[(i, j)]).collect())
+        .collect())
 }

@@ -205,6 +205,42 @@ class DeployCodec:
     ) -> tuple[str, dict[str, int], dict[str, float], int | None, bool, bool] | None:
         """(name, raw values, physical values, counter, crc_ok, length_ok); None outside the DBC."""
 
+def deploy_sensor_matrix(params: dict[str, Any], dt: float) -> list[list[float]]:
+    """The sensor matrix (17 × 22) of the car's measurements on the discrete model of ``params`` at ``dt``."""
+
+@final
+class DeployKalman:
+    """The deploy runtime's steady-state Kalman filter on the discrete model of ``params`` at ``dt``."""
+
+    def __new__(
+        cls,
+        params: dict[str, Any],
+        dt: float,
+        sensor_noise: list[float] | None = None,
+        road_step_sigma: float = 0.005,
+        road_rho: float = 0.995,
+        process_sigma: float = 1e-05,
+        resolution: list[float] | None = None,
+    ) -> DeployKalman: ...
+    def update(self, y: list[float] | None = None) -> list[float]:
+        """The measurement update with the 17 sensors (None: predict only); returns x̂ (22)."""
+    def predict(self, u: list[float]) -> None:
+        """The time update with the demand ``u`` (4)."""
+    def reset(self, x0: list[float] | None = None) -> None:
+        """Back to zero, or to the state ``x0`` (22) with a zero road."""
+    @property
+    def x(self) -> list[float]: ...
+    @property
+    def road(self) -> list[float]: ...
+    @property
+    def gain(self) -> list[list[float]]: ...
+    @property
+    def spectral_radius(self) -> float: ...
+    @property
+    def updates(self) -> int: ...
+    @property
+    def skipped(self) -> int: ...
+
 @final
 class DeploySupervisor:
     """The Rust safety supervisor on the TAPS message set; every method takes the time ``now``.

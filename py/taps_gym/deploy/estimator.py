@@ -4,8 +4,9 @@
   (Ad, Bd, Dd at the deploy dt) that estimates the full 22-entry state from the
   17 sensor entries the car measures (attitude, rates, accelerations, actuator
   positions and speeds) and the applied demand. The road is unknown: it enters
-  as process noise through Dd. The gain comes from the dual DARE, solved by
-  :func:`taps_gym.agents.solve_dare`.
+  as process noise through Dd. The gain comes from the dual DARE. The filter is the
+  deploy runtime's own (Rust, ``_core.DeployKalman``), so the Python loop and the
+  ``taps-deploy`` binary share one implementation.
 - :class:`ActuatorLpf`: the actuator low-pass filter (docs/design.md §2, eq. 6) per corner.
   The agent's action is the extension demand u; the car's servo takes a speed. The
   host sends the speed the LPF reaches at the end of the period under u, and maps
@@ -25,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from taps_gym.config import ACTUATOR, ACTUATOR_SPEED, NU, NX, ObsLayout, build_sim, layout_of
+from taps_gym import _core
+from taps_gym.config import ObsLayout, build_sim, layout_of
 from taps_gym.model import LinearSystem, linear_system
 
 __all__ = [
@@ -37,20 +39,6 @@ __all__ = [
     "sensor_matrix",
 ]
 
-#: State indices of the sensor entries that pick out a state (the rest are accelerations).
-_PICK = {
-    0: 0,
-    1: 2,
-    2: 4,
-    3: 1,
-    4: 3,
-    5: 5,
-    **{9 + i: ACTUATOR.start + i for i in range(NU)},
-    **{13 + i: ACTUATOR_SPEED.start + i for i in range(NU)},
-}
-#: Output rows of C for the accelerations z̈, θ̈, φ̈ (sensor entries 6, 7, 8).
-_ACCEL_ROWS = {6: 1, 7: 3, 8: 5}
-
 #: Default one-sigma sensor noise of the car (IMU and actuator encoders), in SI units, in sensor order.
 DEFAULT_SENSOR_NOISE = np.array(
     [2e-5, 2e-4, 2e-4, 1e-3, 2e-3, 2e-3, 0.02, 0.05, 0.05] + [1e-5] * 4 + [1e-4] * 4, dtype=np.float64
@@ -59,12 +47,7 @@ DEFAULT_SENSOR_NOISE = np.array(
 
 def sensor_matrix(system: LinearSystem) -> np.ndarray:
     """C_s (17 × 22): the env's sensor entries as functions of the state (no feedthrough)."""
-    c = np.zeros((17, NX))
-    for row, col in _PICK.items():
-        c[row, col] = 1.0
-    for row, out in _ACCEL_ROWS.items():
-        c[row] = system.Cd[out]
-    return c
+    return np.asarray(_core.deploy_sensor_matrix(dict(system.params), float(system.dt)), dtype=np.float64)
 
 
 class SteadyStateKalman:
@@ -74,6 +57,9 @@ class SteadyStateKalman:
     four wheels, the road modelled as unknown first-order Gauss–Markov process noise
     ``w⁺ = ρ w + ξ`` (ρ close to 1; the warp combination of the road is not observable from
     the body, and ρ < 1 keeps it detectable). The car's state sees the road through Dd.
+    The gain comes from the dual DARE. This is the deploy runtime's own filter
+    (``taps_deploy::estimator::SteadyStateKalman``, through ``_core.DeployKalman``): the
+    Python loop and the ``taps-deploy`` binary estimate with one implementation.
 
     Args:
         system: the model at the deploy dt (``linear_system(params, dt)``).
@@ -82,6 +68,9 @@ class SteadyStateKalman:
         road_rho: ρ of the road model.
         process_sigma: a small extra white noise on every car state.
         resolution: quantization steps of the sensors (their variance step²/12 is added to R).
+
+    Raises:
+        ConfigError: a vector of the wrong length or with a non-finite entry, ρ outside (0, 1).
     """
 
     def __init__(
@@ -93,68 +82,49 @@ class SteadyStateKalman:
         process_sigma: float = 1e-5,
         resolution: np.ndarray | None = None,
     ):
-        from taps_gym.agents import solve_dare
-
         self.system = system
-        n = NX + 4
-        a = np.zeros((n, n))
-        a[:NX, :NX] = system.Ad
-        a[:NX, NX:] = system.Dd
-        a[NX:, NX:] = road_rho * np.eye(4)
-        b = np.zeros((n, NU))
-        b[:NX] = system.Bd
-        self.A, self.B = a, b
+        self._rs = _core.DeployKalman(
+            dict(system.params), float(system.dt),
+            sensor_noise=None if sensor_noise is None else [float(v) for v in np.ravel(sensor_noise)],
+            road_step_sigma=float(road_step_sigma), road_rho=float(road_rho), process_sigma=float(process_sigma),
+            resolution=None if resolution is None else [float(v) for v in np.ravel(resolution)],
+        )  # fmt: skip
+        #: The gain (26 × 17): x̂(k|k) = x̂(k|k−1) + L (y − C x̂(k|k−1)).
+        self.L = np.asarray(self._rs.gain, dtype=np.float64)
         self.Cx = sensor_matrix(system)
         self.C = np.hstack([self.Cx, np.zeros((17, 4))])
-        noise = DEFAULT_SENSOR_NOISE if sensor_noise is None else np.asarray(sensor_noise, dtype=np.float64)
-        var = noise**2
-        if resolution is not None:
-            var = var + np.asarray(resolution, dtype=np.float64) ** 2 / 12.0
-        self.R = np.diag(np.maximum(var, 1e-14))
-        q = np.full(n, process_sigma**2)
-        q[NX:] = road_step_sigma**2
-        self.Q = np.diag(q)
-        # The filter DARE is the dual of the control DARE: (Aᵀ, Cᵀ, Q, R).
-        sol = solve_dare(self.A.T, self.C.T, self.Q, self.R)
-        self.P = np.asarray(sol["P"])  # a-priori error covariance
-        s = self.C @ self.P @ self.C.T + self.R
-        self.L = np.linalg.solve(s, self.C @ self.P).T  # x̂(k|k) = x̂(k|k-1) + L (y - C x̂(k|k-1))
-        self.spectral_radius = float(np.max(np.abs(np.linalg.eigvals(self.A - self.A @ self.L @ self.C))))
-        self._n = n
-        self.z_pred = np.zeros(n)
-        self.z = np.zeros(n)
-        self.updates = 0
-        self.skipped = 0
+        self.spectral_radius = float(self._rs.spectral_radius)
 
     @property
     def x(self) -> np.ndarray:
         """The current estimate of the car's state (22)."""
-        return self.z[:NX]
+        return np.asarray(self._rs.x, dtype=np.float64)
 
     @property
     def road(self) -> np.ndarray:
         """The current estimate of the road heights under the wheels (4)."""
-        return self.z[NX:]
+        return np.asarray(self._rs.road, dtype=np.float64)
+
+    @property
+    def updates(self) -> int:
+        """Measurement updates done."""
+        return int(self._rs.updates)
+
+    @property
+    def skipped(self) -> int:
+        """Periods without a complete sensor set (predict only)."""
+        return int(self._rs.skipped)
 
     def reset(self, x0: np.ndarray | None = None) -> None:
-        self.z_pred = np.zeros(self._n)
-        if x0 is not None:
-            self.z_pred[:NX] = np.asarray(x0, dtype=np.float64)
-        self.z = self.z_pred.copy()
+        self._rs.reset(None if x0 is None else [float(v) for v in np.ravel(x0)])
 
     def update(self, y: np.ndarray | None) -> np.ndarray:
         """The measurement update with this period's sensors (None: no complete set, predict only)."""
-        if y is None:
-            self.z = self.z_pred.copy()
-            self.skipped += 1
-        else:
-            self.z = self.z_pred + self.L @ (np.asarray(y, dtype=np.float64) - self.C @ self.z_pred)
-            self.updates += 1
-        return self.x
+        return np.asarray(self._rs.update(None if y is None else [float(v) for v in np.ravel(y)]), dtype=np.float64)
 
     def predict(self, u: np.ndarray) -> None:
         """The time update with the demand u applied over the period."""
-        self.z_pred = self.A @ self.z + self.B @ np.asarray(u, dtype=np.float64)
+        self._rs.predict([float(v) for v in np.ravel(u)])
 
 
 @dataclass(frozen=True)
