@@ -68,7 +68,9 @@ def test_kalman_is_stable_and_tracks_the_plant():
     assert kf.skipped == 1
 
 
-def _reference_filter(system, noise, road_step_sigma=0.005, road_rho=0.995, process_sigma=1e-5, resolution=None):
+def _reference_filter(
+    system, noise, road_step_sigma=0.005, road_rho=0.995, process_sigma=1e-5, resolution=None
+):
     """The filter rebuilt in NumPy/SciPy from its definition (docs/deploy.md): the augmented
     model [x; w] with w⁺ = ρ w, the sensor rows, R and Q, the dual DARE, L = P Cᵀ (C P Cᵀ + R)⁻¹."""
     import scipy.linalg

@@ -323,7 +323,9 @@ def test_the_binary_writes_the_session_log_on_the_shared_schemas(binary: Path, t
     assert [m["name"] for m in tx] == ["SUSP_CMD", "HOST_STATUS"] * d["ticks"]
     codec = Codec()
     cmd = [
-        codec.decode(can.Message(arbitration_id=m["id"], data=bytes.fromhex(m["data"]), is_extended_id=False), 0.0)
+        codec.decode(
+            can.Message(arbitration_id=m["id"], data=bytes.fromhex(m["data"]), is_extended_id=False), 0.0
+        )
         for m in tx
         if m["name"] == "SUSP_CMD"
     ]
@@ -331,4 +333,9 @@ def test_the_binary_writes_the_session_log_on_the_shared_schemas(binary: Path, t
     v_frames = np.array([[f.signals[f"V_CMD_{i}"] for i in range(1, 5)] for f in cmd if f is not None])
     np.testing.assert_allclose(v_frames, [m["v"] for m in sup], atol=1e-3)
     rx_names = {m["name"] for m in frames if m["dir"] == "rx"}
-    assert {"BODY_ATTITUDE", "BODY_RATES", "BODY_ACCEL", *(f"ACT_STATUS_{i}" for i in range(1, 5))} <= rx_names
+    assert {
+        "BODY_ATTITUDE",
+        "BODY_RATES",
+        "BODY_ACCEL",
+        *(f"ACT_STATUS_{i}" for i in range(1, 5)),
+    } <= rx_names

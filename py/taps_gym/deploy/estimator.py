@@ -120,7 +120,9 @@ class SteadyStateKalman:
 
     def update(self, y: np.ndarray | None) -> np.ndarray:
         """The measurement update with this period's sensors (None: no complete set, predict only)."""
-        return np.asarray(self._rs.update(None if y is None else [float(v) for v in np.ravel(y)]), dtype=np.float64)
+        return np.asarray(
+            self._rs.update(None if y is None else [float(v) for v in np.ravel(y)]), dtype=np.float64
+        )
 
     def predict(self, u: np.ndarray) -> None:
         """The time update with the demand u applied over the period."""
