@@ -293,7 +293,14 @@ fn open_bus(args: &Args) -> Result<Box<dyn Bus>> {
     }
 }
 
-fn spawn_car(bus: &InProcBus, cfg: &RunConfig, done: Arc<AtomicBool>) -> Result<()> {
+/// The in-process car on its own thread. With `rt_priority` it runs under SCHED_FIFO like the
+/// loop (a car's ECUs are real-time): otherwise its late frames, not the host, set the jitter.
+fn spawn_car(
+    bus: &InProcBus,
+    cfg: &RunConfig,
+    done: Arc<AtomicBool>,
+    rt_priority: u8,
+) -> Result<()> {
     let mut end = bus.endpoint();
     let params = preset_params(&cfg.host.preset)?;
     let period = 1.0 / cfg.rate;
@@ -301,6 +308,8 @@ fn spawn_car(bus: &InProcBus, cfg: &RunConfig, done: Arc<AtomicBool>) -> Result<
     std::thread::Builder::new()
         .name("sim-car".into())
         .spawn(move || {
+            let mut notes = Vec::new();
+            runtime::realtime(rt_priority, None, false, &mut notes);
             let mut t = runtime::monotonic();
             while !done.load(Ordering::SeqCst) {
                 let now = runtime::monotonic();
@@ -361,7 +370,7 @@ fn main() -> ExitCode {
     if args.sim_car == "flat" {
         // The in-process bus: the car shares the host's hub.
         let hub = InProcBus::new();
-        if let Err(e) = spawn_car(&hub, &cfg, Arc::clone(&car_done)) {
+        if let Err(e) = spawn_car(&hub, &cfg, Arc::clone(&car_done), args.rt_priority) {
             eprintln!("error: sim-car: {e}");
             return ExitCode::from(exit::FATAL as u8);
         }
