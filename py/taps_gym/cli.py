@@ -152,13 +152,25 @@ def paper(
 
     With --real-car, also the real-car tests of §4.2 through the deploy path: the taps-deploy
     binary against taps sim-car (nonlinear plant, vehicle preset) over a local socketcand hub,
-    in real time (about 3 minutes; needs the deploy extra and the binary).
+    in real time (about 3 minutes; needs the deploy extra and a release build of the binary,
+    `cargo build --release -p taps-deploy`).
     """
     from taps_gym import paper as repro
     from taps_gym.deploy.rust import BinaryNotFound
 
     if real_car:
         _need("deploy", "`taps paper --real-car`")
+        from taps_gym.deploy.rust import find_binary
+
+        try:
+            if find_binary().parent.name == "debug":
+                console.print(
+                    "[yellow]note:[/yellow] taps-deploy is a debug build; its MPC may miss the 100 Hz "
+                    "periods (build it with `cargo build --release -p taps-deploy`)"
+                )
+        except BinaryNotFound as e:
+            console.print(f"[red]error:[/red] {e}")
+            raise typer.Exit(2) from None
     try:
         suite = load_suite("paper")
         with progress_bar() as bar:
