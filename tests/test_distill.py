@@ -234,3 +234,111 @@ def test_taps_distill_cli_writes_a_run_without_evaluations(tmp_path):
     assert policy.predict(np.zeros((2, 232), np.float32))[0].shape == (2, 4)
     res = CliRunner().invoke(app, [*args, "-o", "round=2"])
     assert res.exit_code == 2 and "round" in res.output
+
+
+def _init_model(distilled, venv, seed=1):
+    from taps_gym.train import _init_from, load_hyperparams, make_model, split_hyperparams
+
+    hp, path = load_hyperparams(
+        "ppo", overrides={"policy_kwargs": SMALL_NET, "n_steps": 16, "batch_size": 16}
+    )
+    model = make_model(split_hyperparams("ppo", hp, str(path)), venv, seed=seed)
+    _init_from(model, venv, distilled, "ppo")
+    return model
+
+
+def test_value_fit_explains_the_returns_and_keeps_the_actor_bit_identical(distilled):
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    from taps_gym.training.finetune import (
+        explained_variance,
+        fit_value_head,
+        rollout_returns,
+        value_parameters,
+    )
+
+    venv = VecNormalize(VecMonitor(SuiteVecEnv("smoke", n_envs=6, seed=0)), gamma=0.99)
+    model = _init_model(distilled, venv)
+    value_ids = {id(p) for p in value_parameters(model.policy)}
+    actor = {
+        name: p.detach().clone() for name, p in model.policy.named_parameters() if id(p) not in value_ids
+    }
+    value_before = [p.detach().clone() for p in value_parameters(model.policy)]
+    assert "log_std" in actor and any(k.startswith("action_net") for k in actor)
+    obs_mean = venv.obs_rms.mean.copy()
+
+    fresh = rollout_returns(model, venv, 200)
+    ev_before = explained_variance(fresh["values"].ravel(), fresh["returns"].ravel())
+    history = fit_value_head(model, venv, rounds=8, steps=200, epochs=20, batch_size=256, learning_rate=3e-3)
+    fresh = rollout_returns(model, venv, 200)
+    ev_after = explained_variance(fresh["values"].ravel(), fresh["returns"].ravel())
+    assert ev_before < 0.2, ev_before  # the untrained head explains nothing
+    assert ev_after > 0.5, (ev_after, history)
+    assert len(history) == 8 and history[-1]["env_steps"] == 200 * 6
+    # Only the value head moved: the actor (and log_std) are bit-identical, the statistics too.
+    for name, p in model.policy.named_parameters():
+        if id(p) not in value_ids:
+            assert torch.equal(p, actor[name]), name
+    assert any(
+        not torch.equal(a, b) for a, b in zip(value_parameters(model.policy), value_before, strict=True)
+    )
+    np.testing.assert_array_equal(venv.obs_rms.mean, obs_mean)
+
+
+def test_rollout_returns_are_discounted_sums_bootstrapped_at_the_end(distilled):
+    from taps_gym.training.finetune import rollout_returns
+
+    # 5 s episodes capped at the smoke cases' 2 s: 50 steps from a reset hold no episode end.
+    venv = SuiteVecEnv("smoke", n_envs=3, seed=0)
+    model = _init_model(distilled, venv)
+    out = rollout_returns(model, venv, 50)
+    gamma = float(model.gamma)
+    with torch.no_grad():
+        v_last = model.policy.predict_values(torch.as_tensor(out["last_obs"])).numpy().ravel()
+    expected = (gamma ** np.arange(50)) @ out["rewards"] + gamma**50 * v_last
+    np.testing.assert_allclose(out["returns"][0], expected, rtol=1e-9)
+    assert np.all(out["rewards"] < 0) and out["rewards"].shape == (50, 3)
+
+
+def test_init_run_freezes_the_observation_statistics_and_records_the_value_fit(distilled, tmp_path):
+    import pickle
+
+    from taps_gym.train import train
+
+    hp = {"policy_kwargs": SMALL_NET, "n_steps": 32, "batch_size": 32, "n_epochs": 1,
+          "value_fit": "dict(rounds=2, steps=20, epochs=2)"}  # fmt: skip
+    src = load_policy(distilled).vec_normalize.obs_rms
+    out = train("ppo", "smoke", 192, seed=0, out=tmp_path / "ft", n_envs=3, hyperparams=hp,
+                eval_every=192, eval_seeds=1, log=None, init=distilled)  # fmt: skip
+    cfg = json.loads((out / "config.json").read_text())
+    fit = cfg["value_fit"]
+    assert fit["options"]["rounds"] == 2 and [h["round"] for h in fit["history"]] == [1, 2]
+    with open(out / "vecnormalize.pkl", "rb") as f:
+        saved = pickle.load(f)
+    assert type(saved.obs_rms).__name__ == "RunningMeanStd"  # pickled as SB3's plain class
+    np.testing.assert_array_equal(saved.obs_rms.mean, src.mean)
+    np.testing.assert_array_equal(saved.obs_rms.var, src.var)
+    assert saved.ret_rms.count > 1  # the reward statistics did update
+    # Both switches off: no fit recorded, and the statistics move with the rollouts.
+    out = train("ppo", "smoke", 192, seed=0, out=tmp_path / "ft-off", n_envs=3, eval_every=192,
+                eval_seeds=1, log=None, init=distilled, value_fit=False,
+                hyperparams={**hp, "freeze_obs_stats": False})  # fmt: skip
+    assert json.loads((out / "config.json").read_text())["value_fit"] is None
+    with open(out / "vecnormalize.pkl", "rb") as f:
+        assert not np.array_equal(pickle.load(f).obs_rms.mean, src.mean)
+
+
+def test_value_fit_options_are_checked():
+    from taps_gym.training.config import split_hyperparams
+    from taps_gym.training.finetune import VALUE_FIT_DEFAULTS, parse_value_fit
+
+    assert parse_value_fit(True) == VALUE_FIT_DEFAULTS and parse_value_fit(False) is None
+    assert parse_value_fit({"rounds": 3})["rounds"] == 3
+    with pytest.raises(ConfigError, match=r"value_fit\.rounds"):
+        parse_value_fit({"rounds": 0})
+    with pytest.raises(ConfigError, match="unknown `value_fit` key `round`"):
+        parse_value_fit({"round": 2})
+    with pytest.raises(ConfigError, match="freeze_obs_stats"):
+        split_hyperparams("ppo", {"freeze_obs_stats": "yes"})
+    with pytest.raises(ConfigError, match="value_fit"):
+        split_hyperparams("sac", {"value_fit": True})
+    assert split_hyperparams("ppo", {"value_fit": False})["value_fit"] is None

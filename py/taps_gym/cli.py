@@ -287,6 +287,12 @@ def train(
         "", help="a suite whose plant and per-car randomization the training cars take (e.g. robustness)"
     ),
     init: str = typer.Option("", help="start from a saved policy's weights (e.g. a `taps distill` run)"),
+    value_fit: bool = typer.Option(
+        None,
+        "--value-fit/--no-value-fit",
+        help="with --init (PPO): fit the value head to the initial policy's returns first, actor frozen "
+        "(default: the YAML's `value_fit`, on)",
+    ),
     ray: str = typer.Option(None, "--ray", help="Ray address (or 'local'): run a sweep as Ray Tune trials"),
     sweep_seeds: str = typer.Option("", help="with --ray: comma-separated seeds, one trial each"),
     sweep: list[str] = typer.Option(  # noqa: B008
@@ -337,6 +343,7 @@ def train(
             checkpoint_every=checkpoint_every or None,
             log=None if quiet else lambda line: console.print(line, markup=False, highlight=False),
             init=init or None,
+            value_fit=value_fit,
         )
     except TapsError as e:
         _print_error(e)

@@ -44,6 +44,7 @@ from taps_gym.scenarios import Suite, load_suite
 # The training parts, re-exported (``_derive_seed`` for tests and distill, which seed like training).
 from taps_gym.training.callbacks import EVAL_SEED_BASE, MpcEvalCallback, _make_callbacks
 from taps_gym.training.config import ALGOS, ENV_ID, load_hyperparams, make_model, rl_dir, split_hyperparams
+from taps_gym.training.finetune import VALUE_FIT_DEFAULTS, fit_value_head, freeze_obs_stats
 from taps_gym.training.vecenv import (
     REWARD_SCALE,
     SCENARIO_SCALES,
@@ -310,6 +311,7 @@ def train(
     torch_threads: int = 1,
     log: Callable[[str], None] | None = print,
     init: str | Path | None = None,
+    value_fit: bool | None = None,
 ) -> Path:
     """Train PPO, SAC or TD3 on a suite and save the run in ``out``; returns ``out``.
 
@@ -333,6 +335,9 @@ def train(
         log: where progress lines go (None: silent).
         init: start a new run from the weights (and observation statistics) of a saved policy of
             the same algorithm and network, e.g. a ``taps distill`` run (fine-tuning).
+        value_fit: with ``init`` and PPO, fit the value head to the initial policy's returns
+            before PPO starts, the actor frozen (:mod:`taps_gym.training.finetune`). None: the
+            YAML's ``value_fit`` (default on); False: off; True: on (the YAML's options or the defaults).
 
     Saves ``out/model.zip``, ``out/vecnormalize.pkl`` (with ``normalize``), ``out/config.json``,
     TensorBoard logs in ``out/tb``, checkpoints in ``out/checkpoints`` and the best model of the
@@ -382,6 +387,7 @@ def train(
         env_options = dict(base.env_options)
         duration = base.duration
         resumed_from = None
+        value_fit_record: dict[str, Any] | None = previous.get("value_fit") if resume else None
         if resume and latest is not None:
             ckpt, steps = latest
             vn_path = ckpt_dir / f"rl_model_vecnormalize_{steps}_steps.pkl"
@@ -408,14 +414,29 @@ def train(
             model = make_model(parts, venv, seed=seed, device=device, tensorboard_log=str(out / "tb"))
             if init is not None:
                 _init_from(model, venv, init, algo)
+                vn = model.get_vec_normalize_env()
+                if parts["freeze_obs_stats"] and vn is not None:
+                    freeze_obs_stats(vn)
                 if log:
-                    log(f"[{algo}] initialized from {init}")
+                    frozen = " (observation statistics frozen)" if parts["freeze_obs_stats"] and vn else ""
+                    log(f"[{algo}] initialized from {init}{frozen}")
+                fit_opts = _value_fit_options(algo, parts["value_fit"], value_fit)
+                if fit_opts is not None:
+                    t_fit = time.perf_counter()
+                    history = fit_value_head(model, venv, seed=seed, log=log, **fit_opts)
+                    value_fit_record = {
+                        "options": fit_opts,
+                        "history": history,
+                        "wall_time_s": round(time.perf_counter() - t_fit, 1),
+                    }
         out.mkdir(parents=True, exist_ok=True)
         eval_specs = [suite_obj[s] for s in eval_scenarios] if eval_scenarios else list(base.specs)
         overrides = {**env_options, "threads": 1}
         if duration is not None:
             overrides["duration"] = duration
         wall_before = float(previous.get("wall_time_s", 0.0)) if resume else 0.0
+        if value_fit_record is not None and not resume:
+            wall_before += value_fit_record["wall_time_s"]
 
         def record(status: str, wall: float, evals: list[dict[str, Any]]) -> dict[str, Any]:
             return {
@@ -448,6 +469,7 @@ def train(
                 },
                 "resumed_from": resumed_from,
                 "init": None if init is None else str(init),
+                "value_fit": value_fit_record,
                 "wall_time_s": round(wall, 1),
                 "versions": _versions(),
                 "command": registry.command_line(),
@@ -511,6 +533,19 @@ def train(
     finally:
         torch.set_num_threads(threads_before)
     return out
+
+
+def _value_fit_options(
+    algo: str, from_yaml: dict[str, Any] | None, switch: bool | None
+) -> dict[str, Any] | None:
+    """The value fit's options for an ``--init`` run: the YAML's, unless ``switch`` turns it off or on."""
+    if switch is False:
+        return None
+    if switch is True and algo != "ppo":
+        raise ConfigError(f"--value-fit fits PPO's value head; {algo.upper()} has none")
+    if switch is True and from_yaml is None:
+        return dict(VALUE_FIT_DEFAULTS)
+    return from_yaml
 
 
 def _init_from(model: Any, venv: Any, init: str | Path, algo: str) -> None:

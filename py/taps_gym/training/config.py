@@ -23,8 +23,11 @@ def rl_dir() -> Path:
     return registry.rl_dir()
 
 
-_DICT_KEYS = ("policy_kwargs", "env_kwargs", "normalize", "replay_buffer_kwargs")
-_SPECIAL_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "noise_type", "noise_std"}
+_DICT_KEYS = ("policy_kwargs", "env_kwargs", "normalize", "replay_buffer_kwargs", "value_fit")
+_SPECIAL_KEYS = {
+    "n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "noise_type", "noise_std", "value_fit",
+    "freeze_obs_stats",
+}  # fmt: skip
 _ENV_KWARGS = {"duration", "reward_scale", "scaled", "preview_steps", "obs_mode", "scenarios"}
 
 
@@ -87,8 +90,11 @@ def split_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparamete
     """Validate a hyperparameter section and split it into env, normalize and algorithm parts.
 
     Returns a dict with ``cls`` (the SB3 class), ``policy``, ``n_envs``, ``n_timesteps``,
-    ``env_kwargs`` (for :class:`SuiteVecEnv`), ``normalize`` (``VecNormalize`` kwargs or None)
-    and ``kwargs`` (for the algorithm; see :func:`make_model`).
+    ``env_kwargs`` (for :class:`SuiteVecEnv`), ``normalize`` (``VecNormalize`` kwargs or None),
+    ``kwargs`` (for the algorithm; see :func:`make_model`) and ``value_fit`` (the options of
+    :func:`taps_gym.training.finetune.fit_value_head`, used when PPO starts from ``--init``;
+    ``value_fit: false`` in the YAML turns it off, default on) and ``freeze_obs_stats`` (with
+    ``--init``, the copied ``VecNormalize`` observation statistics stay frozen; default true).
     """
     from stable_baselines3 import PPO, SAC, TD3
 
@@ -119,6 +125,14 @@ def split_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparamete
     if "noise_type" in hp:
         kwargs["action_noise"] = (hp["noise_type"], float(hp.get("noise_std", 0.1)))
     n_envs = hp.get("n_envs", 22)
+    from taps_gym.training.finetune import parse_value_fit
+
+    value_fit = parse_value_fit(hp.get("value_fit", True), where)
+    if value_fit is not None and algo != "ppo" and "value_fit" in hp:
+        raise ConfigError(f"{where}: `value_fit` is for PPO (the value head), not {algo.upper()}")
+    freeze = hp.get("freeze_obs_stats", True)
+    if not isinstance(freeze, bool):
+        raise ConfigError(f"{where}: `freeze_obs_stats` = {freeze!r} (allowed: true, false)")
     return {
         "cls": cls,
         "policy": hp.get("policy", "MlpPolicy"),
@@ -127,6 +141,8 @@ def split_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparamete
         "env_kwargs": env_kwargs,
         "normalize": normalize,
         "kwargs": kwargs,
+        "value_fit": value_fit if algo == "ppo" else None,
+        "freeze_obs_stats": freeze,
     }
 
 
