@@ -422,8 +422,9 @@ def distill(
         "", help="a suite whose plant and per-car randomization the training cars take (e.g. robustness)"
     ),
     quiet: bool = typer.Option(False, "--quiet", help="no progress lines"),
+    algo: str = typer.Option("ppo", help="the student: ppo or sac (default config rl/{algo}-mpc.yml)"),
 ) -> None:
-    """Distill the default MPC into a PPO policy: behaviour cloning, then DAgger rounds."""
+    """Distill the default MPC into a PPO (or SAC) policy: behaviour cloning, then DAgger rounds."""
     _need("rl", "`taps distill`")
     from taps_gym.distill import distill as run_distill
 
@@ -443,6 +444,7 @@ def distill(
             n_envs=n_envs or None,
             eval_seeds=eval_seeds,
             log=None if quiet else lambda line: console.print(line, markup=False, highlight=False),
+            algo=algo,
         )
     except TapsError as e:
         _print_error(e)

@@ -62,8 +62,12 @@ DISTILL_DEFAULTS: dict[str, Any] = {
     "batch_size": 256,
     "learning_rate": 1e-3,
     "scenario_weight": True,
+    "log_std": -3.0,
 }
-"""The ``distill`` section's keys and defaults (see :func:`distill`)."""
+"""The ``distill`` section's keys and defaults (see :func:`distill`; ``log_std`` is for SAC only)."""
+
+DISTILL_ALGOS = ("ppo", "sac")
+"""The students :func:`distill` trains: PPO's ``ActorCriticPolicy`` or SAC's actor."""
 
 
 class Dataset:
@@ -155,9 +159,41 @@ def collect(
 
 
 def actor_mean(policy: Any, obs_t: Any) -> Any:
-    """The deterministic action (Gaussian mean) of an SB3 ``ActorCriticPolicy`` for a tensor batch."""
+    """The deterministic action of an SB3 policy for a tensor batch, in the env's action space.
+
+    PPO's ``ActorCriticPolicy``: the Gaussian mean (the env clips it to [-1, 1]). SAC's
+    policy: ``tanh`` of the actor's mean (the action box is [-1, 1], so no rescaling).
+    """
+    actor = getattr(policy, "actor", None)
+    if actor is not None:
+        return actor(obs_t, deterministic=True)
     features = policy.extract_features(obs_t, policy.pi_features_extractor)
     return policy.action_net(policy.mlp_extractor.forward_actor(features))
+
+
+def actor_parameters(policy: Any) -> list[Any]:
+    """The parameters behind :func:`actor_mean` (what BC trains): never a critic's or a log-std's."""
+    actor = getattr(policy, "actor", None)
+    if actor is not None:
+        return [*actor.features_extractor.parameters(), *actor.latent_pi.parameters(), *actor.mu.parameters()]
+    return [
+        *policy.mlp_extractor.policy_net.parameters(),
+        *policy.action_net.parameters(),
+        *policy.pi_features_extractor.parameters(),
+    ]
+
+
+def set_sac_log_std(policy: Any, log_std: float) -> None:
+    """Make a SAC actor's log-std output the constant ``log_std`` (its layer's weights 0, bias ``log_std``).
+
+    BC trains only the mean; a distilled SAC actor would otherwise explore with the random
+    initial log-std (std about 1 before the tanh) once SAC fine-tunes it.
+    """
+    import torch
+
+    with torch.no_grad():
+        policy.actor.log_std.weight.zero_()
+        policy.actor.log_std.bias.fill_(float(log_std))
 
 
 def bc_fit(
@@ -183,11 +219,7 @@ def bc_fit(
         raise ConfigError(
             f"bc_fit: {obs.shape[0]} observations and {act.shape[0]} actions (allowed: equal, > 0)"
         )
-    params = [
-        *policy.mlp_extractor.policy_net.parameters(),
-        *policy.action_net.parameters(),
-        *policy.pi_features_extractor.parameters(),
-    ]
+    params = actor_parameters(policy)
     opt = optimizer or torch.optim.Adam(params, lr=learning_rate)
     o = torch.as_tensor(obs, dtype=torch.float32)
     a = torch.as_tensor(act, dtype=torch.float32)
@@ -238,15 +270,17 @@ def scenario_weights(act: np.ndarray, scen: np.ndarray, k: int) -> np.ndarray:
 
 
 def load_distill_config(
-    config: str | Path | None = None, overrides: dict[str, Any] | None = None
+    config: str | Path | None = None, overrides: dict[str, Any] | None = None, algo: str = "ppo"
 ) -> tuple[dict[str, Any], dict[str, Any], Path]:
-    """The PPO section and the ``distill`` section of ``py/taps_gym/data/rl/ppo-mpc.yml`` (or ``config``)."""
+    """The algorithm's section and the ``distill`` section of ``rl/{algo}-mpc.yml`` of the package data (or ``config``)."""
     import yaml
 
     from taps_gym.train import load_hyperparams, rl_dir
 
-    path = Path(config) if config is not None else rl_dir() / "ppo-mpc.yml"
-    hp, path = load_hyperparams("ppo", path)
+    if algo not in DISTILL_ALGOS:
+        raise ConfigError(f"invalid value for `algo`: {algo!r} (allowed: {', '.join(DISTILL_ALGOS)})")
+    path = Path(config) if config is not None else rl_dir() / f"{algo}-mpc.yml"
+    hp, path = load_hyperparams(algo, path)
     data = yaml.safe_load(path.read_text()) or {}
     section = dict(data.get("distill") or {})
     section.update(overrides or {})
@@ -284,6 +318,7 @@ _RANGES: dict[str, tuple[float, float, type]] = {
     "round_epochs": (1, 10**5, int),
     "batch_size": (1, 10**7, int),
     "learning_rate": (1e-12, 1.0, float),
+    "log_std": (-20.0, 2.0, float),
 }
 
 
@@ -299,8 +334,9 @@ def distill(
     eval_seeds: int = 2,
     torch_threads: int = 1,
     log: Callable[[str], None] | None = print,
+    algo: str = "ppo",
 ) -> Path:
-    """Distill the default MPC into a PPO policy by BC + DAgger on every scenario of ``suite``.
+    """Distill the default MPC into a PPO (or SAC) policy by BC + DAgger on every scenario of ``suite``.
 
     Args:
         suite: the training suite (name, TOML path or :class:`Suite`, e.g. from
@@ -316,8 +352,13 @@ def distill(
         eval_seeds: held-out seeds per scenario in each evaluation (0: none, keep the last round).
         torch_threads: ``torch.set_num_threads`` for the run.
         log: where progress lines go (None: silent).
+        algo: ``"ppo"`` (the actor mean of an ``ActorCriticPolicy``) or ``"sac"`` (the SAC actor's
+            deterministic action, ``tanh`` of its mean, on the MSE in the env's action space; its
+            log-std output is set to the constant ``distill.log_std`` and its critics stay
+            untrained, for ``taps train --algo sac --init``). The default config is
+            ``rl/{algo}-mpc.yml``.
 
-    Saves ``model.zip`` (PPO), ``vecnormalize.pkl`` and ``config.json`` (``"algo": "ppo"``, the
+    Saves ``model.zip`` (PPO or SAC), ``vecnormalize.pkl`` and ``config.json`` (``"algo": "ppo"``, the
     distill settings, the loss and evaluation history, data-set sizes and wall time) in ``out``.
     """
     import torch
@@ -335,14 +376,15 @@ def distill(
     )
 
     t0 = time.perf_counter()
-    out = Path(out) if out is not None else Path("runs") / f"ppo-mpc-{seed}"
-    hp, cfg, hp_path = load_distill_config(config, overrides)
+    algo = str(algo).lower()
+    out = Path(out) if out is not None else Path("runs") / f"{algo}-mpc-{seed}"
+    hp, cfg, hp_path = load_distill_config(config, overrides, algo)
     if (out / "model.zip").exists():
         raise ConfigError(f"{out} already holds a run: choose another out")
     hp.update(hyperparams or {})
     if n_envs:
         hp["n_envs"] = int(n_envs)
-    parts = split_hyperparams("ppo", hp, str(hp_path))
+    parts = split_hyperparams(algo, hp, str(hp_path))
     suite_obj = suite if isinstance(suite, Suite) else load_suite(suite)
     env_kwargs = dict(parts["env_kwargs"])
     scenarios = env_kwargs.pop("scenarios", None)
@@ -372,6 +414,8 @@ def distill(
         model = make_model(parts, venv, seed=seed)
         model.set_logger(Logger(folder=None, output_formats=[]))
         policy = model.policy
+        if algo == "sac":
+            set_sac_log_std(policy, cfg["log_std"])
 
         def student(x: np.ndarray) -> np.ndarray:
             return model.predict(venv.normalize_obs(x), deterministic=True)[0]
@@ -424,7 +468,7 @@ def distill(
             model.save(out / "model.zip")
             venv.save(str(out / "vecnormalize.pkl"))
             rec = {
-                "algo": "ppo",
+                "algo": algo,
                 "method": "distill",
                 "expert": f"mpc (horizon={experts[0].horizon}, road_model={experts[0].road_model})",
                 "suite": suite_obj.name,

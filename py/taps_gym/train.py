@@ -44,7 +44,12 @@ from taps_gym.scenarios import Suite, load_suite
 # The training parts, re-exported (``_derive_seed`` for tests and distill, which seed like training).
 from taps_gym.training.callbacks import EVAL_SEED_BASE, MpcEvalCallback, _make_callbacks
 from taps_gym.training.config import ALGOS, ENV_ID, load_hyperparams, make_model, rl_dir, split_hyperparams
-from taps_gym.training.finetune import VALUE_FIT_DEFAULTS, fit_value_head, freeze_obs_stats
+from taps_gym.training.finetune import (
+    VALUE_FIT_DEFAULTS,
+    fit_value_head,
+    freeze_actor_until,
+    freeze_obs_stats,
+)
 from taps_gym.training.vecenv import (
     REWARD_SCALE,
     SCENARIO_SCALES,
@@ -420,6 +425,10 @@ def train(
                 if log:
                     frozen = " (observation statistics frozen)" if parts["freeze_obs_stats"] and vn else ""
                     log(f"[{algo}] initialized from {init}{frozen}")
+                if algo != "ppo" and parts["actor_warmup"] > 0:
+                    freeze_actor_until(model, parts["actor_warmup"])
+                    if log:
+                        log(f"[{algo}] actor frozen for the first {parts['actor_warmup']:,d} steps")
                 fit_opts = _value_fit_options(algo, parts["value_fit"], value_fit)
                 if fit_opts is not None:
                     t_fit = time.perf_counter()

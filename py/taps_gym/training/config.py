@@ -26,7 +26,7 @@ def rl_dir() -> Path:
 _DICT_KEYS = ("policy_kwargs", "env_kwargs", "normalize", "replay_buffer_kwargs", "value_fit")
 _SPECIAL_KEYS = {
     "n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "noise_type", "noise_std", "value_fit",
-    "freeze_obs_stats",
+    "freeze_obs_stats", "actor_warmup",
 }  # fmt: skip
 _ENV_KWARGS = {"duration", "reward_scale", "scaled", "preview_steps", "obs_mode", "scenarios"}
 
@@ -94,7 +94,9 @@ def split_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparamete
     ``kwargs`` (for the algorithm; see :func:`make_model`) and ``value_fit`` (the options of
     :func:`taps_gym.training.finetune.fit_value_head`, used when PPO starts from ``--init``;
     ``value_fit: false`` in the YAML turns it off, default on) and ``freeze_obs_stats`` (with
-    ``--init``, the copied ``VecNormalize`` observation statistics stay frozen; default true).
+    ``--init``, the copied ``VecNormalize`` observation statistics stay frozen; default true) and
+    ``actor_warmup`` (SAC/TD3 with ``--init``: env steps before the actor updates, default
+    :data:`taps_gym.training.finetune.ACTOR_WARMUP`).
     """
     from stable_baselines3 import PPO, SAC, TD3
 
@@ -133,6 +135,20 @@ def split_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparamete
     freeze = hp.get("freeze_obs_stats", True)
     if not isinstance(freeze, bool):
         raise ConfigError(f"{where}: `freeze_obs_stats` = {freeze!r} (allowed: true, false)")
+    from taps_gym.training.finetune import ACTOR_WARMUP
+
+    warmup = hp.get("actor_warmup", ACTOR_WARMUP)
+    if (
+        isinstance(warmup, bool)
+        or not isinstance(warmup, (int, float))
+        or warmup < 0
+        or int(warmup) != warmup
+    ):
+        raise ConfigError(f"{where}: `actor_warmup` = {warmup!r} (allowed: an integer >= 0, env steps)")
+    if "actor_warmup" in hp and algo == "ppo":
+        raise ConfigError(
+            f"{where}: `actor_warmup` is for SAC and TD3 (PPO fits its value head: `value_fit`)"
+        )
     return {
         "cls": cls,
         "policy": hp.get("policy", "MlpPolicy"),
@@ -143,6 +159,7 @@ def split_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparamete
         "kwargs": kwargs,
         "value_fit": value_fit if algo == "ppo" else None,
         "freeze_obs_stats": freeze,
+        "actor_warmup": int(warmup),
     }
 
 

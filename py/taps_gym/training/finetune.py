@@ -51,9 +51,11 @@ with requires("rl", "fine-tuning (taps_gym.train)"):
     from stable_baselines3.common.running_mean_std import RunningMeanStd
 
 __all__ = [
+    "ACTOR_WARMUP",
     "VALUE_FIT_DEFAULTS",
     "FrozenRunningMeanStd",
     "fit_value_head",
+    "freeze_actor_until",
     "freeze_obs_stats",
     "parse_value_fit",
     "rollout_returns",
@@ -68,6 +70,9 @@ VALUE_FIT_DEFAULTS: dict[str, Any] = {
     "learning_rate": 1e-3,
 }
 """The ``value_fit`` keys and their defaults (see :func:`fit_value_head`)."""
+
+ACTOR_WARMUP = 20_000
+"""Env steps at the start of an off-policy ``--init`` run with the actor frozen (``actor_warmup``)."""
 
 _LIMITS: dict[str, tuple[type, float, float]] = {
     "rounds": (int, 1, 1000),
@@ -126,6 +131,29 @@ class FrozenRunningMeanStd(RunningMeanStd):
 def freeze_obs_stats(vec_normalize: Any) -> None:
     """Stop a ``VecNormalize``'s observation statistics from updating (its reward statistics still do)."""
     vec_normalize.obs_rms = FrozenRunningMeanStd(vec_normalize.obs_rms)
+
+
+def freeze_actor_until(model: Any, steps: int) -> None:
+    """SAC/TD3 from ``--init``: no actor (or entropy-coefficient) update before ``model.num_timesteps >= steps``.
+
+    The critics of a distilled actor start untrained; SAC's first actor updates would follow
+    their random gradients. Until ``steps`` env steps the actor's optimizer (and SAC's
+    entropy-coefficient optimizer) skip their ``step``, so only the critics learn, from the
+    distilled actor's own transitions; then both run as usual. (SB3 recomputes the learning
+    rate every update, so a zero learning rate would not hold.)
+    """
+    opts = [model.actor.optimizer]
+    if getattr(model, "ent_coef_optimizer", None) is not None:
+        opts.append(model.ent_coef_optimizer)
+    for opt in opts:
+        step = opt.step
+
+        def gated(*args: Any, _step: Any = step, **kwargs: Any) -> Any:
+            if model.num_timesteps < steps:
+                return None
+            return _step(*args, **kwargs)
+
+        opt.step = gated
 
 
 def value_parameters(policy: Any) -> list[Any]:
