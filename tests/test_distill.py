@@ -342,3 +342,69 @@ def test_value_fit_options_are_checked():
     with pytest.raises(ConfigError, match="value_fit"):
         split_hyperparams("sac", {"value_fit": True})
     assert split_hyperparams("ppo", {"value_fit": False})["value_fit"] is None
+
+
+SAC_NET = "dict(net_arch=dict(pi=[64, 64], qf=[32]))"
+
+
+@pytest.fixture(scope="module")
+def distilled_sac(tmp_path_factory):
+    torch.set_num_threads(1)
+    return distill(
+        "smoke", 0, tmp_path_factory.mktemp("distill-sac") / "run", n_envs=6, eval_seeds=0, log=None, algo="sac",
+        overrides={"expert_steps": 200, "rounds": 1, "round_steps": 100, "epochs": 15, "round_epochs": 8},
+        hyperparams={"policy_kwargs": SAC_NET, "buffer_size": 2000},
+    )  # fmt: skip
+
+
+def test_sac_distillation_clones_the_expert_into_the_tanh_actor(distilled_sac):
+    from taps_gym.distill import actor_mean
+
+    policy = load_policy(distilled_sac)
+    assert policy.algo == "sac" and policy.vec_normalize is not None
+    cfg = json.loads((distilled_sac / "config.json").read_text())
+    assert cfg["algo"] == "sac" and cfg["history"][0]["loss_last"] < 0.5 * cfg["history"][0]["loss_first"]
+    venv = SuiteVecEnv("smoke", n_envs=3, seed=5)
+    obs = venv.reset()
+    for _ in range(20):
+        obs, *_ = venv.step(np.zeros((3, 4), np.float32))
+    norm = policy.vec_normalize.normalize_obs(obs)
+    with torch.no_grad():
+        mean = actor_mean(policy.model.policy, torch.as_tensor(norm)).numpy()
+        # The deterministic SAC action is tanh of the actor's mean; SB3's predict gives the same.
+        pre = policy.model.actor.mu(policy.model.actor.latent_pi(torch.as_tensor(norm))).numpy()
+        _, log_std, _ = policy.model.actor.get_action_dist_params(torch.as_tensor(norm))
+    np.testing.assert_allclose(mean, np.tanh(pre), atol=1e-6)
+    np.testing.assert_allclose(policy.predict(obs)[0], mean, atol=1e-6)
+    # The log-std output is the constant of the config (BC trains only the mean).
+    np.testing.assert_allclose(log_std.numpy(), DISTILL_DEFAULTS["log_std"], atol=1e-6)
+    # Within a loose factor of the expert on a case the smoke-sized BC learns (flat/step).
+    spec = load_suite("smoke")["flat/step"]
+    j_student = rollout(spec, policy, [0], **policy.env_options).cost.mean()
+    mpc = MPC.from_env(spec.make_vec(1, **policy.env_options), horizon=20, threads=1)
+    j_expert = rollout(spec, mpc, [0], **policy.env_options).cost.mean()
+    assert j_student < 3.0 * j_expert, (j_student, j_expert)
+
+
+def test_sac_init_freezes_the_actor_for_the_warmup_steps(distilled_sac, tmp_path):
+    from taps_gym.train import train
+
+    hp = {"policy_kwargs": SAC_NET, "buffer_size": 2000, "actor_warmup": 120}
+    src = load_policy(distilled_sac).model.actor.state_dict()
+    kw = dict(n_envs=6, eval_every=10**6, eval_seeds=1, log=None, init=distilled_sac,
+              config=registry_rl("sac-mpc.yml"), hyperparams=hp)  # fmt: skip
+    frozen = load_policy(train("sac", "smoke", 120, seed=0, out=tmp_path / "a", **kw)).model
+    for key, value in src.items():
+        assert torch.equal(frozen.actor.state_dict()[key], value), key
+    assert any(  # ... while the critics did learn
+        not torch.equal(v, load_policy(distilled_sac).model.critic.state_dict()[k])
+        for k, v in frozen.critic.state_dict().items()
+    )
+    moved = load_policy(train("sac", "smoke", 240, seed=0, out=tmp_path / "b", **kw)).model
+    assert any(not torch.equal(moved.actor.state_dict()[k], v) for k, v in src.items())
+
+
+def registry_rl(name):
+    from taps_gym.train import rl_dir
+
+    return rl_dir() / name

@@ -134,10 +134,10 @@ def freeze_obs_stats(vec_normalize: Any) -> None:
 
 
 def freeze_actor_until(model: Any, steps: int) -> None:
-    """SAC/TD3 from ``--init``: no actor (or entropy-coefficient) update before ``model.num_timesteps >= steps``.
+    """SAC/TD3 from ``--init``: no actor (or entropy-coefficient) update in the first ``steps`` env steps.
 
     The critics of a distilled actor start untrained; SAC's first actor updates would follow
-    their random gradients. Until ``steps`` env steps the actor's optimizer (and SAC's
+    their random gradients. While ``model.num_timesteps <= steps`` the actor's optimizer (and SAC's
     entropy-coefficient optimizer) skip their ``step``, so only the critics learn, from the
     distilled actor's own transitions; then both run as usual. (SB3 recomputes the learning
     rate every update, so a zero learning rate would not hold.)
@@ -149,7 +149,7 @@ def freeze_actor_until(model: Any, steps: int) -> None:
         step = opt.step
 
         def gated(*args: Any, _step: Any = step, **kwargs: Any) -> Any:
-            if model.num_timesteps < steps:
+            if model.num_timesteps <= steps:
                 return None
             return _step(*args, **kwargs)
 
