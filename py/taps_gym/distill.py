@@ -20,13 +20,22 @@ The loop (:func:`distill`):
    trained on the MSE to the expert action with Adam. Every scenario weighs the same
    (``scenario_weight=True``): each sample's squared error is divided by its scenario's mean
    squared expert action, so the small actions of iso-c/zero count as much as the large
-   tracking actions. The value head stays untrained (PPO fine-tuning fits it).
+   tracking actions. The value head stays untrained (``taps train --init`` fits it first:
+   :mod:`taps_gym.training.finetune`).
 4. **DAgger.** Each round rolls out the β-mixture (per car and step the expert's action with
    probability β, else the student's deterministic action; β = ``beta`` × ``beta_decay``^round),
    labels every visited state with the MPC, adds it to the data set and retrains on all of it.
 5. **Evaluation.** After BC and after every round, the student and the MPC are scored on the
    held-out seeds ``EVAL_SEED_BASE + i`` (as in ``taps train``); the round with the lowest mean
    J/J_MPC is saved as the run (``model.zip``, ``config.json``, ``vecnormalize.pkl``).
+
+**SAC students** (``algo="sac"``, ``taps distill --algo sac``, ``py/taps_gym/data/rl/sac-mpc.yml``):
+the same loop trains SB3 SAC's actor, whose deterministic action is ``tanh`` of its mean, on
+the MSE to the MPC action in the env's action space (the box is [-1, 1], so there is no
+rescaling). BC trains the mean only; the actor's log-std output is set to the constant
+``distill.log_std`` (its layer's weights zero), so fine-tuning starts with small exploration
+noise. The critics stay untrained: ``taps train --algo sac --init`` freezes the actor for
+``actor_warmup`` env steps while they learn (:mod:`taps_gym.training.finetune`).
 
 The ``imitation`` library is not used: ``pip install --dry-run imitation`` (1.0.1) in the
 project's venv would downgrade stable-baselines3 2.9.2 to 2.2.1 and gymnasium 1.4.0 to 0.29.1
