@@ -340,7 +340,8 @@ def test_ppo_and_sac_are_shipped():
     shipped = shipped_policies()
     assert {"ppo", "sac"} <= set(shipped)
     for name, d in shipped.items():
-        assert (d / "model.zip").stat().st_size < 1_000_000, name
+        # `sac` (actor [256, 256], twin critics [128, 128] and their target copy) is 1.35 MB.
+        assert (d / "model.zip").stat().st_size < 1_500_000, name
         cfg = json.loads((d / "config.json").read_text())
         # `sac-robust` is a SAC run on the paper suite with the robustness track's randomization.
         assert cfg["algo"] == name.split("-")[0] and cfg["suite"].startswith("paper")
