@@ -91,12 +91,11 @@ def split_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparamete
 
     Returns a dict with ``cls`` (the SB3 class), ``policy``, ``n_envs``, ``n_timesteps``,
     ``env_kwargs`` (for :class:`SuiteVecEnv`), ``normalize`` (``VecNormalize`` kwargs or None),
-    ``kwargs`` (for the algorithm; see :func:`make_model`) and ``value_fit`` (the options of
-    :func:`taps_gym.training.finetune.fit_value_head`, used when PPO starts from ``--init``;
-    ``value_fit: false`` in the YAML turns it off, default on) and ``freeze_obs_stats`` (with
-    ``--init``, the copied ``VecNormalize`` observation statistics stay frozen; default true) and
-    ``actor_warmup`` (SAC/TD3 with ``--init``: env steps before the actor updates, default
-    :data:`taps_gym.training.finetune.ACTOR_WARMUP`).
+    ``kwargs`` (for the algorithm; see :func:`make_model`), and three options of ``--init`` runs
+    (:mod:`taps_gym.training.finetune`): ``value_fit`` (PPO: the options of ``fit_value_head``;
+    ``value_fit: false`` in the YAML turns it off, default on), ``freeze_obs_stats`` (the copied
+    ``VecNormalize`` observation statistics stay frozen; default true) and ``actor_warmup``
+    (SAC/TD3: env steps before the actor updates, default :data:`~taps_gym.training.finetune.ACTOR_WARMUP`).
     """
     from stable_baselines3 import PPO, SAC, TD3
 
@@ -127,7 +126,7 @@ def split_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparamete
     if "noise_type" in hp:
         kwargs["action_noise"] = (hp["noise_type"], float(hp.get("noise_std", 0.1)))
     n_envs = hp.get("n_envs", 22)
-    from taps_gym.training.finetune import parse_value_fit
+    from taps_gym.training.finetune import ACTOR_WARMUP, parse_value_fit
 
     value_fit = parse_value_fit(hp.get("value_fit", True), where)
     if value_fit is not None and algo != "ppo" and "value_fit" in hp:
@@ -135,8 +134,6 @@ def split_hyperparams(algo: str, hp: dict[str, Any], where: str = "hyperparamete
     freeze = hp.get("freeze_obs_stats", True)
     if not isinstance(freeze, bool):
         raise ConfigError(f"{where}: `freeze_obs_stats` = {freeze!r} (allowed: true, false)")
-    from taps_gym.training.finetune import ACTOR_WARMUP
-
     warmup = hp.get("actor_warmup", ACTOR_WARMUP)
     if (
         isinstance(warmup, bool)
