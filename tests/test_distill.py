@@ -234,3 +234,177 @@ def test_taps_distill_cli_writes_a_run_without_evaluations(tmp_path):
     assert policy.predict(np.zeros((2, 232), np.float32))[0].shape == (2, 4)
     res = CliRunner().invoke(app, [*args, "-o", "round=2"])
     assert res.exit_code == 2 and "round" in res.output
+
+
+def _init_model(distilled, venv, seed=1):
+    from taps_gym.train import _init_from, load_hyperparams, make_model, split_hyperparams
+
+    hp, path = load_hyperparams(
+        "ppo", overrides={"policy_kwargs": SMALL_NET, "n_steps": 16, "batch_size": 16}
+    )
+    model = make_model(split_hyperparams("ppo", hp, str(path)), venv, seed=seed)
+    _init_from(model, venv, distilled, "ppo")
+    return model
+
+
+def test_value_fit_explains_the_returns_and_keeps_the_actor_bit_identical(distilled):
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    from taps_gym.training.finetune import (
+        explained_variance,
+        fit_value_head,
+        rollout_returns,
+        value_parameters,
+    )
+
+    venv = VecNormalize(VecMonitor(SuiteVecEnv("smoke", n_envs=6, seed=0)), gamma=0.99)
+    model = _init_model(distilled, venv)
+    value_ids = {id(p) for p in value_parameters(model.policy)}
+    actor = {
+        name: p.detach().clone() for name, p in model.policy.named_parameters() if id(p) not in value_ids
+    }
+    value_before = [p.detach().clone() for p in value_parameters(model.policy)]
+    assert "log_std" in actor and any(k.startswith("action_net") for k in actor)
+    obs_mean = venv.obs_rms.mean.copy()
+
+    fresh = rollout_returns(model, venv, 200)
+    ev_before = explained_variance(fresh["values"].ravel(), fresh["returns"].ravel())
+    history = fit_value_head(model, venv, rounds=8, steps=200, epochs=20, batch_size=256, learning_rate=3e-3)
+    fresh = rollout_returns(model, venv, 200)
+    ev_after = explained_variance(fresh["values"].ravel(), fresh["returns"].ravel())
+    assert ev_before < 0.2, ev_before  # the untrained head explains nothing
+    assert ev_after > 0.5, (ev_after, history)
+    assert len(history) == 8 and history[-1]["env_steps"] == 200 * 6
+    # Only the value head moved: the actor (and log_std) are bit-identical, the statistics too.
+    for name, p in model.policy.named_parameters():
+        if id(p) not in value_ids:
+            assert torch.equal(p, actor[name]), name
+    assert any(
+        not torch.equal(a, b) for a, b in zip(value_parameters(model.policy), value_before, strict=True)
+    )
+    np.testing.assert_array_equal(venv.obs_rms.mean, obs_mean)
+
+
+def test_rollout_returns_are_discounted_sums_bootstrapped_at_the_end(distilled):
+    from taps_gym.training.finetune import rollout_returns
+
+    # 5 s episodes capped at the smoke cases' 2 s: 50 steps from a reset hold no episode end.
+    venv = SuiteVecEnv("smoke", n_envs=3, seed=0)
+    model = _init_model(distilled, venv)
+    out = rollout_returns(model, venv, 50)
+    gamma = float(model.gamma)
+    with torch.no_grad():
+        v_last = model.policy.predict_values(torch.as_tensor(out["last_obs"])).numpy().ravel()
+    expected = (gamma ** np.arange(50)) @ out["rewards"] + gamma**50 * v_last
+    np.testing.assert_allclose(out["returns"][0], expected, rtol=1e-9)
+    assert np.all(out["rewards"] < 0) and out["rewards"].shape == (50, 3)
+
+
+def test_init_run_freezes_the_observation_statistics_and_records_the_value_fit(distilled, tmp_path):
+    import pickle
+
+    from taps_gym.train import train
+
+    hp = {"policy_kwargs": SMALL_NET, "n_steps": 32, "batch_size": 32, "n_epochs": 1,
+          "value_fit": "dict(rounds=2, steps=20, epochs=2)"}  # fmt: skip
+    src = load_policy(distilled).vec_normalize.obs_rms
+    out = train("ppo", "smoke", 192, seed=0, out=tmp_path / "ft", n_envs=3, hyperparams=hp,
+                eval_every=192, eval_seeds=1, log=None, init=distilled)  # fmt: skip
+    cfg = json.loads((out / "config.json").read_text())
+    fit = cfg["value_fit"]
+    assert fit["options"]["rounds"] == 2 and [h["round"] for h in fit["history"]] == [1, 2]
+    with open(out / "vecnormalize.pkl", "rb") as f:
+        saved = pickle.load(f)
+    assert type(saved.obs_rms).__name__ == "RunningMeanStd"  # pickled as SB3's plain class
+    np.testing.assert_array_equal(saved.obs_rms.mean, src.mean)
+    np.testing.assert_array_equal(saved.obs_rms.var, src.var)
+    assert saved.ret_rms.count > 1  # the reward statistics did update
+    # Both switches off: no fit recorded, and the statistics move with the rollouts.
+    out = train("ppo", "smoke", 192, seed=0, out=tmp_path / "ft-off", n_envs=3, eval_every=192,
+                eval_seeds=1, log=None, init=distilled, value_fit=False,
+                hyperparams={**hp, "freeze_obs_stats": False})  # fmt: skip
+    assert json.loads((out / "config.json").read_text())["value_fit"] is None
+    with open(out / "vecnormalize.pkl", "rb") as f:
+        assert not np.array_equal(pickle.load(f).obs_rms.mean, src.mean)
+
+
+def test_value_fit_options_are_checked():
+    from taps_gym.training.config import split_hyperparams
+    from taps_gym.training.finetune import VALUE_FIT_DEFAULTS, parse_value_fit
+
+    assert parse_value_fit(True) == VALUE_FIT_DEFAULTS and parse_value_fit(False) is None
+    assert parse_value_fit({"rounds": 3})["rounds"] == 3
+    with pytest.raises(ConfigError, match=r"value_fit\.rounds"):
+        parse_value_fit({"rounds": 0})
+    with pytest.raises(ConfigError, match="unknown `value_fit` key `round`"):
+        parse_value_fit({"round": 2})
+    with pytest.raises(ConfigError, match="freeze_obs_stats"):
+        split_hyperparams("ppo", {"freeze_obs_stats": "yes"})
+    with pytest.raises(ConfigError, match="value_fit"):
+        split_hyperparams("sac", {"value_fit": True})
+    assert split_hyperparams("ppo", {"value_fit": False})["value_fit"] is None
+
+
+SAC_NET = "dict(net_arch=dict(pi=[64, 64], qf=[32]))"
+
+
+@pytest.fixture(scope="module")
+def distilled_sac(tmp_path_factory):
+    torch.set_num_threads(1)
+    return distill(
+        "smoke", 0, tmp_path_factory.mktemp("distill-sac") / "run", n_envs=6, eval_seeds=0, log=None, algo="sac",
+        overrides={"expert_steps": 200, "rounds": 1, "round_steps": 100, "epochs": 15, "round_epochs": 8},
+        hyperparams={"policy_kwargs": SAC_NET, "buffer_size": 2000},
+    )  # fmt: skip
+
+
+def test_sac_distillation_clones_the_expert_into_the_tanh_actor(distilled_sac):
+    from taps_gym.distill import actor_mean
+
+    policy = load_policy(distilled_sac)
+    assert policy.algo == "sac" and policy.vec_normalize is not None
+    cfg = json.loads((distilled_sac / "config.json").read_text())
+    assert cfg["algo"] == "sac" and cfg["history"][0]["loss_last"] < 0.5 * cfg["history"][0]["loss_first"]
+    venv = SuiteVecEnv("smoke", n_envs=3, seed=5)
+    obs = venv.reset()
+    for _ in range(20):
+        obs, *_ = venv.step(np.zeros((3, 4), np.float32))
+    norm = policy.vec_normalize.normalize_obs(obs)
+    with torch.no_grad():
+        mean = actor_mean(policy.model.policy, torch.as_tensor(norm)).numpy()
+        # The deterministic SAC action is tanh of the actor's mean; SB3's predict gives the same.
+        pre = policy.model.actor.mu(policy.model.actor.latent_pi(torch.as_tensor(norm))).numpy()
+        _, log_std, _ = policy.model.actor.get_action_dist_params(torch.as_tensor(norm))
+    np.testing.assert_allclose(mean, np.tanh(pre), atol=1e-6)
+    np.testing.assert_allclose(policy.predict(obs)[0], mean, atol=1e-6)
+    # The log-std output is the constant of the config (BC trains only the mean).
+    np.testing.assert_allclose(log_std.numpy(), DISTILL_DEFAULTS["log_std"], atol=1e-6)
+    # Within a loose factor of the expert on a case the smoke-sized BC learns (flat/step).
+    spec = load_suite("smoke")["flat/step"]
+    j_student = rollout(spec, policy, [0], **policy.env_options).cost.mean()
+    mpc = MPC.from_env(spec.make_vec(1, **policy.env_options), horizon=20, threads=1)
+    j_expert = rollout(spec, mpc, [0], **policy.env_options).cost.mean()
+    assert j_student < 3.0 * j_expert, (j_student, j_expert)
+
+
+def test_sac_init_freezes_the_actor_for_the_warmup_steps(distilled_sac, tmp_path):
+    from taps_gym.train import train
+
+    hp = {"policy_kwargs": SAC_NET, "buffer_size": 2000, "actor_warmup": 120}
+    src = load_policy(distilled_sac).model.actor.state_dict()
+    kw = dict(n_envs=6, eval_every=10**6, eval_seeds=1, log=None, init=distilled_sac,
+              config=registry_rl("sac-mpc.yml"), hyperparams=hp)  # fmt: skip
+    frozen = load_policy(train("sac", "smoke", 120, seed=0, out=tmp_path / "a", **kw)).model
+    for key, value in src.items():
+        assert torch.equal(frozen.actor.state_dict()[key], value), key
+    assert any(  # ... while the critics did learn
+        not torch.equal(v, load_policy(distilled_sac).model.critic.state_dict()[k])
+        for k, v in frozen.critic.state_dict().items()
+    )
+    moved = load_policy(train("sac", "smoke", 240, seed=0, out=tmp_path / "b", **kw)).model
+    assert any(not torch.equal(moved.actor.state_dict()[k], v) for k, v in src.items())
+
+
+def registry_rl(name):
+    from taps_gym.train import rl_dir
+
+    return rl_dir() / name
