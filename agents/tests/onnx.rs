@@ -61,10 +61,11 @@ fn shipped_exports_declare_their_observation() {
             "{name}: {:?}",
             m.suites
         );
-        let norm = if name == "ppo" {
-            "vecnormalize"
-        } else {
+        // ppo and sac are distilled students with frozen observation statistics in the graph.
+        let norm = if name == "sac-robust" {
             "none"
+        } else {
+            "vecnormalize"
         };
         assert_eq!(m.obs_normalization, norm, "{name}");
         assert_eq!(p.obs_dim(), 232);

@@ -492,6 +492,12 @@ def realcar_markdown(res: RealCarResult, runtime: str = "rust", wall_s: float | 
     return "\n".join(L).rstrip() + "\n"
 
 
+def _span(values: Sequence[float]) -> str:
+    """``0.28–0.31``, or one number when both ends print the same."""
+    lo, hi = f"{min(values):.2f}", f"{max(values):.2f}"
+    return lo if lo == hi else f"{lo}–{hi}"
+
+
 def corner_speed(theta: float, phi: float, omega: float, params: dict[str, Any]) -> float:
     """The kinematic peak corner speed ω(θ̂·a + φ̂·B/2) of a roll-and-pitch sine (docs/model.md §5)."""
     return omega * (theta * max(params["a"], params["b"]) + phi * max(params["b_f"], params["b_r"]) / 2)
@@ -522,8 +528,8 @@ def _explanations(res: RealCarResult) -> list[str]:
         out.append(
             f"**The 0.1 rad sine gets further on our car than on the real one.** The `vehicle` preset's "
             f"{v_max:g} m/s limit was set from Table 13 by kinematics (docs/model.md §5): the car's amplitudes "
-            f"need a peak corner speed ω(θ̂·a + φ̂·B/2) of {min(car):.2f}–{max(car):.2f} m/s. Ours reach amplitudes "
-            f"whose kinematic corner speed is {min(ours):.2f}–{max(ours):.2f} m/s, more than the limit the "
+            f"need a peak corner speed ω(θ̂·a + φ̂·B/2) of {_span(car)} m/s. Ours reach amplitudes "
+            f"whose kinematic corner speed is {_span(ours)} m/s, more than the limit the "
             "actuators held: the passive spring and tyre in series with each actuator add body motion that the "
             "kinematic estimate leaves out. Either the car's actuators were slower than 0.3 m/s under load, or "
             "their delay (below) cost amplitude as well as phase."
