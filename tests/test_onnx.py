@@ -168,8 +168,8 @@ def test_registry_runs_onnx_files_and_shipped_policies_without_torch(exports, mo
 
 def test_agents_all_takes_only_policies_of_the_suite():
     paper, robust = lb.available_agents("paper"), lb.available_agents("robustness")
-    assert "sac-robust" not in paper and {"ppo", "sac"} <= set(paper)
-    assert "sac-robust" in robust and "ppo" not in robust
+    assert not {"sac-robust", "ppo-robust"} & set(paper) and {"ppo", "sac"} <= set(paper)
+    assert {"sac-robust", "ppo-robust"} <= set(robust) and "ppo" not in robust
     assert {"passive", "lqr", "mpc"} <= set(robust)
 
 
