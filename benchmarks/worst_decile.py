@@ -7,7 +7,7 @@ same seed (the same road and the same randomized car), then the mean of the wors
 (as the leaderboard's mean J/J_passive is the mean of the per-scenario means), and "pooled" is
 the mean of the worst 10 % of all (scenario, seed) ratios together. The table's first number
 is the leaderboard's own J_norm (mean J / mean J_passive). It also lists the scenarios where
-an agent's J_norm is not below 1.
+an agent's J_norm is not below 1, and per scenario how many seeds are not below 1.
 
     python benchmarks/worst_decile.py runs/lb-rob1/leaderboard.json
 """
@@ -91,6 +91,9 @@ def main() -> None:
     for a in agents:
         bad = [f"{s} ({t[a][s]['J_norm']:.3g})" for s in scenarios if t[a][s]["J_norm"] >= 1.0]
         print(f"{a}: mean J/J_passive >= 1 in " + (", ".join(bad) if bad else "no scenario"))
+        seeds = [f"{s} {int((t[a][s]['ratios'] >= 1.0).sum())}/{t[a][s]['ratios'].size}" for s in scenarios]
+        seeds = [c for c in seeds if not c.split()[-1].startswith("0/")]
+        print(f"{a}: seeds with J/J_passive >= 1: " + (", ".join(seeds) if seeds else "none"))
 
 
 if __name__ == "__main__":
