@@ -46,6 +46,7 @@ fn shipped_exports_declare_their_observation() {
         ("ppo", "paper"),
         ("sac", "paper"),
         ("sac-robust", "robustness"),
+        ("ppo-robust", "robustness"),
     ] {
         let p = OnnxPolicy::load(shipped(name)).unwrap();
         let m = p.meta();
@@ -61,7 +62,8 @@ fn shipped_exports_declare_their_observation() {
             "{name}: {:?}",
             m.suites
         );
-        // ppo and sac are distilled students with frozen observation statistics in the graph.
+        // ppo, sac and ppo-robust start from distilled students: frozen observation statistics
+        // in the graph.
         let norm = if name == "sac-robust" {
             "none"
         } else {
