@@ -168,8 +168,8 @@ def test_registry_runs_onnx_files_and_shipped_policies_without_torch(exports, mo
 
 def test_agents_all_takes_only_policies_of_the_suite():
     paper, robust = lb.available_agents("paper"), lb.available_agents("robustness")
-    assert not {"sac-robust", "ppo-robust"} & set(paper) and {"ppo", "sac"} <= set(paper)
-    assert {"sac-robust", "ppo-robust"} <= set(robust) and "ppo" not in robust
+    assert "ppo-robust" not in paper and {"ppo", "sac", "ppo-mpc"} <= set(paper)
+    assert "ppo-robust" in robust and not {"ppo", "sac"} & set(robust)
     assert {"passive", "lqr", "mpc"} <= set(robust)
 
 
@@ -178,8 +178,8 @@ def test_undeclared_suite_warns(monkeypatch):
     suite = load_suite("smoke")
     suite = dataclasses.replace(suite, scenarios=suite.scenarios[:1])
     with pytest.warns(UserWarning, match="made for suite\\(s\\) robustness, not 'smoke'"):
-        board = lb.run_leaderboard(suite, ["sac-robust"], 1, out=None, plots=False)
-    assert "Warning: agent 'sac-robust'" in board.markdown()
+        board = lb.run_leaderboard(suite, ["ppo-robust"], 1, out=None, plots=False)
+    assert "Warning: agent 'ppo-robust'" in board.markdown()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         lb.run_leaderboard(suite, ["ppo"], 1, out=None, plots=False)  # declared: no warning

@@ -27,7 +27,8 @@ def test_builtin_data_is_package_data():
     assert registry.available_suites() == ["extended", "paper", "robustness", "smoke"]
     assert registry.suite_file("paper") == registry.suites_dir() / "paper.toml"
     assert registry.hyperparameter_file("ppo").is_file()
-    assert {"ppo", "sac", "sac-robust", "ppo-robust"} <= set(registry.shipped_policies())
+    assert {"ppo", "sac", "ppo-robust"} <= set(registry.shipped_policies())
+    assert "sac-robust" not in registry.shipped_policies()  # retired: ppo-robust replaces it
     assert registry.shipped_policy_path("ppo") == registry.policies_dir() / "ppo" / "model.zip"
     assert registry.shipped_policy_path("nope") is None
     # Nothing finds its data through the checkout any more.

@@ -343,7 +343,7 @@ def test_ppo_and_sac_are_shipped():
         # `sac` (actor [256, 256], twin critics [128, 128] and their target copy) is 1.35 MB.
         assert (d / "model.zip").stat().st_size < 1_500_000, name
         cfg = json.loads((d / "config.json").read_text())
-        # `sac-robust` and `ppo-robust` are runs on the paper suite with the robustness track's randomization.
+        # `ppo-robust` is a run on the paper suite with the robustness track's randomization.
         assert cfg["algo"] == name.split("-")[0] and cfg["suite"].startswith("paper")
         assert cfg["status"] in ("done", "best")
         assert "taps train" in cfg["command"] or "taps distill" in cfg["command"]

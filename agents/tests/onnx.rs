@@ -45,7 +45,6 @@ fn shipped_exports_declare_their_observation() {
     for (name, suite) in [
         ("ppo", "paper"),
         ("sac", "paper"),
-        ("sac-robust", "robustness"),
         ("ppo-robust", "robustness"),
     ] {
         let p = OnnxPolicy::load(shipped(name)).unwrap();
@@ -62,14 +61,9 @@ fn shipped_exports_declare_their_observation() {
             "{name}: {:?}",
             m.suites
         );
-        // ppo, sac and ppo-robust start from distilled students: frozen observation statistics
+        // Every shipped policy starts from a distilled student: frozen observation statistics
         // in the graph.
-        let norm = if name == "sac-robust" {
-            "none"
-        } else {
-            "vecnormalize"
-        };
-        assert_eq!(m.obs_normalization, norm, "{name}");
+        assert_eq!(m.obs_normalization, "vecnormalize", "{name}");
         assert_eq!(p.obs_dim(), 232);
     }
 }

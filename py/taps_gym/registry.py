@@ -11,7 +11,7 @@ Everything built in ships inside the package, under ``taps_gym/data/`` and read 
 Agent names are the same for every command (``taps leaderboard --agents``, ``taps eval``,
 ``taps deploy --agent``, ``taps record``, Ray workers): a built-in controller with options
 (``passive``, ``lqr:mode=preview``, ``mpc:horizon=50``), a shipped policy (``ppo``, ``sac``,
-``sac-robust``, ``ppo-robust``), or a path to an SB3 ``.zip`` or a run directory. A user's own suite or
+``ppo-mpc``, ``ppo-robust``), or a path to an SB3 ``.zip`` or a run directory. A user's own suite or
 policy is always a path.
 
 What we write (leaderboard provenance, a run's ``config.json``) names built-in files relative
@@ -57,7 +57,7 @@ __all__ = [
 
 BUILTIN_AGENTS = ("passive", "lqr", "mpc")
 """The controllers built into the extension, with their registry names."""
-SHIPPED_POLICIES = ("ppo", "sac", "sac-robust", "ppo-robust", "td3", "ppo-mpc")
+SHIPPED_POLICIES = ("ppo", "sac", "ppo-robust", "td3", "ppo-mpc")
 """Names of shipped RL policies; a name is available when ``data/policies/<name>/`` exists
 (:func:`shipped_policies` lists the directories)."""
 
