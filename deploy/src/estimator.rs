@@ -119,6 +119,14 @@ impl SteadyStateKalman {
                 "0 < rho < 1",
             ));
         }
+        for (field, v) in [
+            ("road_step_sigma", opts.road_step_sigma),
+            ("process_sigma", opts.process_sigma),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(DeployError::invalid(field, v, "a finite number >= 0"));
+            }
+        }
         let mut a = DMatrix::zeros(n, n);
         a.view_mut((0, 0), (NX, NX)).copy_from(&model.ad);
         a.view_mut((0, NX), (NX, NW)).copy_from(&model.dd);

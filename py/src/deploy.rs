@@ -466,18 +466,6 @@ impl DeployKalman {
         if let Some(r) = resolution {
             opts.resolution = Some(finite_array("resolution", &r)?);
         }
-        for (field, v) in [
-            ("road_step_sigma", road_step_sigma),
-            ("process_sigma", process_sigma),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(deploy_err(DeployError::invalid(
-                    field,
-                    v,
-                    "a finite number >= 0",
-                )));
-            }
-        }
         let inner = SteadyStateKalman::new(&model, &opts).map_err(deploy_err)?;
         Ok(Self { inner })
     }

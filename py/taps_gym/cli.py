@@ -160,18 +160,15 @@ def paper(
 
     if real_car:
         _need("deploy", "`taps paper --real-car`")
-        from taps_gym.deploy.rust import find_binary
+    try:
+        if real_car:
+            from taps_gym.deploy.rust import find_binary
 
-        try:
             if find_binary().parent.name == "debug":
                 console.print(
                     "[yellow]note:[/yellow] taps-deploy is a debug build; its MPC may miss the 100 Hz "
                     "periods (build it with `cargo build --release -p taps-deploy`)"
                 )
-        except BinaryNotFound as e:
-            console.print(f"[red]error:[/red] {e}")
-            raise typer.Exit(2) from None
-    try:
         suite = load_suite("paper")
         with progress_bar() as bar:
             tasks = {

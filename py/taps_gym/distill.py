@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from taps_gym import registry
-from taps_gym.errors import ConfigError
+from taps_gym.errors import ConfigError, checked_number
 from taps_gym.scenarios import Suite, load_suite
 
 __all__ = ["DISTILL_DEFAULTS", "Dataset", "bc_fit", "collect", "distill", "load_distill_config"]
@@ -300,15 +300,7 @@ def load_distill_config(
         )
     cfg = {**DISTILL_DEFAULTS, **section}
     for key, (low, high, kind) in _RANGES.items():
-        value = cfg[key]
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        ok = ok and (kind is float or float(value).is_integer()) and low <= value <= high
-        if not ok:
-            raise ConfigError(
-                f"{path}: invalid value for `distill.{key}`: {value!r} "
-                f"(allowed: {'an integer' if kind is int else 'a number'} in [{low}, {high}])"
-            )
-        cfg[key] = kind(value)
+        cfg[key] = checked_number(str(path), f"distill.{key}", cfg[key], kind, low, high)
     if not isinstance(cfg["scenario_weight"], bool):
         raise ConfigError(
             f"{path}: invalid value for `distill.scenario_weight`: {cfg['scenario_weight']!r} (allowed: true, false)"

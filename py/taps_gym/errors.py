@@ -7,6 +7,8 @@ lives in ``py/src/errors.rs``). Bad input is a :class:`ValueError` subclass, so
 
 from __future__ import annotations
 
+from typing import Any
+
 __all__ = [
     "ActionError",
     "AgentError",
@@ -19,6 +21,7 @@ __all__ = [
     "ShapeError",
     "TapsError",
     "UnknownNameError",
+    "checked_number",
 ]
 
 
@@ -69,3 +72,16 @@ class MissingExtraError(TapsError, ImportError):
         super().__init__(f"{what} needs the {extra} extra: pip install 'taps-gym[{extra}]'")
         self.what = what
         self.extra = extra
+
+
+def checked_number(where: str, field: str, value: Any, kind: type, low: float, high: float) -> Any:
+    """``value`` as ``kind`` when it is a number in ``[low, high]`` (a whole one for ``int``);
+    otherwise a :class:`ConfigError` from ``where`` naming ``field`` and the allowed range."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    ok = ok and (kind is float or float(value).is_integer()) and low <= value <= high
+    if not ok:
+        raise ConfigError(
+            f"{where}: invalid value for `{field}`: {value!r} "
+            f"(allowed: {'an integer' if kind is int else 'a number'} in [{low}, {high}])"
+        )
+    return kind(value)

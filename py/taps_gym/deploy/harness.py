@@ -1,8 +1,8 @@
 """Closed-loop runs of ``taps deploy`` against ``taps sim-car``: a public helper for tests and benchmarks.
 
 :func:`run_closed_loop` runs one session, the deploy host and the simulated car on one
-bus, and returns both reports (:class:`ClosedLoopRun`); :func:`car_attitude_errors` reads
-the car's true attitude back from its MCAP log. ``tests/test_deploy_*.py`` and
+bus, and returns both reports (:class:`ClosedLoopRun`); :func:`car_attitude` and
+:func:`car_attitude_errors` read the car's true attitude back from its MCAP log. ``tests/test_deploy_*.py`` and
 ``benchmarks/deploy_loop.py`` use them.
 
 One runner, two transports (what differs between them is all in :class:`_Virtual` and
@@ -48,6 +48,7 @@ __all__ = [
     "TRANSPORTS",
     "ClosedLoopRun",
     "Session",
+    "car_attitude",
     "car_attitude_errors",
     "run_closed_loop",
     "switch_interval",
@@ -304,8 +305,8 @@ def _rust_binary() -> Path:
     return find_binary()
 
 
-def car_attitude_errors(car_log: Path, steps: int, y_d: np.ndarray | None = None) -> np.ndarray:
-    """The car's true (z, θ, φ) after plant steps 1..steps, minus the reference ((steps, 3); default 0)."""
+def car_attitude(car_log: Path, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The plant steps k in 1..steps the car logged, and its true (z, θ, φ) after each ((n, 3))."""
     from taps_gym.deploy.mcaplog import read_log
 
     by_tick: dict[int, list[float]] = {}
@@ -313,5 +314,11 @@ def car_attitude_errors(car_log: Path, steps: int, y_d: np.ndarray | None = None
         k = int(m["tick"])
         if 1 <= k <= steps and "y" in m:
             by_tick[k] = [m["y"][0], m["y"][2], m["y"][4]]
-    y = np.array([by_tick[k] for k in sorted(by_tick)], dtype=np.float64).reshape(-1, 3)
+    ticks = np.array(sorted(by_tick), dtype=np.int64)
+    return ticks, np.array([by_tick[k] for k in ticks], dtype=np.float64).reshape(-1, 3)
+
+
+def car_attitude_errors(car_log: Path, steps: int, y_d: np.ndarray | None = None) -> np.ndarray:
+    """The car's true (z, θ, φ) after plant steps 1..steps, minus the reference ((steps, 3); default 0)."""
+    _, y = car_attitude(car_log, steps)
     return y if y_d is None else y - y_d[: len(y)]

@@ -42,6 +42,8 @@ __all__ = [
 
 #: The hardware-in-the-loop car: the nonlinear plant with the vehicle preset (its actuator speed limit).
 CAR_ARGS = ("--plant", "nonlinear", "--preset", "vehicle")
+#: The loop rate of the sessions, Hz (the paper's 10 ms sample time).
+RATE = 100.0
 #: Columns of the car log's attitude (z, θ, φ) by signal.
 COLUMN = {"heave": 0, "pitch": 1, "roll": 2}
 #: The step time of Table 12 ("a certain value is tracked at 1 s").
@@ -132,8 +134,7 @@ def run_realcar(
 
     ``car_args`` and ``deploy_args`` are extra command-line arguments of either end (the
     default car: :data:`CAR_ARGS`)."""
-    from taps_gym.deploy.harness import run_closed_loop
-    from taps_gym.deploy.mcaplog import read_log
+    from taps_gym.deploy.harness import car_attitude, run_closed_loop
 
     runs: list[RealCarRun] = []
     with tempfile.TemporaryDirectory(prefix="taps-realcar-") as tmp:
@@ -145,21 +146,14 @@ def run_realcar(
                 r = run_closed_loop(
                     "socketcand", work, agent=agent, reference=case.reference, road=case.road,
                     duration=case.duration, runtime=runtime, log=False, car_args=tuple(car_args),
-                    deploy_args=tuple(deploy_args),
+                    deploy_args=tuple(deploy_args), rate=RATE,
                     timeout=case.duration + 60.0,
                 )  # fmt: skip
                 steps = int(r.deploy.get("active_ticks", 0))
-                dt = 1.0 / 100.0
                 t, y = np.zeros(0), np.zeros((0, 3))
                 if r.car_log is not None and r.car_log.exists() and steps > 0:
-                    by_tick = {
-                        int(m["tick"]): (m["y"][0], m["y"][2], m["y"][4])
-                        for _, m in read_log(r.car_log)["/body/state"]
-                        if 1 <= int(m["tick"]) <= steps and "y" in m
-                    }
-                    ks = np.array(sorted(by_tick), dtype=np.int64)
-                    t = ks * dt
-                    y = np.array([by_tick[k] for k in ks], dtype=np.float64).reshape(-1, 3)
+                    ticks, y = car_attitude(r.car_log, steps)
+                    t = ticks / RATE
                 runs.append(RealCarRun(case, agent, t, y, r.deploy, r.car, r.returncodes))
     return runs
 

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from taps_gym.errors import ConfigError
+from taps_gym.errors import ConfigError, checked_number
 from taps_gym.extras import requires
 
 with requires("rl", "fine-tuning (taps_gym.train)"):
@@ -100,14 +100,7 @@ def parse_value_fit(value: Any, where: str = "hyperparameters") -> dict[str, Any
                 f"{where}: unknown `value_fit` key `{key}` (allowed: {', '.join(sorted(_LIMITS))})"
             )
         kind, low, high = _LIMITS[key]
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool)
-        ok = ok and (kind is float or float(v).is_integer()) and low <= v <= high
-        if not ok:
-            raise ConfigError(
-                f"{where}: invalid value for `value_fit.{key}`: {v!r} "
-                f"(allowed: {'an integer' if kind is int else 'a number'} in [{low:g}, {high:g}])"
-            )
-        out[key] = kind(v)
+        out[key] = checked_number(where, f"value_fit.{key}", v, kind, low, high)
     return out
 
 
