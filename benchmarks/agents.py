@@ -11,6 +11,9 @@ Rows:
     enforces the speed and travel of the predicted actuator states; the table gives the
     fraction of steps that went to the QP solver, the active-set iterations per solved step
     and the fallback counts.
+  - "step reference" (N = 20 only): the vehicle preset on flat/step, the deploy tick's hard
+    case (issue 10): the QPs where the paper's reference step enters the horizon and the speed
+    rows bind.
 - DARE on the TAPS model: ``solve_dare`` (Rust, structured doubling) against SciPy's
   ``solve_discrete_are``, median of repeats.
 - LQR in the loop (``FullCarVectorEnv`` at N = 1024, ``LQR.predict`` + ``step``) against the
@@ -54,11 +57,14 @@ class Case:
     label: str
     preset: str
     options: dict
+    scenario: str = SCENARIO
+    horizons: tuple[int, ...] = HORIZONS
 
 
 CASES = (
     Case("unconstrained", "default", {}),
     Case("constrained", "vehicle", {}),
+    Case("step reference", "vehicle", {}, scenario="flat/step", horizons=(20,)),
 )
 SOLVERS = {
     "active-set": {"solver": "active-set"},
@@ -81,7 +87,7 @@ def percentiles(us: np.ndarray) -> tuple[float, float]:
 
 def episode_observations(case: Case, every: int, steps: int) -> tuple[FullCarEnv, list[np.ndarray]]:
     """Observations of one closed-loop episode (MPC, N = 20), preview long enough for N = 50."""
-    env = FullCarEnv(SCENARIO, preset=case.preset, preview_steps=max(HORIZONS))
+    env = FullCarEnv(case.scenario, preset=case.preset, preview_steps=max(HORIZONS))
     agent = MPC.from_env(env, horizon=20, **case.options)
     obs, _ = env.reset(seed=0)
     out = []
@@ -149,11 +155,11 @@ def mpc_rows(every: int, steps: int) -> list[Row]:
     rows = []
     for case in CASES:
         env, observations = episode_observations(case, every, steps)
-        for n in HORIZONS:
+        for n in case.horizons:
             runs = {
                 name: time_mpc(env, case, n, observations, opts)
                 for name, opts in SOLVERS.items()
-                if case.label == "constrained" or name == "active-set"
+                if case.label != "unconstrained" or name == "active-set"
             }
             t_mpc, u_mpc, st, agent = runs["active-set"]
             t_osqp, u_osqp, unsolved = time_osqp(agent, observations)
@@ -182,7 +188,9 @@ def mpc_rows(every: int, steps: int) -> list[Row]:
                     f"clarabel fallbacks {st['clarabel_fallbacks']}, relaxed {st['relaxed']}, "
                     f"LQR fallbacks {st['fallbacks']}; max abs(Δu₀) vs clarabel {cdiff:.1e}"
                 )
-                if n == 20:
+                if case.label == "step reference":
+                    goal, met = "p99 ≤ 300 µs (issue 10)", p99 <= 300
+                elif n == 20:
                     goal = "p50 ≤ 150 µs, p99 ≤ 500 µs, ≥ 10x OSQP, ≥ 20x clarabel"
                     met = p50 <= 150 and p99 <= 500 and ratio >= 10 and c50 / p50 >= 20
                 elif n == 50:
@@ -194,7 +202,8 @@ def mpc_rows(every: int, steps: int) -> list[Row]:
                 + (f", OSQP unsolved {unsolved}" if unsolved else "")
                 + f"; max abs(Δu₀) vs OSQP {diff:.1e}"
             )
-            rows.append(Row(f"MPC N={n}, {case.label} ({case.preset} car)", result, goal, met))
+            what = f"MPC N={n}, {case.label} ({case.scenario}, {case.preset} car)"
+            rows.append(Row(what, result, goal, met))
     return rows
 
 
@@ -262,7 +271,7 @@ def lqr_rows(seconds: float) -> list[Row]:
 def mpc_loop_rows(seconds: float) -> list[Row]:
     n = 64
     rows = []
-    for case in CASES:
+    for case in (c for c in CASES if c.scenario == SCENARIO):
         env = FullCarVectorEnv(n, SCENARIO, preset=case.preset)
         rates = {}
         for threads in (1, 2):

@@ -46,7 +46,8 @@
 //!
 //! * [`QpSolverKind::ActiveSet`] (default): the dual active-set solver of
 //!   [`crate::qp`] on the precomputed factor of H, warm-started from the
-//!   previous step's working set; the box on u enters as bounds, the actuator
+//!   previous step's working set shifted one step, with the rows its last step
+//!   had active guessed active at the new last step too; the box on u enters as bounds, the actuator
 //!   rows as general two-sided rows. After its iteration cap or a numerically
 //!   inconsistent step the instance's clarabel solver takes over (counted as
 //!   [`MpcStats::clarabel_fallbacks`]).
@@ -244,6 +245,11 @@ struct Kernel {
     /// Predicted constrained actuator states `s = S_z [x; W] + S_u U`.
     s_z: DMatrix<f64>,
     s_u: DMatrix<f64>,
+    /// Their nonzeros (an actuator's states depend on its own states and inputs only,
+    /// so S_z has two nonzeros a row and S_u a quarter of its entries): the products
+    /// of every step.
+    s_z_rows: SparseRows,
+    s_u_rows: SparseRows,
     /// Their limits.
     s_lim: Vec<f64>,
     p_csc: CscMatrix<f64>,
@@ -279,6 +285,8 @@ pub struct Mpc {
     sp: DVector<f64>,
     qbuf: Vec<f64>,
     bbuf: Vec<f64>,
+    /// The last step's rows of the last working set (the warm start's guess).
+    last_step_rows: Vec<(usize, bool)>,
     stats: MpcStats,
     last: Option<MpcStep>,
 }
@@ -316,6 +324,45 @@ fn solver_settings() -> Result<DefaultSettings<f64>> {
             what: "settings",
             detail: e.to_string(),
         })
+}
+
+/// The nonzeros of a dense matrix by rows (CSR), for `y = A x` without the zeros.
+#[derive(Debug, Clone)]
+struct SparseRows {
+    ptr: Vec<usize>,
+    col: Vec<usize>,
+    val: Vec<f64>,
+}
+
+impl SparseRows {
+    fn new(a: &DMatrix<f64>) -> Self {
+        let mut ptr = Vec::with_capacity(a.nrows() + 1);
+        let (mut col, mut val) = (Vec::new(), Vec::new());
+        ptr.push(0);
+        for r in 0..a.nrows() {
+            for c in 0..a.ncols() {
+                let v = a[(r, c)];
+                if v != 0.0 {
+                    col.push(c);
+                    val.push(v);
+                }
+            }
+            ptr.push(col.len());
+        }
+        Self { ptr, col, val }
+    }
+
+    /// `y += A x` (`y = A x` after zeroing y).
+    fn mul_add(&self, x: &[f64], y: &mut [f64]) {
+        for (r, yr) in y.iter_mut().enumerate() {
+            let (s, e) = (self.ptr[r], self.ptr[r + 1]);
+            let mut acc = 0.0;
+            for (c, v) in self.col[s..e].iter().zip(&self.val[s..e]) {
+                acc += v * x[*c];
+            }
+            *yr += acc;
+        }
+    }
 }
 
 /// The upper triangle of a dense symmetric matrix in CSC, every entry kept (fixed pattern).
@@ -548,6 +595,8 @@ impl Kernel {
             k_unc,
             f_lin,
             h,
+            s_z_rows: SparseRows::new(&s_z),
+            s_u_rows: SparseRows::new(&s_u),
             s_z,
             s_u,
             s_lim,
@@ -696,6 +745,7 @@ impl Mpc {
             sp: DVector::zeros(ns),
             qbuf: vec![0.0; nu_tot],
             bbuf: vec![0.0; kernel.m],
+            last_step_rows: Vec::with_capacity(NU + ns / kernel.horizon),
             reader,
             kernel,
             stats: MpcStats::default(),
@@ -897,15 +947,17 @@ impl Mpc {
         self.stats.steps += 1;
         self.plan.gemv(1.0, &k.k_unc, &self.z, 0.0);
         let ns = k.s_lim.len();
-        let zxw = self.z.rows(0, NX + NW * k.road_rows);
         if ns > 0 {
-            self.s0.gemv(1.0, &k.s_z, &zxw, 0.0);
+            let zxw = &self.z.as_slice()[..NX + NW * k.road_rows];
+            self.s0.fill(0.0);
+            k.s_z_rows.mul_add(zxw, self.s0.as_mut_slice());
         }
         let box_ok = self.plan.iter().all(|v| v.abs() <= travel);
         let state_ok = box_ok
             && (ns == 0 || {
                 self.sp.copy_from(&self.s0);
-                self.sp.gemv(1.0, &k.s_u, &self.plan, 1.0);
+                k.s_u_rows
+                    .mul_add(self.plan.as_slice(), self.sp.as_mut_slice());
                 self.sp.iter().zip(&k.s_lim).all(|(s, lim)| s.abs() <= *lim)
             });
         if state_ok {
@@ -922,6 +974,19 @@ impl Mpc {
         if k.options.solver == QpSolverKind::ActiveSet {
             // Row i of the last plan is row i − 1 of this one: shift the working set.
             let (nu_tot, per_step) = (NU * k.horizon, ns / k.horizon);
+            // The rows of the last step that were active are guessed active at the new
+            // last step too (the shifted rows cover steps 0..N−2 only).
+            self.last_step_rows.clear();
+            for (row, upper) in self.active_set.working_set() {
+                let last = if row < nu_tot {
+                    row + NU >= nu_tot
+                } else {
+                    row + per_step >= nu_tot + ns
+                };
+                if last && self.last_step_rows.len() < self.last_step_rows.capacity() {
+                    self.last_step_rows.push((row, upper));
+                }
+            }
             self.active_set.map_warm_start(|row| {
                 if row < nu_tot {
                     row.checked_sub(NU)
@@ -929,6 +994,9 @@ impl Mpc {
                     (row - nu_tot).checked_sub(per_step).map(|r| nu_tot + r)
                 }
             });
+            for &(row, upper) in &self.last_step_rows {
+                self.active_set.add_warm_start(row, upper);
+            }
             let (status, iters) = self.solve_active_set(false);
             match status {
                 QpStatus::Optimal => {

@@ -29,10 +29,16 @@
 //!    direction that keeps x fixed and grows λ_j, until a row of W drops out. If
 //!    none can, the constraints are infeasible (the dual is unbounded).
 //!
-//! Each addition or removal costs O(|W|·n + |W|²) plus one O(n² + m_g·n) primal
-//! evaluation. A warm start enters the previous solve's working set, drops rows
-//! whose multipliers have the wrong sign until λ* is dual feasible, and goes on
-//! from there: it changes the iteration count, not the answer.
+//! The Gram matrix `M Mᵀ` of all rows is precomputed (up to a size cap), so an
+//! addition costs O(|W|²) (the forward solve of the new row of L), a removal
+//! O(|W|²), and each candidate search one primal evaluation, O(n² + |W|·n), and
+//! one product with the nonzeros of the general rows.
+//!
+//! A warm start enters the previous solve's working set (and any guessed rows,
+//! [`ActiveSetQp::add_warm_start`]) with one LDLᵀ factorization, drops dependent
+//! rows and rows whose multipliers have the wrong sign until λ* is dual
+//! feasible, and goes on from there: it changes the iteration count, not the
+//! answer.
 //!
 //! The solver never allocates after [`ActiveSetQp::new`] and never returns a
 //! non-finite x: an iteration cap, a numerically inconsistent step or a
@@ -51,18 +57,56 @@ const DEPENDENT_PIVOT: f64 = 1e-12;
 pub struct QpData {
     n: usize,
     m_gen: usize,
-    /// R⁻¹ (n × n, upper triangular), row-major.
-    rinv: Vec<f64>,
-    /// The general rows A_g (m_g × n), row-major.
-    a_gen: Vec<f64>,
-    /// Column range `[start, end)` holding the nonzeros of each general row.
-    a_span: Vec<(usize, usize)>,
+    /// R⁻¹ by columns: `rinv_cols[c·n + i] = R⁻¹[i, c]` (zero for i > c), so that
+    /// `R⁻¹ w` is a sum of column axpys.
+    rinv_cols: Vec<f64>,
+    /// The nonzeros of the general rows A_g (CSR): row r holds
+    /// `a_val[a_ptr[r]..a_ptr[r + 1]]` in the columns `a_col[..]`.
+    a_ptr: Vec<usize>,
+    a_col: Vec<usize>,
+    a_val: Vec<f64>,
     /// M = A R⁻¹ for all n + m_g rows (bounds first), row-major.
     m: Vec<f64>,
     /// First nonzero column of each row of M.
     m_start: Vec<usize>,
     /// ‖M_j‖² of each row.
     m_norm2: Vec<f64>,
+    /// The Gram matrix `M Mᵀ` ((n + m_g)², row-major), or empty when it would hold more
+    /// than [`GRAM_MAX_ENTRIES`] entries (then its entries are computed when needed).
+    gram: Vec<f64>,
+}
+
+/// Most entries of a precomputed Gram matrix `M Mᵀ` (32 MiB of f64).
+const GRAM_MAX_ENTRIES: usize = 1 << 22;
+
+/// `Σ a_i b_i` over the common length, in four interleaved partial sums (a fixed order,
+/// so the result is deterministic, and one the compiler can vectorize).
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let len = a.len().min(b.len());
+    let (a, b) = (&a[..len], &b[..len]);
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    let mut s = [0.0f64; 4];
+    for (x, y) in ca.zip(cb) {
+        s[0] += x[0] * y[0];
+        s[1] += x[1] * y[1];
+        s[2] += x[2] * y[2];
+        s[3] += x[3] * y[3];
+    }
+    let mut acc = (s[0] + s[2]) + (s[1] + s[3]);
+    for (x, y) in ra.iter().zip(rb) {
+        acc += x * y;
+    }
+    acc
+}
+
+/// `y[i] −= alpha · a[i]` over the common length.
+#[inline]
+fn axpy_sub(y: &mut [f64], alpha: f64, a: &[f64]) {
+    for (yi, ai) in y.iter_mut().zip(a) {
+        *yi -= alpha * ai;
+    }
 }
 
 impl QpData {
@@ -104,62 +148,100 @@ impl QpData {
             })?;
         let rinv_m = linv.transpose();
         let m_gen = a_general.nrows();
-        let mut rinv = vec![0.0; n * n];
-        for i in 0..n {
-            for j in i..n {
-                rinv[i * n + j] = rinv_m[(i, j)];
+        let mut rinv_cols = vec![0.0; n * n];
+        for c in 0..n {
+            for i in 0..=c {
+                rinv_cols[c * n + i] = rinv_m[(i, c)];
             }
         }
-        let mut a_gen = vec![0.0; m_gen * n];
-        let mut a_span = Vec::with_capacity(m_gen);
+        let mut a_ptr = Vec::with_capacity(m_gen + 1);
+        let mut a_col = Vec::new();
+        let mut a_val = Vec::new();
+        a_ptr.push(0);
         for r in 0..m_gen {
-            let mut start = n;
-            let mut end = 0;
             for c in 0..n {
                 let v = a_general[(r, c)];
-                a_gen[r * n + c] = v;
                 if v != 0.0 {
-                    start = start.min(c);
-                    end = c + 1;
+                    a_col.push(c);
+                    a_val.push(v);
                 }
             }
-            a_span.push(if end == 0 { (0, 0) } else { (start, end) });
+            a_ptr.push(a_col.len());
         }
         let m_rows = n + m_gen;
         let mut m = vec![0.0; m_rows * n];
         let mut m_start = vec![0; m_rows];
         let mut m_norm2 = vec![0.0; m_rows];
         for i in 0..n {
-            m[i * n..(i + 1) * n].copy_from_slice(&rinv[i * n..(i + 1) * n]);
+            for c in i..n {
+                m[i * n + c] = rinv_cols[c * n + i];
+            }
             m_start[i] = i;
         }
         for r in 0..m_gen {
-            let (s, e) = a_span[r];
+            let (s, e) = (a_ptr[r], a_ptr[r + 1]);
             let row = &mut m[(n + r) * n..(n + r + 1) * n];
+            // (A R⁻¹)[r, c] = Σ_k A[r, k] R⁻¹[k, c], R⁻¹[k, c] = 0 for k > c.
             for (c, out) in row.iter_mut().enumerate() {
-                // (A R⁻¹)[r, c] = Σ_k A[r, k] R⁻¹[k, c], R⁻¹[k, c] = 0 for k > c.
                 let mut acc = 0.0;
-                for k in s..e.min(c + 1) {
-                    acc += a_gen[r * n + k] * rinv[k * n + c];
+                for t in s..e {
+                    let k = a_col[t];
+                    if k > c {
+                        break;
+                    }
+                    acc += a_val[t] * rinv_cols[c * n + k];
                 }
                 *out = acc;
             }
-            m_start[n + r] = s.min(n);
+            m_start[n + r] = if s < e { a_col[s] } else { n };
         }
         for j in 0..m_rows {
             let row = &m[j * n..(j + 1) * n];
-            m_norm2[j] = row[m_start[j]..].iter().map(|v| v * v).sum();
+            m_norm2[j] = row[m_start[j].min(n)..].iter().map(|v| v * v).sum();
         }
-        Ok(Self {
+        let mut data = Self {
             n,
             m_gen,
-            rinv,
-            a_gen,
-            a_span,
+            rinv_cols,
+            a_ptr,
+            a_col,
+            a_val,
             m,
             m_start,
             m_norm2,
-        })
+            gram: Vec::new(),
+        };
+        if m_rows.saturating_mul(m_rows) <= GRAM_MAX_ENTRIES {
+            data.build_gram();
+        }
+        Ok(data)
+    }
+
+    /// Fills the Gram matrix `M Mᵀ` (each entry exactly [`QpData::m_dot`]'s).
+    fn build_gram(&mut self) {
+        let rows = self.n + self.m_gen;
+        let mut gram = vec![0.0; rows * rows];
+        for j in 0..rows {
+            for k in j..rows {
+                let v = self.m_dot(j, k);
+                gram[j * rows + k] = v;
+                gram[k * rows + j] = v;
+            }
+        }
+        self.gram = gram;
+    }
+
+    /// Drops the Gram matrix, so that its entries are computed when needed (tests
+    /// compare both paths).
+    #[doc(hidden)]
+    pub fn without_gram(mut self) -> Self {
+        self.gram = Vec::new();
+        self
+    }
+
+    /// Whether the Gram matrix `M Mᵀ` is precomputed.
+    pub fn has_gram(&self) -> bool {
+        !self.gram.is_empty()
     }
 
     /// The number of variables n.
@@ -172,13 +254,13 @@ impl QpData {
         self.m_gen
     }
 
-    /// `a_rᵀ x` for general row r.
+    /// `a_rᵀ x` for general row r (its nonzeros only).
+    #[inline]
     fn general_dot(&self, r: usize, x: &[f64]) -> f64 {
-        let (s, e) = self.a_span[r];
-        let row = &self.a_gen[r * self.n..(r + 1) * self.n];
+        let (s, e) = (self.a_ptr[r], self.a_ptr[r + 1]);
         let mut acc = 0.0;
-        for c in s..e {
-            acc += row[c] * x[c];
+        for (c, v) in self.a_col[s..e].iter().zip(&self.a_val[s..e]) {
+            acc += v * x[*c];
         }
         acc
     }
@@ -186,13 +268,11 @@ impl QpData {
     /// `M_j · M_k`.
     fn m_dot(&self, j: usize, k: usize) -> f64 {
         let n = self.n;
-        let s = self.m_start[j].max(self.m_start[k]);
-        let (a, b) = (&self.m[j * n..(j + 1) * n], &self.m[k * n..(k + 1) * n]);
-        let mut acc = 0.0;
-        for c in s..n {
-            acc += a[c] * b[c];
-        }
-        acc
+        let s = self.m_start[j].max(self.m_start[k]).min(n);
+        dot(
+            &self.m[j * n + s..(j + 1) * n],
+            &self.m[k * n + s..(k + 1) * n],
+        )
     }
 }
 
@@ -327,6 +407,19 @@ impl ActiveSetQp {
         });
     }
 
+    /// Adds `row` on its upper (`upper`) or lower side to the warm-start set, as a guess:
+    /// the next solve drops it again if it is linearly dependent on the set or its
+    /// multiplier has the wrong sign, so a guess changes the iterations, not the answer.
+    /// Ignored once the set holds n rows.
+    pub fn add_warm_start(&mut self, row: usize, upper: bool) {
+        if self.warm.len() < self.n {
+            self.warm.push(Active {
+                row,
+                sign: if upper { 1.0 } else { -1.0 },
+            });
+        }
+    }
+
     /// The rows of the last solve's working set (bounds are 0..n, general rows n..).
     pub fn working_set(&self) -> impl Iterator<Item = (usize, bool)> + '_ {
         self.warm.iter().map(|a| (a.row, a.sign > 0.0))
@@ -403,14 +496,32 @@ impl ActiveSetQp {
         self.lam.clear();
         let mut iterations = 0u32;
         if settings.warm_start {
-            let warm = std::mem::take(&mut self.warm);
+            // Enter the warm rows at once and factor them in one right-looking LDLᵀ; from
+            // the first dependent row on, drop it and enter the rest one by one.
+            let mut warm = std::mem::take(&mut self.warm);
             for a in &warm {
-                if a.row < self.in_ws.len()
+                if self.ws.len() < n
+                    && a.row < self.in_ws.len()
                     && !self.in_ws[a.row]
                     && bound(a.row, a.sign).is_finite()
-                    && self.append(data, a.row).is_ok()
                 {
                     self.push(*a, 0.0);
+                }
+            }
+            let done = self.factor_working_set(data);
+            warm.clear();
+            if done < self.ws.len() {
+                self.in_ws[self.ws[done].row] = false;
+                for a in self.ws.drain(done + 1..) {
+                    self.in_ws[a.row] = false;
+                    warm.push(a);
+                }
+                self.ws.truncate(done);
+                self.lam.truncate(done);
+                for a in &warm {
+                    if !self.in_ws[a.row] && self.append(data, a.row).is_ok() {
+                        self.push(*a, 0.0);
+                    }
                 }
             }
             self.warm = warm;
@@ -434,31 +545,29 @@ impl ActiveSetQp {
             if !self.primal(data, x_u, x) {
                 break QpStatus::Numerical;
             }
-            // The most violated row outside W, measured relative to its bound.
+            // The most violated row outside W, measured relative to its bound (a row
+            // within its bounds, or one whose violated side is infinite, is never a candidate).
             let mut add: Option<(usize, f64, f64)> = None; // (row, sign, violation)
-            for row in 0..n + mg {
-                if self.in_ws[row] {
-                    continue;
-                }
-                let ax = if row < n {
-                    x[row]
+            let mut consider = |row: usize, ax: f64, lo: f64, hi: f64| {
+                let (viol, sign) = if ax > hi {
+                    ((ax - hi) / (1.0 + hi.abs()), 1.0)
+                } else if ax < lo {
+                    ((lo - ax) / (1.0 + lo.abs()), -1.0)
                 } else {
-                    data.general_dot(row - n, x)
-                };
-                let (lo, hi) = if row < n {
-                    (bounds.lb[row], bounds.ub[row])
-                } else {
-                    (bounds.bl[row - n], bounds.bu[row - n])
-                };
-                let over = (ax - hi) / (1.0 + hi.abs());
-                let under = (lo - ax) / (1.0 + lo.abs());
-                let (viol, sign) = if over >= under {
-                    (over, 1.0)
-                } else {
-                    (under, -1.0)
+                    return;
                 };
                 if viol > settings.tol && add.is_none_or(|(_, _, v)| viol > v) {
                     add = Some((row, sign, viol));
+                }
+            };
+            for row in 0..n {
+                if !self.in_ws[row] {
+                    consider(row, x[row], bounds.lb[row], bounds.ub[row]);
+                }
+            }
+            for r in 0..mg {
+                if !self.in_ws[n + r] {
+                    consider(n + r, data.general_dot(r, x), bounds.bl[r], bounds.bu[r]);
                 }
             }
             let Some((j, sign, _)) = add else {
@@ -566,16 +675,20 @@ impl ActiveSetQp {
     fn append(&mut self, data: &QpData, j: usize) -> std::result::Result<(), Dependent> {
         let p = self.ws.len();
         let n = self.n;
-        for k in 0..p {
-            self.g[k] = data.m_dot(self.ws[k].row, j);
+        if data.gram.is_empty() {
+            for k in 0..p {
+                self.g[k] = data.m_dot(self.ws[k].row, j);
+            }
+        } else {
+            let rows = n + data.m_gen;
+            let grow = &data.gram[j * rows..(j + 1) * rows];
+            for k in 0..p {
+                self.g[k] = grow[self.ws[k].row];
+            }
         }
         // L y = g (y in g), then l = D⁻¹ y.
         for k in 0..p {
-            let mut acc = self.g[k];
-            let lrow = &self.l[k * n..k * n + k];
-            for (c, lv) in lrow.iter().enumerate() {
-                acc -= lv * self.g[c];
-            }
+            let acc = self.g[k] - dot(&self.l[k * n..k * n + k], &self.g[..k]);
             self.g[k] = acc;
         }
         let mut pivot = data.m_norm2[j];
@@ -587,13 +700,7 @@ impl ActiveSetQp {
             for k in 0..p {
                 self.v[k] = self.g[k] / self.d[k];
             }
-            for k in (0..p).rev() {
-                let mut acc = self.v[k];
-                for r in k + 1..p {
-                    acc -= self.l[r * n + k] * self.v[r];
-                }
-                self.v[k] = acc;
-            }
+            back_substitute(&self.l, n, &mut self.v[..p]);
             return Err(Dependent);
         }
         for k in 0..p {
@@ -601,6 +708,50 @@ impl ActiveSetQp {
         }
         self.d[p] = pivot;
         Ok(())
+    }
+
+    /// Factors `G_W = L D Lᵀ` of the whole working set from scratch (right-looking, by
+    /// row axpys). Returns the number of leading rows factored: all of them, or the
+    /// position of the first row whose pivot vanishes (rows before it are final).
+    fn factor_working_set(&mut self, data: &QpData) -> usize {
+        let p = self.ws.len();
+        let n = self.n;
+        let rows = n + data.m_gen;
+        for r in 0..p {
+            let jr = self.ws[r].row;
+            let lrow = &mut self.l[r * n..r * n + r + 1];
+            if data.gram.is_empty() {
+                for (c, out) in lrow.iter_mut().enumerate() {
+                    *out = data.m_dot(jr, self.ws[c].row);
+                }
+            } else {
+                let grow = &data.gram[jr * rows..(jr + 1) * rows];
+                for (c, out) in lrow.iter_mut().enumerate() {
+                    *out = grow[self.ws[c].row];
+                }
+            }
+        }
+        for j in 0..p {
+            let dj = self.l[j * n + j];
+            if dj.is_nan() || dj <= DEPENDENT_PIVOT * data.m_norm2[self.ws[j].row] {
+                return j;
+            }
+            self.d[j] = dj;
+            // Column j below the diagonal, then A[r, j+1..=r] −= (A[r, j]/d_j)·A[j+1..=r, j].
+            for r in j + 1..p {
+                self.v[r] = self.l[r * n + j];
+            }
+            for r in j + 1..p {
+                let f = self.v[r] / dj;
+                self.l[r * n + j] = f;
+                axpy_sub(
+                    &mut self.l[r * n + j + 1..r * n + r + 1],
+                    f,
+                    &self.v[j + 1..r + 1],
+                );
+            }
+        }
+        p
     }
 
     /// Deletes working-set entry `k`: the trailing block of the factors gets the
@@ -645,42 +796,50 @@ impl ActiveSetQp {
         let n = self.n;
         for k in 0..p {
             let a = self.ws[k];
-            let mut acc = self.ax_u[a.row] - bound(a.row, a.sign);
-            for c in 0..k {
-                acc -= self.l[k * n + c] * self.lam_star[c];
-            }
+            let rhs = self.ax_u[a.row] - bound(a.row, a.sign);
+            let acc = rhs - dot(&self.l[k * n..k * n + k], &self.lam_star[..k]);
             self.lam_star[k] = acc;
         }
         for k in 0..p {
             self.lam_star[k] /= self.d[k];
         }
-        for k in (0..p).rev() {
-            let mut acc = self.lam_star[k];
-            for r in k + 1..p {
-                acc -= self.l[r * n + k] * self.lam_star[r];
-            }
-            self.lam_star[k] = acc;
-        }
+        back_substitute(&self.l, n, &mut self.lam_star[..p]);
     }
 
     /// x = x_u − R⁻¹ M_Wᵀ λ; false if it is not finite.
     fn primal(&mut self, data: &QpData, x_u: &[f64], x: &mut [f64]) -> bool {
         let n = self.n;
         self.w.iter_mut().for_each(|v| *v = 0.0);
+        let mut first = n;
         for (a, &lam) in self.ws.iter().zip(&self.lam) {
-            let row = &data.m[a.row * n..(a.row + 1) * n];
-            for c in data.m_start[a.row]..n {
-                self.w[c] += lam * row[c];
+            let s = data.m_start[a.row].min(n);
+            first = first.min(s);
+            let row = &data.m[a.row * n + s..(a.row + 1) * n];
+            for (wc, mc) in self.w[s..n].iter_mut().zip(row) {
+                *wc += lam * mc;
             }
         }
-        for i in 0..n {
-            let row = &data.rinv[i * n..(i + 1) * n];
-            let mut acc = 0.0;
-            for c in i..n {
-                acc += row[c] * self.w[c];
+        // R⁻¹ w column by column: column c of R⁻¹ has its nonzeros in rows 0..=c.
+        x.copy_from_slice(x_u);
+        for c in first..n {
+            let wc = self.w[c];
+            if wc != 0.0 {
+                axpy_sub(&mut x[..=c], wc, &data.rinv_cols[c * n..c * n + c + 1]);
             }
-            x[i] = x_u[i] - acc;
         }
         x.iter().all(|v| v.is_finite())
+    }
+}
+
+/// Solves `Lᵀ v = v` in place for the unit lower-triangular L (row-major, row stride
+/// `stride`) of the first `v.len()` rows, by row axpys (L's rows are contiguous).
+fn back_substitute(l: &[f64], stride: usize, v: &mut [f64]) {
+    let p = v.len();
+    for r in (1..p).rev() {
+        let vr = v[r];
+        if vr != 0.0 {
+            let (head, _) = v.split_at_mut(r);
+            axpy_sub(head, vr, &l[r * stride..r * stride + r]);
+        }
     }
 }

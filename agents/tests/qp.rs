@@ -378,3 +378,230 @@ fn the_iteration_cap_hands_the_step_to_clarabel_and_counts_it() {
     assert!(s.clarabel_iterations > 0);
     let _ = NY;
 }
+
+/// A random QP whose general rows are sparse (some all zero) and whose bounds and rows
+/// are one-sided at random; x = 0 is feasible.
+#[allow(clippy::type_complexity)]
+fn sparse_one_sided_qp(
+    n: usize,
+    m: usize,
+    seed: u64,
+) -> (DMatrix<f64>, DMatrix<f64>, DVector<f64>, [Vec<f64>; 4]) {
+    let (h, mut a, q) = random_qp(n, m, seed);
+    let mut st = seed ^ 0x9e37_79b9_7f4a_7c15;
+    for v in a.iter_mut() {
+        if common::rand_pm1(&mut st) < 0.2 {
+            *v = 0.0;
+        }
+    }
+    if m > 0 {
+        a.row_mut(m / 2).fill(0.0);
+    }
+    let q = q * 4.0;
+    let side = |st: &mut u64, lo: f64, hi: f64| match common::rand_pm1(st) {
+        v if v < -0.4 => (f64::NEG_INFINITY, hi),
+        v if v > 0.4 => (lo, f64::INFINITY),
+        _ => (lo, hi),
+    };
+    let (mut lb, mut ub, mut bl, mut bu) = (vec![], vec![], vec![], vec![]);
+    for i in 0..n {
+        let (l, u) = side(&mut st, -0.3 - 0.01 * i as f64, 0.2 + 0.01 * i as f64);
+        lb.push(l);
+        ub.push(u);
+    }
+    for r in 0..m {
+        let (l, u) = side(&mut st, -0.4, 0.1 + 0.02 * r as f64);
+        bl.push(l);
+        bu.push(u);
+    }
+    (h, a, q, [lb, ub, bl, bu])
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    /// Sparse rows (the solver keeps only their nonzeros) and one-sided bounds and rows
+    /// (an infinite side is never a candidate, the finite one is enforced): the KKT
+    /// conditions hold, and the precomputed Gram matrix M Mᵀ gives bit for bit the
+    /// solve of the products computed when needed.
+    #[test]
+    fn sparse_one_sided_qps_meet_the_kkt_conditions(seed in any::<u64>(), n in 2usize..14, m in 0usize..24) {
+        let (h, a, q, [lb, ub, bl, bu]) = sparse_one_sided_qp(n, m, seed);
+        let data = QpData::new(&h, &a).unwrap();
+        prop_assert!(data.has_gram());
+        let plain = data.clone().without_gram();
+        prop_assert!(!plain.has_gram());
+        let b = (&lb[..], &ub[..], &bl[..], &bu[..]);
+        let (out, x) = solve_dense(&h, &q, b, &mut ActiveSetQp::new(&data), &data, &QpSettings::default());
+        prop_assert_eq!(out.status, QpStatus::Optimal);
+        let (viol, resid, wrong) = kkt(&h, &q, &a, b, &x);
+        prop_assert!(viol < 1e-9, "violation {}", viol);
+        prop_assert!(resid < 1e-7 * (1.0 + q.amax()), "stationarity {}", resid);
+        prop_assert!(wrong < 1e-7, "wrong-sign multiplier {}", wrong);
+        let (out2, x2) = solve_dense(&h, &q, b, &mut ActiveSetQp::new(&plain), &plain, &QpSettings::default());
+        prop_assert_eq!(out, out2);
+        prop_assert_eq!(x.as_slice(), x2.as_slice());
+    }
+}
+
+/// A binding upper side of a row (or bound) whose lower side is −∞ is enforced.
+#[test]
+fn an_upper_side_below_minus_infinity_is_enforced() {
+    let h = DMatrix::identity(2, 2);
+    let a = DMatrix::from_row_slice(1, 2, &[1.0, 1.0]);
+    let data = QpData::new(&h, &a).unwrap();
+    let mut qp = ActiveSetQp::new(&data);
+    let mut x = vec![0.0; 2];
+    // min ½‖x − (2, 1)‖², x0 ≤ 0.5 (lower side −∞), x0 + x1 ≤ 1 (lower side −∞).
+    let out = qp.solve(
+        &data,
+        &[2.0, 1.0],
+        QpBounds {
+            lb: &[f64::NEG_INFINITY, f64::NEG_INFINITY],
+            ub: &[0.5, f64::INFINITY],
+            bl: &[f64::NEG_INFINITY],
+            bu: &[1.0],
+        },
+        &QpSettings::default(),
+        &mut x,
+    );
+    assert_eq!(out.status, QpStatus::Optimal);
+    // Both bind: x = (0.5, 0.5) with multipliers 1 (bound) and 0.5 (row).
+    assert!(
+        (x[0] - 0.5).abs() < 1e-12 && (x[1] - 0.5).abs() < 1e-12,
+        "{x:?}"
+    );
+    assert_eq!(out.active, 2);
+}
+
+/// Along a closed loop of the vehicle preset (speed and travel rows binding), each MPC plan
+/// (constrained or not) equals the active-set solve of the QP exported by `qp_from_obs`,
+/// built from the dense S_z, S_u and H (not the step's sparse products and H⁻¹F map).
+#[test]
+fn mpc_plans_equal_the_solves_of_the_exported_qp() {
+    let p = VehicleParams::vehicle();
+    let n = 20;
+    let layout = ObsLayout::new(ObsMode::Full, n).unwrap();
+    let opts = MpcOptions {
+        speed_constraints: true,
+        travel_state_constraints: true,
+        ..MpcOptions::default()
+    };
+    let mut mpc = Mpc::new(&p, DT, &CostWeights::default(), &layout, n, opts).unwrap();
+    let nu_tot = NU * n;
+    let mut data: Option<(QpData, ActiveSetQp)> = None;
+    let (mut solved, mut unconstrained, mut relaxed) = (0, 0, 0);
+    for case in 0..40u64 {
+        let scale = [0.01, 0.5, 1.0, 3.0][(case % 4) as usize];
+        let (mut x, reference, road) = mpc_case(n, case + 77, scale);
+        if case % 4 == 0 {
+            // Actuators near rest: no row binds.
+            x.iter_mut().for_each(|v| *v *= 0.01);
+        }
+        let obs = common::make_obs(&layout, &x, &reference, &road);
+        let step = mpc.solve_obs(&obs).unwrap();
+        let qp = mpc.qp_from_obs(&obs).unwrap();
+        let ns = (qp.a.nrows() - 2 * nu_tot) / 2;
+        let (d, solver) = data.get_or_insert_with(|| {
+            let d = QpData::new(&qp.h, &qp.a.rows(2 * nu_tot, ns).into_owned()).unwrap();
+            let s = ActiveSetQp::new(&d);
+            (d, s)
+        });
+        let b = qp.b.as_slice();
+        let ub = b[..nu_tot].to_vec();
+        let lb: Vec<f64> = b[nu_tot..2 * nu_tot].iter().map(|v| -v).collect();
+        let bu = b[2 * nu_tot..2 * nu_tot + ns].to_vec();
+        let bl: Vec<f64> = b[2 * nu_tot + ns..].iter().map(|v| -v).collect();
+        let cold = QpSettings {
+            warm_start: false,
+            ..QpSettings::default()
+        };
+        let (out, want) = solve_dense(&qp.h, &qp.q, (&lb, &ub, &bl, &bu), solver, d, &cold);
+        if step.status == MpcStatus::Relaxed {
+            assert_eq!(out.status, QpStatus::Infeasible, "case {case}");
+            relaxed += 1;
+            continue;
+        }
+        assert_eq!(out.status, QpStatus::Optimal, "case {case}");
+        let diff = common::max_abs_diff(mpc.last_plan(), want.as_slice());
+        assert!(diff < 1e-7, "case {case} ({:?}): {diff}", step.status);
+        match step.status {
+            MpcStatus::Solved => solved += 1,
+            MpcStatus::Unconstrained => {
+                unconstrained += 1;
+                assert_eq!(out.active, 0, "case {case}: unconstrained, but rows bind");
+            }
+            other => panic!("case {case}: {other:?}"),
+        }
+    }
+    assert!(
+        solved >= 10 && unconstrained >= 5,
+        "solved {solved}, unconstrained {unconstrained}, relaxed {relaxed}"
+    );
+}
+
+/// Warm-start guesses that repeat rows of the working set (linearly dependent: the one-pass
+/// factorization stops at the first of them, drops it and enters the rest one by one) and
+/// guesses of inactive rows change the iterations, not the answer.
+#[test]
+fn dependent_and_wrong_warm_guesses_change_the_iterations_not_the_answer() {
+    let (n, m) = (8, 12);
+    let (h, a0, _) = random_qp(n, m / 2, 21);
+    // Rows 2r and 2r + 1 are the same row r of a0.
+    let mut a = DMatrix::zeros(m, n);
+    for r in 0..m / 2 {
+        a.set_row(2 * r, &a0.row(r));
+        a.set_row(2 * r + 1, &a0.row(r));
+    }
+    let data = QpData::new(&h, &a).unwrap();
+    let lb = vec![-0.15; n];
+    let ub = vec![0.15; n];
+    let bl = vec![-0.1; m];
+    let bu = vec![0.1; m];
+    let b = (&lb[..], &ub[..], &bl[..], &bu[..]);
+    let cold = QpSettings {
+        warm_start: false,
+        ..QpSettings::default()
+    };
+    let mut warm = ActiveSetQp::new(&data);
+    let mut st = 5u64;
+    let mut q = DVector::from_fn(n, |_, _| 6.0 * common::rand_pm1(&mut st));
+    let (mut dependent_guesses, mut total_active) = (0, 0);
+    for step in 0..30 {
+        for v in q.iter_mut() {
+            *v += 0.3 * common::rand_pm1(&mut st);
+        }
+        // Guess every twin of a working-set row, and the bounds of the first variable.
+        let twins: Vec<(usize, bool)> = warm
+            .working_set()
+            .filter(|&(row, _)| row >= n)
+            .map(|(row, upper)| (n + ((row - n) ^ 1), upper))
+            .collect();
+        dependent_guesses += twins.len();
+        for (row, upper) in twins {
+            warm.add_warm_start(row, upper);
+        }
+        warm.add_warm_start(0, step % 2 == 0);
+        let (ow, xw) = solve_dense(&h, &q, b, &mut warm, &data, &QpSettings::default());
+        let (oc, xc) = solve_dense(&h, &q, b, &mut ActiveSetQp::new(&data), &data, &cold);
+        assert_eq!(ow.status, QpStatus::Optimal, "step {step}");
+        assert_eq!(oc.status, QpStatus::Optimal, "step {step}");
+        assert!(
+            (&xw - &xc).amax() < 1e-10,
+            "step {step}: {}",
+            (&xw - &xc).amax()
+        );
+        let (viol, resid, wrong) = kkt(&h, &q, &a, b, &xw);
+        assert!(viol < 1e-9 && resid < 1e-7 * (1.0 + q.amax()) && wrong < 1e-7);
+        assert_eq!(ow.active, oc.active, "step {step}");
+        total_active += oc.active;
+    }
+    assert!(
+        dependent_guesses > 10,
+        "the test needs dependent guesses: {dependent_guesses}"
+    );
+    assert!(
+        total_active > 30,
+        "the test needs active rows: {total_active}"
+    );
+}
