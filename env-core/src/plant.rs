@@ -28,10 +28,17 @@ pub const LANES: usize = 8;
 pub type Lane = [f64; LANES];
 
 /// Input vector of the state update: [x, u, w_k, w_{k+1}].
-pub(crate) const NIN: usize = NX + NU + 2 * NW;
-pub(crate) const IN_U: usize = NX;
-pub(crate) const IN_WK: usize = NX + NU;
-pub(crate) const IN_WK1: usize = NX + NU + NW;
+pub(crate) const NIN: usize = NX + NEXT;
+/// The inputs after the state, `ext` = [u, w_k, w_{k+1}], which the batch fills per step;
+/// the state itself is read where the batch keeps it.
+pub(crate) const NEXT: usize = NU + 2 * NW;
+/// Offsets in `ext`.
+pub(crate) const EX_U: usize = 0;
+pub(crate) const EX_WK: usize = NU;
+pub(crate) const EX_WK1: usize = NU + NW;
+const IN_U: usize = NX + EX_U;
+const IN_WK: usize = NX + EX_WK;
+const IN_WK1: usize = NX + EX_WK1;
 
 /// The state update `[A_d | B_d | D_k | D_{k+1}]` over the inputs `[x, u, w_k, w_{k+1}]`.
 ///
@@ -77,8 +84,8 @@ impl UpdateMatrix {
     }
 
     #[inline]
-    fn apply(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]) {
-        apply_update(&self.body, &self.actuator, inp, out);
+    fn apply(&self, x: &[Lane; NX], ext: &[Lane; NEXT], out: &mut [Lane; NX]) {
+        apply_update(&self.body, &self.actuator, x, ext, out);
     }
 }
 
@@ -101,28 +108,32 @@ impl LaneCoef for &Lane {
     }
 }
 
-/// `out = [A_d | B_d | D_k | D_{k+1}]·inp` lane-wise: dense body rows, 2 × 3 actuator blocks.
-/// One implementation for shared and per-car coefficients, so both give the same bits.
+/// `out = [A_d | B_d | D_k | D_{k+1}]·[x, ext]` lane-wise: dense body rows, 2 × 3 actuator
+/// blocks. One implementation for shared and per-car coefficients, so both give the same bits.
+///
+/// Each row is one chain of fused multiply-adds over the columns in order (the bits depend
+/// only on that order); the body rows run in groups of [`ROW_GROUP`], column by column, so
+/// the group's chains overlap instead of waiting on each other's latency.
 #[inline(always)]
 fn apply_update<C>(
     body: &[[C; NIN]; UP],
     actuator: &[[[C; 3]; 2]; NU],
-    inp: &[Lane; NIN],
+    x: &[Lane; NX],
+    ext: &[Lane; NEXT],
     out: &mut [Lane; NX],
 ) where
     for<'a> &'a C: LaneCoef,
 {
-    for (o, row) in out.iter_mut().zip(body.iter()) {
-        let mut acc = [0.0; LANES];
-        for (c, src) in row.iter().zip(inp.iter()) {
-            for l in 0..LANES {
-                acc[l] = c.at(l).mul_add(src[l], acc[l]);
-            }
-        }
-        *o = acc;
+    let mut start = 0;
+    while start + ROW_GROUP <= UP {
+        let acc = dot_rows::<ROW_GROUP, NIN, C>(&body[start..start + ROW_GROUP], x, ext);
+        out[start..start + ROW_GROUP].copy_from_slice(&acc);
+        start += ROW_GROUP;
     }
+    let acc = dot_rows::<{ UP % ROW_GROUP }, NIN, C>(&body[start..], x, ext);
+    out[start..UP].copy_from_slice(&acc);
     for (c, m) in actuator.iter().enumerate() {
-        let (pos, vel, dem) = (&inp[UP + c], &inp[UPD + c], &inp[IN_U + c]);
+        let (pos, vel, dem) = (&x[UP + c], &x[UPD + c], &ext[EX_U + c]);
         for (r, row) in [UP + c, UPD + c].into_iter().enumerate() {
             let k = &m[r];
             let mut acc = [0.0; LANES];
@@ -136,33 +147,133 @@ fn apply_update<C>(
     }
 }
 
+/// `f64::clamp` without its check that `lo <= hi` (which holds here): the same comparisons
+/// in the same order, so the same bits (signed zeros included), as a select.
+#[inline(always)]
+fn clamp(v: f64, lo: f64, hi: f64) -> f64 {
+    let v = if v < lo { lo } else { v };
+    if v > hi {
+        hi
+    } else {
+        v
+    }
+}
+
+/// Rows of the state update computed together (their fused chains interleave): 5 rows of
+/// 8 lanes keep 10 accumulators, the two halves of the column and its coefficient in the 16
+/// vector registers of AVX2.
+const ROW_GROUP: usize = 5;
+
+/// `Σ_j rows[r][j]·[x, ext][j]` lane-wise for `R` rows at once (`ext` only when the rows are
+/// longer than x): per row one fused chain from 0 over j = 0, 1, …, the same bits as one row
+/// at a time.
+#[inline(always)]
+fn dot_rows<const R: usize, const K: usize, C>(
+    rows: &[[C; K]],
+    x: &[Lane; NX],
+    ext: &[Lane; NEXT],
+) -> [Lane; R]
+where
+    for<'a> &'a C: LaneCoef,
+{
+    let mut acc = [[0.0; LANES]; R];
+    let mut column = |j: usize, s: &Lane| {
+        for (a, row) in acc.iter_mut().zip(rows) {
+            let c = &row[j];
+            for l in 0..LANES {
+                a[l] = c.at(l).mul_add(s[l], a[l]);
+            }
+        }
+    };
+    for (j, s) in x.iter().enumerate().take(K) {
+        column(j, s);
+    }
+    for (j, s) in ext.iter().enumerate().take(K.saturating_sub(NX)) {
+        column(NX + j, s);
+    }
+    acc
+}
+
 /// `y = C·x` lane-wise, for shared or per-car coefficients.
 #[inline(always)]
 fn apply_output<C>(c: &[[C; NX]; NY], xb: &[Lane; NX]) -> [Lane; NY]
 where
     for<'a> &'a C: LaneCoef,
 {
-    let mut y = [[0.0; LANES]; NY];
-    for (yi, row) in y.iter_mut().zip(c.iter()) {
-        for (c, src) in row.iter().zip(xb.iter()) {
-            for l in 0..LANES {
-                yi[l] = c.at(l).mul_add(src[l], yi[l]);
-            }
-        }
-    }
-    y
+    dot_rows::<NY, NX, C>(c, xb, &[[0.0; LANES]; NEXT])
 }
 
-/// y = C·x, dense, with the same fused arithmetic for one lane or all.
+/// y = C·x with the same fused arithmetic for one lane or all: dense for one lane, over the
+/// nonzero entries for a block.
+///
+/// A term with a zero coefficient changes nothing in a chain of fused multiply-adds that
+/// starts at +0 (it adds ±0 to a sum that is never −0, for a finite state), so the block
+/// form skips them: C has 57 nonzero entries of 132. Its rows run in groups of three, each
+/// row over its nonzero entries in column order, padded to the longest row of the group
+/// with zero terms on column 0; the bits are those of the dense rows.
 #[derive(Debug, Clone)]
 pub(crate) struct OutputMatrix {
     c: [[f64; NX]; NY],
+    groups: [OutputGroup; NY / 3],
+}
+
+#[derive(Debug, Clone)]
+struct OutputGroup {
+    rows: [usize; 3],
+    len: usize,
+    cols: [[usize; NX]; 3],
+    coef: [[f64; NX]; 3],
 }
 
 impl OutputMatrix {
+    fn new(c: [[f64; NX]; NY]) -> Self {
+        let nonzero = |r: usize| c[r].iter().filter(|v| **v != 0.0).count();
+        let mut order: [usize; NY] = std::array::from_fn(|i| i);
+        order.sort_by_key(|&r| nonzero(r));
+        let groups = std::array::from_fn(|g| {
+            let rows = [order[3 * g], order[3 * g + 1], order[3 * g + 2]];
+            let mut cols = [[0; NX]; 3];
+            let mut coef = [[0.0; NX]; 3];
+            let mut len = 0;
+            for (i, &r) in rows.iter().enumerate() {
+                let mut m = 0;
+                for (j, &v) in c[r].iter().enumerate() {
+                    if v != 0.0 {
+                        cols[i][m] = j;
+                        coef[i][m] = v;
+                        m += 1;
+                    }
+                }
+                len = len.max(m);
+            }
+            OutputGroup {
+                rows,
+                len,
+                cols,
+                coef,
+            }
+        });
+        Self { c, groups }
+    }
+
     #[inline]
     fn lanes(&self, xb: &[Lane; NX]) -> [Lane; NY] {
-        apply_output(&self.c, xb)
+        let mut y = [[0.0; LANES]; NY];
+        for g in &self.groups {
+            let mut acc = [[0.0; LANES]; 3];
+            for m in 0..g.len.min(NX) {
+                for (r, a) in acc.iter_mut().enumerate() {
+                    let (c, s) = (g.coef[r][m], &xb[g.cols[r][m]]);
+                    for l in 0..LANES {
+                        a[l] = c.mul_add(s[l], a[l]);
+                    }
+                }
+            }
+            for (r, a) in g.rows.iter().zip(acc) {
+                y[*r] = a;
+            }
+        }
+        y
     }
 
     pub(crate) fn lane(&self, xb: &[Lane; NX], lane: usize) -> [f64; NY] {
@@ -221,7 +332,7 @@ impl CarModel {
             Self {
                 params: *params,
                 update,
-                output: OutputMatrix { c },
+                output: OutputMatrix::new(c),
                 equilibrium,
             },
             model,
@@ -271,14 +382,14 @@ impl LaneModel {
 /// Both use the same fused arithmetic in the same order, so a car's result does not
 /// depend on which it runs under.
 trait Coefs {
-    fn update(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]);
+    fn update(&self, x: &[Lane; NX], ext: &[Lane; NEXT], out: &mut [Lane; NX]);
     fn output(&self, x: &[Lane; NX]) -> [Lane; NY];
 }
 
 impl Coefs for CarModel {
     #[inline]
-    fn update(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]) {
-        self.update.apply(inp, out);
+    fn update(&self, x: &[Lane; NX], ext: &[Lane; NEXT], out: &mut [Lane; NX]) {
+        self.update.apply(x, ext, out);
     }
 
     #[inline]
@@ -289,8 +400,8 @@ impl Coefs for CarModel {
 
 impl Coefs for LaneModel {
     #[inline]
-    fn update(&self, inp: &[Lane; NIN], out: &mut [Lane; NX]) {
-        apply_update(&self.body, &self.actuator, inp, out);
+    fn update(&self, x: &[Lane; NX], ext: &[Lane; NEXT], out: &mut [Lane; NX]) {
+        apply_update(&self.body, &self.actuator, x, ext, out);
     }
 
     #[inline]
@@ -328,13 +439,15 @@ pub(crate) struct LaneLimits {
 /// A plant of one block of [`LANES`] cars. The batch stores the block's state x, lane-wise
 /// (`[Lane; NX]`), and hands it to the plant; a plant may keep more state of its own.
 pub(crate) trait BlockPlant: std::fmt::Debug + Send + Sync {
-    /// One sample for every lane not in `skip`, from `inp` = [x, u, w_k, w_{k+1}]: writes
+    /// One sample for every lane not in `skip`, from the state `x` and `ext` = [u, w_k,
+    /// w_{k+1}]: writes
     /// the next state, its outputs y and a report per lane. Skipped lanes (being reset,
     /// or padding) may hold anything afterwards.
     #[allow(clippy::too_many_arguments)]
     fn step(
         &mut self,
-        inp: &[Lane; NIN],
+        x: &[Lane; NX],
+        ext: &[Lane; NEXT],
         skip: &[bool; LANES],
         limits: &LaneLimits,
         dt: f64,
@@ -387,7 +500,8 @@ impl BlockPlant for LinearBlock {
     #[inline]
     fn step(
         &mut self,
-        inp: &[Lane; NIN],
+        x: &[Lane; NX],
+        ext: &[Lane; NEXT],
         _skip: &[bool; LANES],
         limits: &LaneLimits,
         dt: f64,
@@ -396,36 +510,47 @@ impl BlockPlant for LinearBlock {
         report: &mut [LaneReport; LANES],
     ) {
         match self.lanes.as_deref() {
-            Some(lm) => lm.update(inp, next),
-            None => self.nominal.update(inp, next),
+            Some(lm) => lm.update(x, ext, next),
+            None => self.nominal.update(x, ext, next),
         }
-        // Actuator limits act on the actuator state: the servo stops at its end stop or speed limit.
+        // Actuator limits act on the actuator state: the servo stops at its end stop or speed
+        // limit. Lane-wise selects of the values the branches would compute: no limit is an
+        // infinite one, which never acts.
+        let vmax: Lane = std::array::from_fn(|l| limits.speed[l].unwrap_or(f64::INFINITY));
+        let max_move: Lane = std::array::from_fn(|l| vmax[l] * dt);
+        let mut sat_speed = [0u32; LANES];
+        let mut sat_travel = [0u32; LANES];
         for j in 0..NU {
+            let (pos_row, vel_row, prev_row) = (&next[UP + j], &next[UPD + j], &x[UP + j]);
+            let mut pos_out = [0.0; LANES];
+            let mut vel_out = [0.0; LANES];
             for l in 0..LANES {
-                let (mut pos, mut vel) = (next[UP + j][l], next[UPD + j][l]);
-                if let Some(vmax) = limits.speed[l] {
-                    // The servo cannot move faster than v_max: bound both the speed state and
-                    // the extension travelled over the sample.
-                    let max_move = vmax * dt;
-                    let prev = inp[UP + j][l];
-                    let moved = pos - prev;
-                    if moved > max_move || moved < -max_move || vel > vmax || vel < -vmax {
-                        pos = prev + moved.clamp(-max_move, max_move);
-                        vel = vel.clamp(-vmax, vmax);
-                        report[l].sat_speed += 1;
-                    }
-                }
+                let (mut pos, mut vel) = (pos_row[l], vel_row[l]);
+                // The servo cannot move faster than v_max: bound both the speed state and
+                // the extension travelled over the sample.
+                let (vm, mm, prev) = (vmax[l], max_move[l], prev_row[l]);
+                let moved = pos - prev;
+                let fast = moved > mm || moved < -mm || vel > vm || vel < -vm;
+                let limited_pos = prev + clamp(moved, -mm, mm);
+                let limited_vel = clamp(vel, -vm, vm);
+                pos = if fast { limited_pos } else { pos };
+                vel = if fast { limited_vel } else { vel };
+                sat_speed[l] += u32::from(fast);
                 let t = limits.travel[l];
-                if pos > t || pos < -t {
-                    pos = pos.clamp(-t, t);
-                    if vel * pos > 0.0 {
-                        vel = 0.0;
-                    }
-                    report[l].sat_travel += 1;
-                }
-                next[UP + j][l] = pos;
-                next[UPD + j][l] = vel;
+                let out = pos > t || pos < -t;
+                let clamped = clamp(pos, -t, t);
+                pos = if out { clamped } else { pos };
+                vel = if out && vel * pos > 0.0 { 0.0 } else { vel };
+                sat_travel[l] += u32::from(out);
+                pos_out[l] = pos;
+                vel_out[l] = vel;
             }
+            next[UP + j] = pos_out;
+            next[UPD + j] = vel_out;
+        }
+        for l in 0..LANES {
+            report[l].sat_speed += sat_speed[l];
+            report[l].sat_travel += sat_travel[l];
         }
         *y = match self.lanes.as_deref() {
             Some(lm) => lm.output(next),
@@ -515,7 +640,8 @@ impl NonlinearBlock {
 impl BlockPlant for NonlinearBlock {
     fn step(
         &mut self,
-        inp: &[Lane; NIN],
+        _x: &[Lane; NX],
+        ext: &[Lane; NEXT],
         skip: &[bool; LANES],
         _limits: &LaneLimits,
         _dt: f64,
@@ -528,9 +654,9 @@ impl BlockPlant for NonlinearBlock {
             if skip[l] {
                 continue;
             }
-            let u = std::array::from_fn(|j| inp[IN_U + j][l]);
-            let wk = std::array::from_fn(|j| inp[IN_WK + j][l]);
-            let wk1 = std::array::from_fn(|j| inp[IN_WK1 + j][l]);
+            let u = std::array::from_fn(|j| ext[EX_U + j][l]);
+            let wk = std::array::from_fn(|j| ext[EX_WK + j][l]);
+            let wk1 = std::array::from_fn(|j| ext[EX_WK1 + j][l]);
             let r = nl.step(u, wk, wk1);
             for (i, v) in nl.state().iter().enumerate() {
                 next[i][l] = *v;
@@ -602,6 +728,55 @@ impl BlockPlant for NonlinearBlock {
                 y[3],
                 y[5],
             ],
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// The block output over the nonzero entries gives the dense rows' bits, lane by lane,
+    /// for states with zeros of both signs, tiny and large values.
+    #[test]
+    fn sparse_block_output_is_bit_identical_to_the_dense_rows() {
+        let (model, _) = CarModel::new(&VehicleParams::default(), 0.01, RoadHold::Foh).unwrap();
+        let out = &model.output;
+        assert!(
+            out.groups.iter().map(|g| g.len).sum::<usize>() < 2 * NX,
+            "C is sparse"
+        );
+        let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        for round in 0..200 {
+            let xb: [Lane; NX] = std::array::from_fn(|_| {
+                std::array::from_fn(|_| match next() % 8 {
+                    0 => 0.0,
+                    1 => -0.0,
+                    2 => 1e-300 * ((next() % 1000) as f64 - 500.0),
+                    _ => {
+                        ((next() >> 11) as f64 / (1u64 << 53) as f64 - 0.5)
+                            * 10f64.powi((round % 7) - 3)
+                    }
+                })
+            });
+            let y = out.lanes(&xb);
+            for l in 0..LANES {
+                let dense = out.lane(&xb, l);
+                for i in 0..NY {
+                    assert_eq!(
+                        y[i][l].to_bits(),
+                        dense[i].to_bits(),
+                        "round {round} lane {l} row {i}"
+                    );
+                }
+            }
         }
     }
 }

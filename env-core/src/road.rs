@@ -5,7 +5,9 @@
 //! delayed by L/v. A [`RoadStream`] samples the front profile once per time step,
 //! `H + 1` steps ahead of the car (the preview and the first-order hold need
 //! them), and keeps a ring buffer long enough for the rear delay, so memory per
-//! car does not grow with the episode length.
+//! car does not grow with the episode length. A road that is the same for every car
+//! (any but ISO) is sampled once per batch instead: a [`ContactTable`] of the contact
+//! rows, which the cars of the batch read while their episode matches it.
 
 use std::f64::consts::PI;
 use std::path::Path;
@@ -341,7 +343,8 @@ impl Road {
 }
 
 /// The per-car generator of front-axle samples.
-// Unboxed on purpose: a reset rebuilds the source in place without allocating.
+// Boxed in the stream (a reset rebuilds it in place, without allocating), so the stream's
+// fields that every step reads share a few cache lines.
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 enum FrontSource {
@@ -427,7 +430,7 @@ fn analytic_height(road: &Road, x: f64) -> [f64; 2] {
 /// The road seen by one car: front samples ahead of it, rear samples behind.
 #[derive(Debug, Clone)]
 pub struct RoadStream {
-    source: FrontSource,
+    source: Box<FrontSource>,
     /// Front samples `[left, right]`, sample n stored at `n & mask`.
     ring: Vec<[f64; 2]>,
     /// The same samples in f32, so the observation's road preview is a plain copy.
@@ -449,6 +452,51 @@ pub struct RoadStream {
     behind: usize,
     /// Factor on every height (a randomized car's road roughness; 1 by default).
     scale: f64,
+    /// The contact rows of this road shared by the cars of a batch (see [`ContactTable`]).
+    table: Option<Arc<ContactTable>>,
+    /// This episode reads `table` (it matches the stream) and the rings are not filled:
+    /// steps past the table fill them first ([`RoadStream::advance_to`]).
+    on_table: bool,
+}
+
+/// The contact rows `contact(k)`, k = 0, 1, …, of a road that is the same for every car (any
+/// road but ISO), computed once by a stream of the same road, step, delay, preview and scale,
+/// in f64 and in f32: the cars of a batch read them instead of filling their own rings, so a
+/// step touches no per-car road memory and the previews are one slice copy. The values are
+/// the stream's own (same code, same order of samples), so results are bit-identical.
+#[derive(Debug)]
+pub struct ContactTable {
+    /// What the rows were computed for: dx, delay, look-ahead and scale of the stream.
+    key: TableKey,
+    rows: Vec<[f64; NW]>,
+    /// `rows` in f32, flat (row k at `4k..4k + 4`).
+    rows32: Vec<f32>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct TableKey {
+    dx: u64,
+    delay_whole: usize,
+    delay_frac: u64,
+    lookahead: usize,
+    scale: u64,
+}
+
+impl ContactTable {
+    /// Number of rows (steps 0..len).
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// Whether the table has no rows.
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+
+    /// Heap bytes held.
+    pub fn heap_bytes(&self) -> usize {
+        self.rows.len() * NW * (8 + 4)
+    }
 }
 
 impl RoadStream {
@@ -485,7 +533,7 @@ impl RoadStream {
         }
         let cap = (delay_whole + lookahead + 4).next_power_of_two();
         let mut s = Self {
-            source: FrontSource::new(road, dx, seed)?,
+            source: Box::new(FrontSource::new(road, dx, seed)?),
             ring: vec![[0.0; 2]; cap],
             ring32: vec![[0.0; 2]; cap],
             mask: cap - 1,
@@ -496,21 +544,27 @@ impl RoadStream {
             lookahead,
             behind: delay_whole + 2,
             scale: 1.0,
+            table: None,
+            on_table: false,
         };
-        s.fill_behind(road);
+        s.fill_behind();
         s.fill_ahead(0);
         Ok(s)
     }
 
-    fn fill_behind(&mut self, road: &Road) {
+    fn fill_behind(&mut self) {
         let mut cursor = 0;
         let k = self.scale;
+        let profile = match &*self.source {
+            FrontSource::Profile { profile, .. } => Some(Arc::clone(profile)),
+            _ => None,
+        };
         for i in 0..self.behind {
-            let v = match road {
-                Road::Profile(p) => p
+            let v = match &profile {
+                Some(p) => p
                     .at(-((i + 1) as f64) * self.dx, &mut cursor)
                     .map(|h| h * k),
-                _ => [0.0, 0.0],
+                None => [0.0, 0.0],
             };
             // Index −(i + 1) modulo the ring length; the ring holds lookahead + behind samples.
             let at = self.mask - i;
@@ -519,9 +573,10 @@ impl RoadStream {
         }
     }
 
-    /// Heap bytes this stream holds (its ring buffers and the samples behind the start).
+    /// Heap bytes this stream holds (its ring buffers, with the samples behind the start, and
+    /// its source).
     pub fn heap_bytes(&self) -> usize {
-        self.ring.len() * (16 + 8)
+        self.ring.len() * (16 + 8) + std::mem::size_of::<FrontSource>()
     }
 
     /// Scales every height of the next [`RoadStream::reset`] by `scale` (> 0).
@@ -529,15 +584,80 @@ impl RoadStream {
         self.scale = scale;
     }
 
+    fn key(&self) -> TableKey {
+        TableKey {
+            dx: self.dx.to_bits(),
+            delay_whole: self.delay_whole,
+            delay_frac: self.delay_frac.to_bits(),
+            lookahead: self.lookahead,
+            scale: self.scale.to_bits(),
+        }
+    }
+
+    /// The contact rows of steps 0..`rows` of `road` as this stream computes them (after a
+    /// reset, at its step, delay, preview and scale), for [`RoadStream::attach_table`];
+    /// `None` for a random road, whose rows differ from car to car.
+    pub fn contact_table(&self, road: &Road, rows: usize) -> Result<Option<Arc<ContactTable>>> {
+        if road.is_random() || rows == 0 {
+            return Ok(None);
+        }
+        let mut s = self.clone();
+        s.table = None;
+        s.reset(road, 0)?;
+        let mut table = Vec::new();
+        let mut table32 = Vec::new();
+        table
+            .try_reserve_exact(rows)
+            .and_then(|()| table32.try_reserve_exact(rows * NW))
+            .map_err(|e| EnvError::MemoryLimit {
+                what: format!("the road's contact table ({rows} rows): {e}"),
+                estimate: (rows * NW * 12) as u64,
+                limit: 0,
+            })?;
+        for k in 0..rows {
+            s.advance_to(k);
+            let c = s.contact(k);
+            table.push(c);
+            table32.extend(c.map(|v| v as f32));
+        }
+        Ok(Some(Arc::new(ContactTable {
+            key: s.key(),
+            rows: table,
+            rows32: table32,
+        })))
+    }
+
+    /// Reads the contact rows from `table` (built by [`RoadStream::contact_table`] for the
+    /// road this stream is reset with) from the next reset on, in every episode whose step,
+    /// delay, preview and scale match the table's; other episodes fill the rings as before.
+    pub fn attach_table(&mut self, table: Arc<ContactTable>) {
+        self.table = Some(table);
+    }
+
+    /// Whether this episode reads the shared contact table.
+    pub fn on_table(&self) -> bool {
+        self.on_table
+    }
+
     /// Restarts the road at x = 0 with a new seed (no allocation).
     pub fn reset(&mut self, road: &Road, seed: u64) -> Result<()> {
-        self.source = FrontSource::new(road, self.dx, seed)?;
+        *self.source = FrontSource::new(road, self.dx, seed)?;
+        self.next_index = 0;
+        self.on_table = self.table.as_ref().is_some_and(|t| t.key == self.key());
+        if !self.on_table {
+            self.fill_rings(0);
+        }
+        Ok(())
+    }
+
+    /// Fills the rings from the start of the road up to step `k`'s look-ahead, as the
+    /// steps 0..=k would have (same samples in the same order).
+    fn fill_rings(&mut self, k: usize) {
         self.next_index = 0;
         self.ring.iter_mut().for_each(|v| *v = [0.0; 2]);
         self.ring32.iter_mut().for_each(|v| *v = [0.0; 2]);
-        self.fill_behind(road);
-        self.fill_ahead(0);
-        Ok(())
+        self.fill_behind();
+        self.fill_ahead(k);
     }
 
     fn fill_ahead(&mut self, k: usize) {
@@ -552,6 +672,17 @@ impl RoadStream {
 
     /// Makes the samples for step `k` and its look-ahead available (call with k increasing by one).
     pub fn advance_to(&mut self, k: usize) {
+        if self.on_table {
+            match &self.table {
+                Some(t) if k + self.lookahead < t.rows.len() => return,
+                _ => {
+                    // Past the table: from here on the rings, filled as if stepped from 0.
+                    self.on_table = false;
+                    self.fill_rings(k);
+                    return;
+                }
+            }
+        }
         self.fill_ahead(k);
     }
 
@@ -565,6 +696,11 @@ impl RoadStream {
     /// (k at most `lookahead` ahead of the last `advance_to`).
     #[inline]
     pub fn contact(&self, k: usize) -> [f64; NW] {
+        if self.on_table {
+            if let Some(r) = self.table.as_ref().and_then(|t| t.rows.get(k)) {
+                return *r;
+            }
+        }
         let k = k as isize;
         let f = self.front(k);
         let r0 = self.front(k - self.delay_whole as isize);
@@ -582,6 +718,16 @@ impl RoadStream {
     #[inline]
     pub fn preview_into(&self, k: usize, out: &mut [f32]) {
         let rows = out.len() / NW;
+        if self.on_table {
+            if let Some(t) = self
+                .table
+                .as_ref()
+                .and_then(|t| t.rows32.get(k * NW..(k + rows) * NW))
+            {
+                out[..rows * NW].copy_from_slice(t);
+                return;
+            }
+        }
         if self.delay_frac != 0.0 {
             // A fractional delay: the rear wheels interpolate between samples.
             for (i, o) in out.chunks_exact_mut(NW).enumerate() {
@@ -693,6 +839,68 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A stream reading the shared contact table gives the contacts and previews of one
+    /// filling its own rings, bit for bit, on the table and past it (where it fills its rings
+    /// as if it had stepped from 0), for whole and fractional rear delays and a profile; a
+    /// stream of another scale does not read the table.
+    #[test]
+    fn the_contact_table_gives_the_rings_bits_on_and_past_it() {
+        let p = Profile::parse_csv(
+            "-3,0.3,-0.1\n0,0.0,0.2\n0.9,0.05,0.01\n5,0.5,0.0\n",
+            "t.csv",
+        )
+        .unwrap();
+        let roads = [
+            Road::paper_single_side(),
+            Road::paper_sine(),
+            Road::Profile(Arc::new(p)),
+        ];
+        for road in &roads {
+            for dx in [0.01, 0.0137] {
+                let own = RoadStream::new(road, dx, 1.3, 20, 0).unwrap();
+                let table = own.contact_table(road, 200).unwrap().unwrap();
+                assert_eq!(table.len(), 200);
+                let mut shared = own.clone();
+                shared.attach_table(Arc::clone(&table));
+                let (mut a, mut b) = (own.clone(), shared);
+                a.reset(road, 3).unwrap();
+                b.reset(road, 3).unwrap();
+                assert!(b.on_table() && !a.on_table());
+                let (mut pa, mut pb) = (vec![0.0f32; 21 * 4], vec![0.0f32; 21 * 4]);
+                for k in 0..500 {
+                    if k > 0 {
+                        a.advance_to(k);
+                        b.advance_to(k);
+                    }
+                    // The table covers steps 0..200: the stream leaves it at k = 200 - 21.
+                    assert_eq!(b.on_table(), k + 21 < 200, "k {k}");
+                    for i in 0..=21 {
+                        let (ca, cb) = (a.contact(k + i), b.contact(k + i));
+                        assert_eq!(ca.map(f64::to_bits), cb.map(f64::to_bits), "k {k} i {i}");
+                    }
+                    a.preview_into(k, &mut pa);
+                    b.preview_into(k, &mut pb);
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&pa), bits(&pb), "k {k}");
+                }
+                let mut scaled = own.clone();
+                scaled.attach_table(Arc::clone(&table));
+                scaled.set_scale(0.5);
+                scaled.reset(road, 0).unwrap();
+                assert!(!scaled.on_table());
+            }
+        }
+        let iso = Road::Iso {
+            class: IsoClass::C,
+            independent_tracks: false,
+        };
+        let s = RoadStream::new(&iso, 0.01, 1.3, 20, 0).unwrap();
+        assert!(
+            s.contact_table(&iso, 100).unwrap().is_none(),
+            "ISO rows differ per car"
+        );
     }
 
     #[test]

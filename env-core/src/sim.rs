@@ -15,15 +15,15 @@ use crate::nonlinear::{NonlinearCar, NonlinearParams};
 use crate::observation::{ObsLayout, ObsMode};
 use crate::params::VehicleParams;
 use crate::plant::{
-    BlockPlant, CarModel, LaneLimits, LaneModel, LinearBlock, NonlinearBlock, IN_U, IN_WK, IN_WK1,
-    NIN,
+    BlockPlant, CarModel, LaneLimits, LaneModel, LinearBlock, NonlinearBlock, EX_U, EX_WK, EX_WK1,
+    NEXT, NIN,
 };
 pub use crate::plant::{Lane, LaneReport, LANES};
 use crate::randomize::{ModelCache, Randomization};
 use crate::reference::Reference;
 use crate::reward::CostWeights;
 use crate::rng::Rng;
-use crate::road::RoadStream;
+use crate::road::{ContactTable, RoadStream};
 use crate::scenario::Scenario;
 use std::sync::Arc;
 
@@ -154,6 +154,10 @@ pub const DEFAULT_MEMORY_LIMIT: usize = 16 << 30;
 /// Rows of the reference kept in a table; later steps are computed when they are needed,
 /// so an episode of any length runs in constant memory.
 pub const REFERENCE_TABLE_ROWS: usize = 1 << 18;
+
+/// Rows of a road's shared contact table ([`ContactTable`], any road but ISO): an episode
+/// reads its first rows from it, later steps fill the car's own rings.
+pub const ROAD_TABLE_ROWS: usize = 1 << 16;
 
 impl Default for SimConfig {
     fn default() -> Self {
@@ -314,6 +318,8 @@ struct Kernel {
     nominal: Arc<CarModel>,
     cache: ModelCache<CarModel>,
     reference: ReferenceRows,
+    /// The road's contact rows, shared by every car whose episode matches it.
+    road_table: Option<Arc<ContactTable>>,
     steps: usize,
     inv_scale: Vec<f32>,
 }
@@ -340,10 +346,12 @@ pub struct BatchSim {
     model: DiscreteModel,
     kernel: Kernel,
     n: usize,
-    state: Vec<[Lane; NX]>,
+    state: Vec<BlockState>,
     /// The plant of each block, behind [`BlockPlant`]: the step has no branch on its kind.
     plants: Vec<Box<dyn BlockPlant>>,
     cars: Vec<Car>,
+    /// Every car has been reset once (checked by the first step that finds them so).
+    all_ready: bool,
     terminal_obs: Vec<f32>,
     pool: Option<rayon::ThreadPool>,
 }
@@ -387,7 +395,7 @@ fn memory_estimate(
     }
     // terminal_obs here, the obs buffer of the caller and the copy Gymnasium returns.
     per_car += 3 * dim * std::mem::size_of::<f32>() + stat::N * 8 + 1;
-    let mut per_block = std::mem::size_of::<[Lane; NX]>()
+    let mut per_block = std::mem::size_of::<BlockState>()
         + std::mem::size_of::<Box<dyn BlockPlant>>()
         + std::mem::size_of::<LinearBlock>().max(std::mem::size_of::<NonlinearBlock>());
     if !cfg.randomize.is_empty() {
@@ -447,13 +455,22 @@ impl BatchSim {
             .map(|s| if cfg.scaled { (1.0 / s) as f32 } else { 1.0 })
             .collect();
         let dx = cfg.params.speed * cfg.dt;
-        let road = RoadStream::new(
+        let mut road = RoadStream::new(
             &cfg.scenario.road,
             dx,
             cfg.params.wheelbase(),
             cfg.preview_steps,
             0,
         )?;
+        let road_table = road.contact_table(
+            &cfg.scenario.road,
+            steps
+                .saturating_add(cfg.preview_steps + 2)
+                .min(ROAD_TABLE_ROWS),
+        )?;
+        if let Some(t) = &road_table {
+            road.attach_table(Arc::clone(t));
+        }
         let nonlinear = match &cfg.plant {
             Plant::Linear => None,
             Plant::Nonlinear(np) => {
@@ -493,7 +510,7 @@ impl BatchSim {
             layout.dim,
             &car,
             nonlinear.as_ref(),
-            reference.bytes(),
+            reference.bytes() + road_table.as_ref().map_or(0, |t| t.heap_bytes()),
         );
         if estimate > cfg.memory_limit as u128 {
             return Err(EnvError::MemoryLimit {
@@ -531,13 +548,15 @@ impl BatchSim {
                 nominal,
                 cache: ModelCache::new(4096),
                 reference,
+                road_table,
                 steps,
                 inv_scale,
             },
             n,
-            state: try_vec("states", [[0.0; LANES]; NX], blocks)?,
+            state: try_vec("states", BlockState::default(), blocks)?,
             plants,
             cars: try_vec("cars", car, n)?,
+            all_ready: false,
             terminal_obs: try_vec("terminal observations", 0.0, n * layout.dim)?,
             layout,
             pool,
@@ -583,7 +602,7 @@ impl BatchSim {
         let (b, l) = (i / LANES, i % LANES);
         let mut x = [0.0; NX];
         for (j, xj) in x.iter_mut().enumerate() {
-            *xj = self.state[b][j][l];
+            *xj = self.state[b].x()[j][l];
         }
         Ok(x)
     }
@@ -635,7 +654,7 @@ impl BatchSim {
         };
         let plant = self.plants[b].as_mut();
         let car = &mut self.cars[i];
-        let xb = &mut self.state[b];
+        let xb = self.state[b].x_mut();
         reset_car(&ctx, car, xb, plant, l, seed)?;
         let y = plant.output_lane(l, &car.model, xb);
         write_obs(&ctx, xb, l, &y, car, plant, obs);
@@ -677,15 +696,27 @@ impl BatchSim {
         if out.done.len() != n {
             return Err(shape_err("done", n, out.done.len()));
         }
-        if let Some(idx) = actions.iter().position(|a| !(*a).into().is_finite()) {
+        // A pass without early exit (it vectorizes), then the search only when it fails.
+        let finite = actions
+            .chunks(64)
+            .all(|c| c.iter().fold(true, |ok, a| ok & (*a).into().is_finite()));
+        if let Some(idx) = (!finite)
+            .then(|| actions.iter().position(|a| !(*a).into().is_finite()))
+            .flatten()
+        {
             return Err(EnvError::NonFiniteAction {
                 car: idx / NU,
                 actuator: idx % NU,
                 value: actions[idx].into(),
             });
         }
-        if self.cars.iter().any(|c| !c.ready) {
-            return Err(EnvError::NotReset);
+        if !self.all_ready {
+            // A car is ready from its first reset on, so the pass over the cars runs until
+            // one step finds them all reset.
+            if self.cars.iter().any(|c| !c.ready) {
+                return Err(EnvError::NotReset);
+            }
+            self.all_ready = true;
         }
         let ctx = Ctx {
             k: &self.kernel,
@@ -740,7 +771,7 @@ type BlockArgs<'a, T> = (
         (
             (
                 (
-                    (&'a mut [Lane; NX], &'a mut Box<dyn BlockPlant>),
+                    (&'a mut BlockState, &'a mut Box<dyn BlockPlant>),
                     &'a mut [Car],
                 ),
                 &'a [T],
@@ -751,6 +782,40 @@ type BlockArgs<'a, T> = (
     ),
     (&'a mut [u8], &'a mut [f32]),
 );
+
+/// A block's state, twice: the plant writes the next state into the other half, so a step
+/// neither clears a buffer for it nor copies it back.
+#[derive(Debug, Clone, Default)]
+struct BlockState {
+    halves: [[Lane; NX]; 2],
+    /// The half that holds the current state (0 or 1).
+    cur: usize,
+}
+
+impl BlockState {
+    fn x(&self) -> &[Lane; NX] {
+        &self.halves[self.cur & 1]
+    }
+
+    fn x_mut(&mut self) -> &mut [Lane; NX] {
+        &mut self.halves[self.cur & 1]
+    }
+
+    /// (current, next).
+    fn split(&mut self) -> (&[Lane; NX], &mut [Lane; NX]) {
+        let [a, b] = &mut self.halves;
+        if self.cur & 1 == 0 {
+            (a, b)
+        } else {
+            (b, a)
+        }
+    }
+
+    /// The next state becomes the current one.
+    fn flip(&mut self) {
+        self.cur ^= 1;
+    }
+}
 
 /// Shared read-only context of a step.
 struct Ctx<'a> {
@@ -784,6 +849,10 @@ fn reset_car(
                 ctx.cfg.preview_steps,
                 0,
             )?;
+            if let Some(t) = &ctx.k.road_table {
+                // Used again whenever the car draws the nominal speed and wheelbase.
+                car.road.attach_table(Arc::clone(t));
+            }
         }
         car.road.set_scale(draw.road_scale.unwrap_or(1.0));
         plant.set_lane(lane, &model, delay)?;
@@ -811,9 +880,9 @@ fn write_obs(
     let h = ctx.layout.preview_steps;
     let mut at = match ctx.layout.mode {
         ObsMode::Full => {
-            for j in 0..NX {
-                obs[j] = xb[j][lane] as f32;
-            }
+            // Put together here and stored in one go (a few wide stores to the output row).
+            let x: [f32; NX] = std::array::from_fn(|j| xb[j][lane] as f32);
+            obs[..NX].copy_from_slice(&x);
             NX
         }
         ObsMode::Sensor => {
@@ -847,7 +916,7 @@ fn write_obs(
 #[allow(clippy::too_many_arguments)]
 fn step_block<T: Copy + Into<f64>>(
     ctx: &Ctx<'_>,
-    xb: &mut [Lane; NX],
+    xs: &mut BlockState,
     plant: &mut Box<dyn BlockPlant>,
     cars: &mut [Car],
     acts: &[T],
@@ -858,7 +927,8 @@ fn step_block<T: Copy + Into<f64>>(
 ) -> Result<()> {
     let plant = plant.as_mut();
     let dim = ctx.layout.dim;
-    let mut inp = [[0.0; LANES]; NIN];
+    // [u, w_k, w_{k+1}] of every lane; the plant reads the state where the block keeps it.
+    let mut ext = [[0.0; LANES]; NEXT];
     let mut clipped = [0u32; LANES];
     // Lanes whose result is not used: being reset (NEXT_STEP), or padding.
     let mut skip = [true; LANES];
@@ -867,7 +937,6 @@ fn step_block<T: Copy + Into<f64>>(
         travel: [nominal.travel_limit; LANES],
         speed: [nominal.speed_limit; LANES],
     };
-    inp[..NX].copy_from_slice(xb);
     for (l, car) in cars.iter().enumerate() {
         skip[l] = car.pending_reset;
         if car.pending_reset {
@@ -881,29 +950,43 @@ fn step_block<T: Copy + Into<f64>>(
             if !(-1.0..=1.0).contains(&a) {
                 clipped[l] += 1;
             }
-            inp[IN_U + j][l] = a.clamp(-1.0, 1.0) * travel;
+            ext[EX_U + j][l] = a.clamp(-1.0, 1.0) * travel;
         }
         let wk = car.road.contact(car.k);
         let wk1 = car.road.contact(car.k + 1);
         for j in 0..NW {
-            inp[IN_WK + j][l] = wk[j];
-            inp[IN_WK1 + j][l] = wk1[j];
+            ext[EX_WK + j][l] = wk[j];
+            ext[EX_WK1 + j][l] = wk1[j];
         }
     }
-    let mut next = [[0.0; LANES]; NX];
     let mut y_all = [[0.0; LANES]; NY];
     let mut report = [LaneReport::default(); LANES];
+    let (x, next) = xs.split();
     plant.step(
-        &inp,
+        x,
+        &ext,
         &skip,
         &limits,
         ctx.cfg.dt,
-        &mut next,
+        next,
         &mut y_all,
         &mut report,
     );
     // Lanes being reset are overwritten below; padding lanes stay at zero.
-    *xb = next;
+    xs.flip();
+    let xb = xs.x_mut();
+    // y_d after this step and the reward terms of every lane at once (lane-wise, the
+    // arithmetic of `CostWeights::terms`).
+    let mut y_ref = [[0.0; LANES]; NY];
+    for (l, car) in cars.iter().enumerate() {
+        if !skip[l] {
+            let r = ctx.k.reference.row_in(car.k + 1, &car.refs);
+            for i in 0..NY {
+                y_ref[i][l] = r[i];
+            }
+        }
+    }
+    let (tracking, control) = lane_terms(&ctx.cfg.weights, &y_ref, &y_all, &ext);
     for (l, car) in cars.iter_mut().enumerate() {
         let row = &mut stats[l * stat::N..(l + 1) * stat::N];
         let obs_row = &mut obs[l * dim..(l + 1) * dim];
@@ -920,26 +1003,30 @@ fn step_block<T: Copy + Into<f64>>(
         car.k += 1;
         car.road.advance_to(car.k);
         let y: [f64; NY] = std::array::from_fn(|i| y_all[i][l]);
-        let y_ref = &ctx.k.reference.row_in(car.k, &car.refs);
-        let mut u = [0.0; NU];
-        for j in 0..NU {
-            u[j] = inp[IN_U + j][l];
-        }
-        let (tracking, control) = ctx.cfg.weights.terms(y_ref, &y, &u);
-        row[stat::REWARD] = -(tracking + control);
-        row[stat::COST_TRACKING] = tracking;
-        row[stat::COST_CONTROL] = control;
-        let w_now: [f64; NW] = std::array::from_fn(|j| inp[IN_WK1 + j][l]);
-        fill_signals(row, &y, y_ref, &w_now);
-        row[stat::U..stat::U + NU].copy_from_slice(&u);
         let r = &report[l];
-        row[stat::CLIPPED] = f64::from(clipped[l]);
-        row[stat::SAT_TRAVEL] = f64::from(r.sat_travel);
-        row[stat::SAT_SPEED] = f64::from(r.sat_speed);
-        row[stat::STEP] = car.k as f64;
-        row[stat::LIFT_OFF] = f64::from(r.lift_off);
-        row[stat::END_STOP] = f64::from(r.end_stop);
-        row[stat::LATERAL_ACC] = r.lateral_acc;
+        // The row is put together here and stored in one go.
+        let mut st = [0.0; stat::N];
+        st[stat::REWARD] = -(tracking[l] + control[l]);
+        st[stat::COST_TRACKING] = tracking[l];
+        st[stat::COST_CONTROL] = control[l];
+        for i in 0..NY {
+            st[stat::Y + i] = y[i];
+            st[stat::REFERENCE + i] = y_ref[i][l];
+        }
+        for j in 0..NW {
+            st[stat::ROAD + j] = ext[EX_WK1 + j][l];
+        }
+        for j in 0..NU {
+            st[stat::U + j] = ext[EX_U + j][l];
+        }
+        st[stat::CLIPPED] = f64::from(clipped[l]);
+        st[stat::SAT_TRAVEL] = f64::from(r.sat_travel);
+        st[stat::SAT_SPEED] = f64::from(r.sat_speed);
+        st[stat::STEP] = car.k as f64;
+        st[stat::LIFT_OFF] = f64::from(r.lift_off);
+        st[stat::END_STOP] = f64::from(r.end_stop);
+        st[stat::LATERAL_ACC] = r.lateral_acc;
+        row.copy_from_slice(&st);
         write_obs(ctx, xb, l, &y, car, plant, obs_row);
         let truncated = car.k >= ctx.k.steps;
         done[l] = if truncated { done::TRUNCATED } else { 0 }
@@ -961,8 +1048,67 @@ fn step_block<T: Copy + Into<f64>>(
     Ok(())
 }
 
+/// `CostWeights::terms` of every lane: the same operations in the same order per lane.
+#[inline]
+fn lane_terms(
+    w: &CostWeights,
+    y_ref: &[Lane; NY],
+    y: &[Lane; NY],
+    ext: &[Lane; NEXT],
+) -> (Lane, Lane) {
+    let mut tracking = [0.0; LANES];
+    for i in 0..NY {
+        for l in 0..LANES {
+            let e = y_ref[i][l] - y[i][l];
+            tracking[l] += w.q[i] * e * e;
+        }
+    }
+    let mut control = [0.0; LANES];
+    for i in 0..NU {
+        let u = &ext[EX_U + i];
+        for l in 0..LANES {
+            control[l] += w.r[i] * u[l] * u[l];
+        }
+    }
+    (tracking, control)
+}
+
 fn fill_signals(row: &mut [f64], y: &[f64; NY], y_ref: &[f64; NY], w: &[f64; NW]) {
     row[stat::Y..stat::Y + NY].copy_from_slice(y);
     row[stat::REFERENCE..stat::REFERENCE + NY].copy_from_slice(y_ref);
     row[stat::ROAD..stat::ROAD + NW].copy_from_slice(w);
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// The lane-wise reward terms give `CostWeights::terms`'s bits in every lane.
+    #[test]
+    fn lane_terms_match_the_per_car_terms_bit_for_bit() {
+        let w = CostWeights {
+            q: [4e4, 0.04, 3.1e4, 0.07, 4.4e4, 0.013],
+            r: [100.0, 97.0, 103.0, 1.0 / 3.0],
+        };
+        let mut rng = Rng::new(7);
+        let mut draw =
+            |scale: f64| (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64 * scale - scale / 2.0;
+        for _ in 0..100 {
+            let y_ref: [Lane; NY] = std::array::from_fn(|_| std::array::from_fn(|_| draw(0.2)));
+            let y: [Lane; NY] = std::array::from_fn(|_| std::array::from_fn(|_| draw(3.0)));
+            let ext: [Lane; NEXT] = std::array::from_fn(|_| std::array::from_fn(|_| draw(0.5)));
+            let (tracking, control) = lane_terms(&w, &y_ref, &y, &ext);
+            for l in 0..LANES {
+                let u = std::array::from_fn(|j| ext[EX_U + j][l]);
+                let (t, c) = w.terms(
+                    &std::array::from_fn(|i| y_ref[i][l]),
+                    &std::array::from_fn(|i| y[i][l]),
+                    &u,
+                );
+                assert_eq!(tracking[l].to_bits(), t.to_bits(), "lane {l}");
+                assert_eq!(control[l].to_bits(), c.to_bits(), "lane {l}");
+            }
+        }
+    }
 }

@@ -208,7 +208,7 @@ pub struct Sim {
     spec: SimSpec,
 }
 
-fn layout_to_py<'py>(py: Python<'py>, layout: &ObsLayout) -> PyResult<Bound<'py, PyList>> {
+pub fn layout_to_py<'py>(py: Python<'py>, layout: &ObsLayout) -> PyResult<Bound<'py, PyList>> {
     let out = PyList::empty(py);
     for b in &layout.blocks {
         let d = PyDict::new(py);
@@ -424,7 +424,7 @@ fn shape_py(field: &str, detail: String) -> PyErr {
     ))
 }
 
-fn params_to_py<'py>(py: Python<'py>, p: &VehicleParams) -> PyResult<Bound<'py, PyDict>> {
+pub fn params_to_py<'py>(py: Python<'py>, p: &VehicleParams) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     for (k, v) in [
         ("m_b", p.m_b),
