@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import write_profile
 from taps_gym import FullCarEnv
 from taps_gym.deploy.estimator import (
     ActuatorLpf,
@@ -12,7 +13,7 @@ from taps_gym.deploy.estimator import (
     evaluate_estimator,
     sensor_matrix,
 )
-from taps_gym.deploy.host import CarConfig, HostConfig, run_lockstep
+from taps_gym.deploy.host import CarConfig, HostConfig, HostPipeline, run_lockstep
 from taps_gym.model import linear_system
 
 
@@ -149,8 +150,9 @@ def test_bad_filter_inputs_are_config_errors_naming_them(call, field: str):
 def test_observation_builder_reproduces_the_env_reference_and_layout():
     env = FullCarEnv("flat/sine", duration=2.0, scaled=True)
     obs, _ = env.reset(seed=0)
-    builder = ObservationBuilder(env.obs_layout, "sine", dt=env.dt, duration=2.0)
+    builder = ObservationBuilder("passive", "sine", dt=env.dt, duration=2.0, scaled=True)
     lay = env.obs_layout
+    assert builder.layout.dim == lay.dim and builder.layout.scaled
     for _ in range(150):
         mine = builder.build(env.state)
         ref = lay["reference"].slice
@@ -161,6 +163,49 @@ def test_observation_builder_reproduces_the_env_reference_and_layout():
         builder.advance()
     held = builder.build(np.zeros(22), np.array([0.01, 0.02, 0.03, 0.04]))
     assert lay.unscale(held)[lay["road"].slice][:8] == pytest.approx([0.01, 0.02, 0.03, 0.04] * 2, rel=1e-6)
+    zero = ObservationBuilder("passive", "sine", road_preview="zero")
+    assert not zero.build(np.zeros(22), np.array([0.01, 0.02, 0.03, 0.04]))[lay["road"].slice].any()
+
+
+def test_observation_builder_previews_a_road_profile_as_the_env_does(tmp_path):
+    """The controller's road preview (env-core's RoadStream, no simulator) is the env's profile road."""
+    x = np.linspace(0.0, 30.0, 301)
+    rows = np.column_stack([x, 0.03 * np.sin(x), 0.02 * np.cos(0.7 * x)])
+    path = write_profile(tmp_path / "road.csv", rows)
+    env = FullCarEnv("profile/zero", duration=3.0, road_options={"path": str(path)})
+    obs, _ = env.reset(seed=0)
+    builder = ObservationBuilder("passive", "zero", duration=3.0, road_profile=str(path))
+    road = env.obs_layout["road"].slice
+    for _ in range(250):
+        mine = builder.build(env.state, np.full(4, 9.0))  # a profile's preview ignores the estimate
+        np.testing.assert_array_equal(mine[road], obs[road])
+        obs, *_ = env.step(np.zeros(4, dtype=np.float32))
+        builder.advance()
+
+
+def test_the_python_host_builds_no_env_and_no_simulator(monkeypatch):
+    """The agent comes from the model and the previews from the spec, as in the binary."""
+    import taps_gym.config
+    import taps_gym.envs
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the deploy host built an env or a simulator")
+
+    monkeypatch.setattr(taps_gym.envs.FullCarEnv, "__init__", refuse)
+    monkeypatch.setattr(taps_gym.config, "build_sim", refuse)
+    for agent, name in (
+        ("mpc", "MPC"),
+        ("lqr:mode=frozen", "LQR"),
+        ("passive", "Passive"),
+        ("ppo-mpc", "ONNX"),
+    ):
+        host = HostPipeline(HostConfig(agent=agent, reference="step", duration=1.0))
+        assert host.builder.controller.agent_name == name
+        res = host.tick(0.0)
+        assert res.error == "" and res.action is not None and np.isfinite(res.action).all(), (
+            agent,
+            res.error,
+        )
 
 
 def test_estimator_loss_table():
@@ -196,3 +241,23 @@ def test_lockstep_closed_loop_matches_the_env_with_the_estimator():
     rms = res.rms_error()
     for col, key in ((2, "rms_theta"), (4, "rms_phi")):
         assert rms[col] == pytest.approx(env["estimated"][key], rel=0.1), (key, rms[col], env)
+
+
+def test_an_sb3_policy_runs_in_python_on_the_controllers_observation():
+    """An SB3 zip (torch) reads the Rust controller's observation; its export runs in Rust (ONNX)."""
+    pytest.importorskip("stable_baselines3")
+    from taps_gym.registry import shipped_policy_path
+
+    zip_path = shipped_policy_path("ppo-mpc")
+    assert zip_path is not None and zip_path.suffix == ".zip"
+    torch_host = HostPipeline(HostConfig(agent=str(zip_path), reference="step", duration=2.0))
+    onnx_host = HostPipeline(HostConfig(agent="ppo-mpc", reference="step", duration=2.0))
+    assert torch_host.policy is not None and onnx_host.policy is None
+    assert torch_host.builder.controller.agent_name == "Passive"  # it only builds the observation
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        x = rng.normal(0.0, 0.01, 22)
+        a = torch_host.tick(0.0, state=x).action
+        b = onnx_host.tick(0.0, state=x).action
+        assert a is not None and b is not None and np.abs(a).max() > 1e-3
+        np.testing.assert_allclose(a, b, atol=1e-4)

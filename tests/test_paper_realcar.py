@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from taps_gym import metrics
-from taps_gym.deploy.host import HostConfig, HostPipeline, split_reference_spec
+from taps_gym import FullCarEnv, metrics
+from taps_gym.deploy.estimator import ObservationBuilder
+from taps_gym.deploy.host import HostConfig, HostPipeline
 from taps_gym.errors import ConfigError
 from taps_gym.paper import realcar
 from taps_gym.paper.data import PAPER_REALCAR_SINE, PAPER_TABLE15
@@ -50,10 +51,14 @@ def test_the_cases_are_the_papers_tests():
         cases["single-side"].agents == ("passive", "lqr", "mpc")
         and cases["single-side"].road == "single-side"
     )
-    # Every case's reference is one the env accepts.
+    # Every case's reference is one the deploy controller accepts, with the amplitude it names.
     for c in cases.values():
-        name, opts = split_reference_spec(c.reference)
-        assert name in ("zero", "step", "sine") and all(math.isfinite(v) for v in opts.values())
+        builder = ObservationBuilder("passive", c.reference, duration=c.duration)
+        y_d = np.array([builder.controller.reference(k) for k in range(round(c.duration / DT))])
+        opts = dict(kv.split("=") for kv in c.reference.partition(":")[2].split(",") if kv)
+        for key, col in (("theta", 2), ("phi", 4)):
+            if key in opts:
+                assert np.abs(y_d[:, col]).max() == pytest.approx(float(opts[key]), abs=1e-6), (c.key, key)
 
 
 def test_step_metrics_of_a_first_order_response():
@@ -146,21 +151,29 @@ def test_rms_reductions_and_failed_sessions():
 
 
 @pytest.mark.parametrize(
-    ("spec", "expect"),
+    ("spec", "options"),
     [
-        ("sine:theta=0.05,phi=0.05,z=0", ("sine", {"theta": 0.05, "phi": 0.05, "z": 0.0})),
-        ("step", ("step", {})),
-        (" step : t_step = 2 ", ("step", {"t_step": 2.0})),
+        ("sine:theta=0.05,phi=0.05,z=0", {"theta": 0.05, "phi": 0.05, "z": 0.0}),
+        ("step", {}),
+        (" step : t_step = 2 ", {"t_step": 2.0}),
     ],
 )
-def test_compact_reference_specs(spec: str, expect: tuple[str, dict[str, float]]):
-    assert split_reference_spec(spec) == expect
+def test_compact_reference_specs_give_the_envs_reference(spec: str, options: dict[str, float]):
+    """The deploy controller's reference preview equals the env's for the same options."""
+    name = spec.partition(":")[0].strip()
+    env = FullCarEnv(f"flat/{name}", duration=3.0, reference_options=options or None)
+    env.reset(seed=0)
+    builder = ObservationBuilder("passive", spec, duration=3.0)
+    for k in range(300):
+        _, _, _, _, info = env.step(np.zeros(4, dtype=np.float32))
+        # info["reference"] is y_d(k+1), the reference the step was scored against.
+        np.testing.assert_allclose(builder.controller.reference(k + 1), info["reference"], atol=1e-12)
 
 
 @pytest.mark.parametrize("spec", ["sine:theta=nan", "sine:theta", "sine:theta=x", "sine:theta=inf"])
 def test_bad_compact_reference_specs_name_the_field(spec: str):
     with pytest.raises(ConfigError, match=r"reference\.theta"):
-        split_reference_spec(spec)
+        ObservationBuilder("passive", spec)
 
 
 def test_the_python_host_tracks_the_compact_reference():

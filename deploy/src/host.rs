@@ -1,17 +1,16 @@
 //! The host's per-tick work without I/O: decode and check frames, estimate,
-//! build the observation (previews from the scenario spec, no simulator), run
-//! the agent (built from the model), map the demand to a speed, supervise, encode.
+//! run the [`Controller`] (the agent built from the model, on the observation with
+//! previews from the scenario spec, no simulator), map the demand to a speed,
+//! supervise, encode.
 
-use std::path::Path;
-use std::sync::Arc;
 use taps_agents::{Agent, ControlModel, Lqr, LqrMode, Mpc, MpcOptions, OnnxPolicy, Passive};
 use taps_env_core::model::{NU, NX, NY};
 
-use taps_env_core::road::{Profile, RoadStream};
 use taps_env_core::spec::reference_from_spec;
-use taps_env_core::{CostWeights, DiscreteModel, ObsLayout, ObsMode, Road, VehicleParams};
+use taps_env_core::{DiscreteModel, ObsLayout, ObsMode, RoadHold, VehicleParams};
 
 use crate::codec::{CanFrame, Decoded};
+use crate::controller::Controller;
 use crate::error::{DeployError, Result};
 use crate::estimator::{ActuatorLpf, KalmanOptions, SteadyStateKalman};
 use crate::protocol::{Protocol, N_SENSORS};
@@ -113,8 +112,24 @@ pub fn onnx_policy(spec: &str) -> Result<Option<OnnxPolicy>> {
     Ok(Some(policy))
 }
 
-/// The agent of a spec (`passive`, `lqr[:mode=M]`, `mpc[:horizon=N]`) for a model and layout
-/// (observations in SI units, unscaled). `onnx:PATH` is built by [`onnx_policy`].
+/// The control model with the road held over a sample as the spec's `road_model` says:
+/// `foh` (the default: the road is piecewise linear, as the env's plant integrates it, and
+/// as the env-side agents model it by default) or `zoh` (the paper's eq. 9). With the
+/// estimated road held over the preview the two give the same action; with a road profile
+/// FOH is the better model.
+fn road_model(cm: &ControlModel, kv: &[(String, String)]) -> Result<ControlModel> {
+    let name = kv
+        .iter()
+        .find(|(k, _)| k == "road_model")
+        .map_or("foh", |(_, v)| v.as_str());
+    let hold =
+        RoadHold::parse(name).map_err(|_| DeployError::invalid("road_model", name, "foh, zoh"))?;
+    Ok(cm.clone().with_road_hold(hold)?)
+}
+
+/// The agent of a spec (`passive`, `lqr[:mode=M]`, `mpc[:horizon=N]`, both with
+/// `road_model=foh|zoh`) for a model and layout (observations in SI units, unscaled).
+/// `onnx:PATH` is built by [`onnx_policy`].
 pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<Box<dyn Agent>> {
     let (name, opts) = spec.split_once(':').unwrap_or((spec, ""));
     let mut kv = Vec::new();
@@ -134,14 +149,16 @@ pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<
         }
         "lqr" => {
             let mut mode = "frozen".to_string();
+            let cm = road_model(cm, &kv)?;
             for (k, v) in &kv {
                 match k.as_str() {
                     "mode" => mode = v.clone(),
-                    other => return Err(bad_key(other, "mode")),
+                    "road_model" => {}
+                    other => return Err(bad_key(other, "mode, road_model")),
                 }
             }
             let m = LqrMode::parse(&mode, layout.preview_steps)?;
-            Ok(Box::new(Lqr::from_model(cm, layout, false, m)?))
+            Ok(Box::new(Lqr::from_model(&cm, layout, false, m)?))
         }
         "mpc" => {
             let mut horizon = taps_agents::DEFAULT_HORIZON;
@@ -163,16 +180,17 @@ pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<
                     }
                     "speed_constraints" => options.speed_constraints = flag(),
                     "travel_state_constraints" => options.travel_state_constraints = flag(),
+                    "road_model" => {}
                     other => {
                         return Err(bad_key(
                             other,
-                            "horizon, speed_constraints, travel_state_constraints",
+                            "horizon, speed_constraints, travel_state_constraints, road_model",
                         ))
                     }
                 }
             }
             Ok(Box::new(Mpc::from_model(
-                cm.clone(),
+                road_model(cm, &kv)?,
                 layout,
                 false,
                 horizon,
@@ -228,15 +246,8 @@ pub struct Host {
     pub kf: SteadyStateKalman,
     /// The actuator LPF model.
     pub lpf: ActuatorLpf,
-    agent: Box<dyn Agent>,
-    obs: Vec<f32>,
-    /// 1 / the layout's nominal scales, for a policy that reads `scaled` observations.
-    obs_unscale: Option<Vec<f32>>,
-    reference: Vec<[f64; NY]>,
-    layout: ObsLayout,
-    hold_road: bool,
-    /// The road profile's stream (None: the estimated road or zero over the preview).
-    road: Option<RoadStream>,
+    /// The agent and its observation.
+    pub controller: Controller,
     travel: f64,
     sensors: [f64; N_SENSORS],
     latest: [f64; N_SENSORS],
@@ -254,7 +265,7 @@ pub struct Host {
 impl std::fmt::Debug for Host {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Host")
-            .field("agent", &self.agent.name())
+            .field("agent", &self.controller.agent_name())
             .field("state", &self.sup.state())
             .field("active_ticks", &self.active_ticks)
             .finish()
@@ -264,57 +275,10 @@ impl std::fmt::Debug for Host {
 impl Host {
     /// Builds the model, estimator, agent, previews and supervisor.
     pub fn new(cfg: &HostConfig) -> Result<Self> {
-        if !(cfg.dt.is_finite() && cfg.dt > 0.0) {
-            return Err(DeployError::invalid(
-                "dt",
-                cfg.dt,
-                "a finite number > 0 (s)",
-            ));
-        }
-        if !(cfg.duration.is_finite() && cfg.duration > 0.0 && cfg.duration <= 86_400.0) {
-            return Err(DeployError::invalid(
-                "duration",
-                cfg.duration,
-                "a finite number in (0, 86400] s",
-            ));
-        }
-        let hold_road = match cfg.road_preview.as_str() {
-            "hold" => true,
-            "zero" => false,
-            other => return Err(DeployError::invalid("road_preview", other, "hold, zero")),
-        };
         let params = preset_params(&cfg.preset)?;
-        let cm = ControlModel::new(&params, cfg.dt, &CostWeights::default())?;
+        let reference = reference_from_spec(&cfg.reference, cfg.dt)?;
+        let controller = Controller::new(cfg, &params, &reference, false)?;
         let model = DiscreteModel::new(&params, cfg.dt)?;
-        let (layout, agent, obs_unscale): (ObsLayout, Box<dyn Agent>, _) =
-            match onnx_policy(&cfg.agent)? {
-                Some(policy) => {
-                    let layout = ObsLayout::new(ObsMode::Full, policy.meta().preview_steps)?;
-                    let unscale = policy
-                        .meta()
-                        .scaled
-                        .then(|| layout.scales().iter().map(|s| (1.0 / s) as f32).collect());
-                    (layout, Box::new(policy), unscale)
-                }
-                None => {
-                    let layout = ObsLayout::new(ObsMode::Full, cfg.preview_steps)?;
-                    let agent = build_agent(&cfg.agent, &cm, &layout)?;
-                    (layout, agent, None)
-                }
-            };
-        let road = match cfg.road_profile.as_deref() {
-            Some(path) => {
-                let profile = Road::Profile(Arc::new(Profile::read_csv(Path::new(path))?));
-                Some(RoadStream::new(
-                    &profile,
-                    params.speed * cfg.dt,
-                    params.wheelbase(),
-                    layout.preview_steps,
-                    0,
-                )?)
-            }
-            None => None,
-        };
         let proto = Protocol::new()?;
         let mut resolution = [0.0; N_SENSORS];
         for (k, &(pos, sig)) in proto.sensor_sigs.iter().enumerate() {
@@ -344,22 +308,12 @@ impl Host {
         sc.timeout_periods = cfg.timeout_periods;
         sc.deadline = cfg.deadline;
         let sup = Supervisor::new(sc)?;
-        let reference = reference_from_spec(&cfg.reference, cfg.dt)?;
-        let steps = (cfg.duration / cfg.dt).round() as usize;
-        let table = reference.table(cfg.dt, steps + layout.preview_steps + 2);
-        let obs = vec![0.0f32; layout.dim];
         Ok(Self {
             proto,
             sup,
             kf,
             lpf,
-            agent,
-            obs,
-            obs_unscale,
-            reference: table,
-            layout,
-            hold_road,
-            road,
+            controller,
             travel: params.travel_limit,
             sensors: [0.0; N_SENSORS],
             latest: [0.0; N_SENSORS],
@@ -373,7 +327,7 @@ impl Host {
 
     /// The agent's name.
     pub fn agent_name(&self) -> &'static str {
-        self.agent.name()
+        self.controller.agent_name()
     }
 
     /// Decodes and checks one received frame; a valid sensor frame updates the latest values.
@@ -395,47 +349,7 @@ impl Host {
 
     /// The reference at the current preview step.
     pub fn reference_now(&self) -> [f64; NY] {
-        let k = (self.active_ticks as usize).min(self.reference.len().saturating_sub(1));
-        self.reference.get(k).copied().unwrap_or([0.0; NY])
-    }
-
-    fn build_obs(&mut self) {
-        let h1 = self.layout.preview_steps + 1;
-        let k = self.active_ticks as usize;
-        let last = self.reference.len().saturating_sub(1);
-        let mut at = 0;
-        for &v in self.kf.x() {
-            self.obs[at] = v as f32;
-            at += 1;
-        }
-        for j in 0..h1 {
-            let row = self
-                .reference
-                .get((k + j).min(last))
-                .copied()
-                .unwrap_or([0.0; NY]);
-            for v in row {
-                self.obs[at] = v as f32;
-                at += 1;
-            }
-        }
-        if let Some(stream) = self.road.as_mut() {
-            stream.advance_to(k);
-            stream.preview_into(k, &mut self.obs[at..at + h1 * 4]);
-        } else {
-            let road = self.kf.road();
-            for _ in 0..h1 {
-                for w in 0..4 {
-                    self.obs[at] = if self.hold_road { road[w] as f32 } else { 0.0 };
-                    at += 1;
-                }
-            }
-        }
-        if let Some(inv) = &self.obs_unscale {
-            for (o, k) in self.obs.iter_mut().zip(inv) {
-                *o *= k;
-            }
-        }
+        self.controller.reference_at(self.active_ticks as usize)
     }
 
     /// One control period (the frames are not sent here). `inputs_time`: when the
@@ -448,7 +362,9 @@ impl Host {
         } else {
             self.kf.update(None);
         }
-        self.build_obs();
+        let k = self.active_ticks as usize;
+        let (x_hat, road_hat) = (self.x_hat(), self.road_hat());
+        self.controller.observe(&x_hat, &road_hat, k, None)?;
         let y_d = self.reference_now();
         let mut pos = [0.0; 4];
         let mut vel = [0.0; 4];
@@ -456,7 +372,7 @@ impl Host {
         vel.copy_from_slice(&self.kf.x()[18..22]);
         let t0 = clock();
         let mut action32 = [0.0f32; NU];
-        let ok = self.agent.act(&self.obs, &mut action32).is_ok();
+        let ok = self.controller.act(&mut action32).is_ok();
         let compute_s = clock() - t0;
         let mut action = [0.0; NU];
         let mut u = [0.0; NU];
@@ -517,7 +433,7 @@ impl Host {
 
     /// The observation of the last tick, in the agent's units (the layout's order).
     pub fn observation(&self) -> &[f32] {
-        &self.obs
+        self.controller.observation()
     }
 
     /// The estimated road under the four wheels, m (for logs).

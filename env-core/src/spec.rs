@@ -754,13 +754,24 @@ fn reference_from(name: &str, o: &Map<String, Value>, dt: f64) -> Result<Referen
 /// `reference_options`: `sine:theta=0.05,phi=0.05,z=0` is a 0.05 rad roll and pitch sine
 /// without heave, `step:t_step=2`. What the deploy runtime's `--reference` takes.
 pub fn reference_from_spec(spec: &str, dt: f64) -> Result<Reference> {
+    reference_from_spec_and_options(spec, &Map::new(), dt)
+}
+
+/// A reference from its compact spec and `reference_options` (the spec's own options win):
+/// what the Python deploy loop's `reference` and `reference_options` give together. Only
+/// `options` can hold the arrays of a `custom` reference.
+pub fn reference_from_spec_and_options(
+    spec: &str,
+    options: &Map<String, Value>,
+    dt: f64,
+) -> Result<Reference> {
     const FORM: &str = "NAME[:key=value,...] with real numbers, e.g. sine:theta=0.05,phi=0.05,z=0";
     let (name, opts) = spec.split_once(':').unwrap_or((spec, ""));
-    let mut o = Map::new();
+    let mut o = options.clone();
     for item in opts.split(',').filter(|s| !s.trim().is_empty()) {
-        let (k, v) = item
-            .split_once('=')
-            .ok_or_else(|| EnvError::invalid("reference", spec, FORM))?;
+        let (k, v) = item.split_once('=').ok_or_else(|| {
+            EnvError::invalid(format!("reference.{}", item.trim()), "no value", FORM)
+        })?;
         let x: f64 = v
             .trim()
             .parse()
@@ -774,7 +785,7 @@ pub fn reference_from_spec(spec: &str, dt: f64) -> Result<Reference> {
         }
         o.insert(k.trim().to_string(), Value::from(x));
     }
-    if name.trim() == "custom" {
+    if name.trim() == "custom" && options.is_empty() {
         return Err(EnvError::invalid(
             "reference",
             spec,
@@ -910,7 +921,7 @@ mod tests {
             ("sine:theta=nan", "reference.theta"),
             ("sine:theta=inf", "reference.theta"),
             ("sine:theta=x", "reference.theta"),
-            ("sine:theta", "reference"),
+            ("sine:theta", "reference.theta"),
             ("sine:period=0", "reference.period"),
             ("sine:amp=1", "amp"),
             ("zero:z=1", "z"),
@@ -920,6 +931,33 @@ mod tests {
             let msg = reference_from_spec(bad, 0.01).unwrap_err().to_string();
             assert!(msg.contains(field), "{bad}: {msg}");
         }
+    }
+
+    #[test]
+    fn the_spec_options_override_the_reference_options() {
+        let mut o = Map::new();
+        o.insert("theta".into(), Value::from(0.1));
+        o.insert("phi".into(), Value::from(0.02));
+        let r = reference_from_spec_and_options("sine:theta=0.05", &o, 0.01).unwrap();
+        assert_eq!(
+            r,
+            Reference::Sine {
+                z: 0.05,
+                theta: 0.05,
+                phi: 0.02,
+                period: 2.0
+            }
+        );
+        // Only the options can hold a custom reference's arrays.
+        let mut c = Map::new();
+        c.insert(
+            "positions".into(),
+            serde_json::json!([[0.0, 0.0, 0.0], [0.0, 0.1, 0.0]]),
+        );
+        let custom = reference_from_spec_and_options("custom", &c, 0.01).unwrap();
+        assert!(matches!(custom, Reference::Custom(_)));
+        let bad = reference_from_spec_and_options("sine:amp=1", &o, 0.01).unwrap_err();
+        assert!(bad.to_string().contains("amp"), "{bad}");
     }
 
     #[test]

@@ -1,21 +1,24 @@
 //! Bindings of the Rust deploy runtime (`taps-deploy`): the DBC codec, the CRC, the
-//! safety supervisor on the TAPS message set and the state estimator, so Python (tests, sim-car, replay) can use the
-//! one Rust implementation. Types and errors are converted here; nothing else.
+//! safety supervisor on the TAPS message set, the state estimator and the controller (agent and
+//! observation), so Python (the Python loop, tests, sim-car, replay) can use the one Rust implementation. Types and errors are converted here; nothing else.
 
 use std::collections::HashMap;
 
+use numpy::{PyArray1, ToPyArray};
 use pyo3::prelude::*;
-use pyo3::types::{PyBytes, PyDict};
+use pyo3::types::{PyBytes, PyDict, PyList};
 use taps_deploy::codec::{CanFrame, Codec, MAX_SIGNALS};
+use taps_deploy::controller::Controller;
 use taps_deploy::estimator::{KalmanOptions, SteadyStateKalman};
 use taps_deploy::protocol::{Protocol, N_SENSORS};
 use taps_deploy::supervisor::{Fault, Output, Supervisor};
-use taps_deploy::DeployError;
+use taps_deploy::{DeployError, HostConfig};
 use taps_env_core::model::{NU, NX};
+use taps_env_core::spec::reference_from_spec_and_options;
 use taps_env_core::DiscreteModel;
 
 use crate::errors::{env_err, env_error_class, Class};
-use crate::sim::params_from;
+use crate::sim::{layout_to_py, params_from, params_to_py, py_to_value};
 
 fn deploy_err(e: DeployError) -> PyErr {
     let class = match &e {
@@ -552,4 +555,143 @@ pub fn deploy_sensor_matrix(params: &Bound<'_, PyDict>, dt: f64) -> PyResult<Vec
     Ok((0..c.nrows())
         .map(|i| (0..c.ncols()).map(|j| c[(i, j)]).collect())
         .collect())
+}
+
+/// The deploy host's controller (`taps_deploy::controller`): the agent of a spec built from the
+/// model, and its FULL observation from the estimate and the scenario spec's previews. The
+/// `taps-deploy` binary runs the same code.
+#[pyclass(name = "DeployController", module = "taps_gym._core")]
+#[derive(Debug)]
+pub struct DeployController {
+    // A Mutex, because the agent (an ONNX plan, say) is Send but not Sync.
+    inner: std::sync::Mutex<Controller>,
+    params: taps_env_core::VehicleParams,
+}
+
+impl DeployController {
+    fn controller(&self) -> PyResult<std::sync::MutexGuard<'_, Controller>> {
+        self.inner
+            .lock()
+            .map_err(|_| Class::Taps.err("the controller failed in another thread".into()))
+    }
+}
+
+#[pymethods]
+impl DeployController {
+    #[new]
+    #[pyo3(signature = (agent="mpc", reference="step", reference_options=None, preset="vehicle", params=None, dt=0.01, preview_steps=20, duration=20.0, road_profile=None, road_preview="hold", scaled=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        agent: &str,
+        reference: &str,
+        reference_options: Option<&Bound<'_, PyDict>>,
+        preset: &str,
+        params: Option<&Bound<'_, PyDict>>,
+        dt: f64,
+        preview_steps: usize,
+        duration: f64,
+        road_profile: Option<String>,
+        road_preview: &str,
+        scaled: bool,
+    ) -> PyResult<Self> {
+        let p = params_from(preset, params)?;
+        let cfg = HostConfig {
+            agent: agent.into(),
+            reference: reference.into(),
+            preset: preset.into(),
+            dt,
+            preview_steps,
+            duration,
+            road_profile,
+            road_preview: road_preview.into(),
+            ..HostConfig::default()
+        };
+        let options = match reference_options {
+            Some(d) => match py_to_value(d.as_any(), "reference_options")? {
+                serde_json::Value::Object(m) => m,
+                _ => serde_json::Map::new(),
+            },
+            None => serde_json::Map::new(),
+        };
+        let reference =
+            reference_from_spec_and_options(reference, &options, dt).map_err(env_err)?;
+        let inner = Controller::new(&cfg, &p, &reference, scaled).map_err(deploy_err)?;
+        Ok(Self {
+            inner: std::sync::Mutex::new(inner),
+            params: p,
+        })
+    }
+
+    /// Builds the observation of step `k` from the estimate `x_hat` (22) and the estimated
+    /// road `road_hat` (4); `road` ((H+1)·4, a logged preview) replaces the held road.
+    /// Returns the observation (float32, the agent's units).
+    #[pyo3(signature = (x_hat, road_hat, k, road=None))]
+    fn observe<'py>(
+        &mut self,
+        py: Python<'py>,
+        x_hat: Vec<f64>,
+        road_hat: Vec<f64>,
+        k: usize,
+        road: Option<Vec<f64>>,
+    ) -> PyResult<Bound<'py, PyArray1<f32>>> {
+        let x = finite_array::<NX>("x_hat", &x_hat)?;
+        let r = finite_array::<4>("road_hat", &road_hat)?;
+        if let Some(p) = &road {
+            if let Some(i) = p.iter().position(|v| !v.is_finite()) {
+                return Err(Class::Config.err(format!(
+                    "invalid value for `road[{i}]`: {} (allowed: finite numbers, m)",
+                    p[i]
+                )));
+            }
+        }
+        let mut c = self.controller()?;
+        c.observe(&x, &r, k, road.as_deref()).map_err(deploy_err)?;
+        Ok(c.observation().to_pyarray(py))
+    }
+
+    /// The agent's action (u / travel, 4) for the last observation built.
+    fn act(&mut self) -> PyResult<Vec<f64>> {
+        let mut a = [0.0f32; NU];
+        self.controller()?.act(&mut a).map_err(deploy_err)?;
+        Ok(a.iter().map(|&v| f64::from(v)).collect())
+    }
+
+    /// The reference y_d at step `k` (6: z, z̈, θ, θ̈, φ, φ̈).
+    fn reference(&self, k: usize) -> PyResult<Vec<f64>> {
+        Ok(self.controller()?.reference_at(k).to_vec())
+    }
+
+    /// The observation blocks, as `Sim.layout()`.
+    fn layout<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        layout_to_py(py, self.controller()?.layout())
+    }
+
+    /// The vehicle parameters of the model, as a dict.
+    fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        params_to_py(py, &self.params)
+    }
+
+    /// The observation length.
+    #[getter]
+    fn obs_dim(&self) -> PyResult<usize> {
+        Ok(self.controller()?.layout().dim)
+    }
+
+    /// H of the previews.
+    #[getter]
+    fn preview_steps(&self) -> PyResult<usize> {
+        Ok(self.controller()?.layout().preview_steps)
+    }
+
+    /// Whether the agent reads the scaled observation.
+    #[getter]
+    fn scaled(&self) -> PyResult<bool> {
+        Ok(self.controller()?.scaled())
+    }
+
+    /// The agent's name (`Passive`, `LQR`, `MPC`, `ONNX`).
+    #[getter]
+    fn agent_name(&self) -> PyResult<&'static str> {
+        Ok(self.controller()?.agent_name())
+    }
 }

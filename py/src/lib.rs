@@ -21,6 +21,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<deploy::DeployCodec>()?;
     m.add_class::<deploy::DeploySupervisor>()?;
     m.add_class::<deploy::DeployKalman>()?;
+    m.add_class::<deploy::DeployController>()?;
     m.add_function(wrap_pyfunction!(deploy::deploy_sensor_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(deploy::deploy_crc8_autosar, m)?)?;
     m.add_function(wrap_pyfunction!(agents::solve_dare, m)?)?;

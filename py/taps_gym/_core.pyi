@@ -242,6 +242,45 @@ class DeployKalman:
     def skipped(self) -> int: ...
 
 @final
+class DeployController:
+    """The deploy host's controller: the agent of a spec built from the model, and its FULL
+    observation from the estimate and the scenario spec's previews (no simulator)."""
+
+    def __new__(
+        cls,
+        agent: str = "mpc",
+        reference: str = "step",
+        reference_options: dict[str, Any] | None = None,
+        preset: str = "vehicle",
+        params: dict[str, Any] | None = None,
+        dt: float = 0.01,
+        preview_steps: int = 20,
+        duration: float = 20.0,
+        road_profile: str | None = None,
+        road_preview: str = "hold",
+        scaled: bool = False,
+    ) -> DeployController: ...
+    def observe(
+        self, x_hat: list[float], road_hat: list[float], k: int, road: list[float] | None = None
+    ) -> npt.NDArray[np.float32]:
+        """The observation of step ``k`` from x̂ (22) and the road under the wheels (4);
+        ``road`` ((H+1)·4) replaces the held road preview."""
+    def act(self) -> list[float]:
+        """The agent's action (u / travel, 4) on the last observation built."""
+    def reference(self, k: int) -> list[float]:
+        """y_d at step ``k`` (6)."""
+    def layout(self) -> list[dict[str, Any]]: ...
+    def params(self) -> dict[str, Any]: ...
+    @property
+    def obs_dim(self) -> int: ...
+    @property
+    def preview_steps(self) -> int: ...
+    @property
+    def scaled(self) -> bool: ...
+    @property
+    def agent_name(self) -> str: ...
+
+@final
 class DeploySupervisor:
     """The Rust safety supervisor on the TAPS message set; every method takes the time ``now``.
 

@@ -271,6 +271,9 @@ class AgentFactory:
     label: str = ""
     suites: list[str] | None = None
     """The suites the agent was made for (``None``: any)."""
+    policy: Any = None
+    """A policy's loaded object (``None`` for the built-in controllers): what a loop without an
+    env, such as the deploy host, runs on the observation it builds."""
 
     def __post_init__(self) -> None:
         self.label = self.label or self.name
@@ -294,7 +297,7 @@ def _policy_factory(name: str, policy: Any, label: str) -> AgentFactory:
             check(env)
         return policy
 
-    return AgentFactory(name, build, options, label)
+    return AgentFactory(name, build, options, label, policy=policy)
 
 
 def _onnx_factory(name: str, onnx: Path) -> AgentFactory:

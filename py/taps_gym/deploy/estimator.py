@@ -12,11 +12,12 @@
   host sends the speed the LPF reaches at the end of the period under u, and maps
   a (supervised) speed back to the demand that produces it.
 - :class:`ObservationBuilder`: the env's FULL-mode observation (same layout, same
-  scaling) from the estimate, with the reference preview of the env's own
-  reference generator. The road preview comes from a road profile when one is given;
-  without one it holds the estimated current road (``road_preview="hold"``, the
-  default) or is zero (``"zero"``, which the agents cannot work with: they read the
-  wheel states against the road they are told, see ``docs/deploy.md``).
+  scaling) from the estimate, and the agent on it: the deploy runtime's controller,
+  with the reference preview from the scenario spec (no simulator). The road preview
+  comes from a road profile when one is given; without one it holds the estimated
+  current road (``road_preview="hold"``, the default) or is zero (``"zero"``, which the
+  agents cannot work with: they read the wheel states against the road they are told,
+  see ``docs/deploy.md``).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from taps_gym import _core
-from taps_gym.config import ObsLayout, build_sim, layout_of
+from taps_gym.config import ObsLayout, layout_of
 from taps_gym.model import LinearSystem, linear_system
 
 __all__ = [
@@ -162,16 +163,18 @@ class ActuatorLpf:
 
 
 class ObservationBuilder:
-    """The env's FULL-mode observation from an estimated state.
+    """The agent's FULL-mode observation from an estimated state, and the agent on it.
 
-    The reference (and, with a road profile, the road) preview comes from a shadow
-    simulator of the same scenario, stepped once per ACTIVE period, so the preview is
-    exactly what the env gives at the same step. Without a profile the road preview is 0.
+    Both are the deploy runtime's controller (``_core.DeployController``, the code the
+    ``taps-deploy`` binary runs): the agent is built from the model (parameters, dt, the
+    cost and the layout), and the reference and road previews come from the scenario spec,
+    with no simulator. ``agent="passive"`` with ``scaled`` set builds the observation for a
+    Python policy (an SB3 zip) that reads it through :meth:`build`.
     """
 
     def __init__(
         self,
-        layout: ObsLayout,
+        agent: str = "passive",
         reference: str = "zero",
         *,
         dt: float = 0.01,
@@ -179,77 +182,55 @@ class ObservationBuilder:
         preset: str = "default",
         params: dict[str, Any] | None = None,
         reference_options: dict[str, Any] | None = None,
+        preview_steps: int = 20,
         road_profile: str | None = None,
+        road_preview: str = "hold",
+        scaled: bool = False,
     ):
-        if layout.mode != "full":
-            from taps_gym.errors import ConfigError
-
-            raise ConfigError(
-                "the deploy observation is the env's 'full' mode (an agent built for 'sensor' mode needs no estimator)"
-            )
-        self.layout = layout
-        road = "profile" if road_profile else "flat"
-        self._sim = build_sim(
-            f"{road}/{reference}",
-            1,
-            autoreset="disabled",
-            dt=dt,
-            duration=duration + (layout.preview_steps + 2) * dt,
-            obs_mode="full",
-            preview_steps=layout.preview_steps,
+        self.controller = _core.DeployController(
+            agent,
+            reference,
+            reference_options=reference_options,
             preset=preset,
             params=params,
-            reference_options=reference_options,
-            road_options={"path": road_profile} if road_profile else None,
+            dt=dt,
+            preview_steps=preview_steps,
+            duration=duration,
+            road_profile=road_profile,
+            road_preview=road_preview,
+            scaled=scaled,
         )
-        self._shadow_layout = layout_of(self._sim, False)
-        self._row = np.zeros((1, self._sim.obs_dim), dtype=np.float32)
-        self._stats = np.zeros((1, int(_stat_n())), dtype=np.float64)
-        self._done = np.zeros(1, dtype=np.uint8)
-        self._zero = np.zeros((1, 4), dtype=np.float32)
-        self._sim.reset([0], self._row)
-        self._scales = layout.scales().astype(np.float32) if layout.scaled else None
-        self.use_road = bool(road_profile)
+        self.layout: ObsLayout = layout_of(self.controller, self.controller.scaled)
         self.k = 0
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The vehicle parameters of the controller's model."""
+        return dict(self.controller.params())
 
     def reference_now(self) -> np.ndarray:
         """y_d at the current step (6,)."""
-        return self._shadow_layout["reference"].take(self._row[0])[0].astype(np.float64)
-
-    def road_now(self) -> np.ndarray:
-        if not self.use_road:
-            return np.zeros(4)
-        return self._shadow_layout["road"].take(self._row[0])[0].astype(np.float64)
+        return np.asarray(self.controller.reference(self.k))
 
     def build(self, x_hat: np.ndarray, road: np.ndarray | None = None) -> np.ndarray:
         """The observation for ``x_hat`` at the current step (float32, the agent's layout).
 
         The road preview: the profile's when one was given; else ``road``: the estimated
-        current road (4) held over the preview, or a whole preview ((H+1) × 4); else zero.
+        current road (4) held over the preview, or a whole preview ((H+1) × 4); else what
+        ``road_preview`` says (the estimate held, or zero).
         """
-        obs = np.zeros(self.layout.dim, dtype=np.float32)
-        lay, src = self.layout, self._shadow_layout
-        obs[lay["state"].slice] = x_hat
-        obs[lay["reference"].slice] = self._row[0, src["reference"].slice]
-        if self.use_road:
-            obs[lay["road"].slice] = self._row[0, src["road"].slice]
-        elif road is not None:
-            r = np.asarray(road, dtype=np.float32)
-            obs[lay["road"].slice] = r.ravel() if r.ndim == 2 else np.tile(r, lay["road"].shape[0])
-        if self._scales is not None:
-            obs /= self._scales
-        return obs
+        r = np.zeros(4) if road is None else np.asarray(road, dtype=np.float64)
+        whole = r.ravel().tolist() if r.ndim == 2 else None
+        held = r.tolist() if r.ndim == 1 else [0.0] * 4
+        return self.controller.observe(np.asarray(x_hat, dtype=np.float64).tolist(), held, self.k, whole)
+
+    def act(self) -> np.ndarray:
+        """The agent's action (u / travel, 4) on the last observation built."""
+        return np.asarray(self.controller.act())
 
     def advance(self) -> None:
         """Move the previews one period on (call once per ACTIVE period)."""
-        self._sim.step(self._zero, self._row, self._stats, self._done)
         self.k += 1
-
-
-def _stat_n() -> int:
-    from taps_gym.config import STAT
-
-    return STAT["N"]
 
 
 WAYS = ("full", "no_lookahead", "zero_road", "estimated")

@@ -20,7 +20,6 @@ the deterministic reference for the closed loop over a real bus.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
@@ -43,31 +42,32 @@ from taps_gym.errors import ConfigError
 from taps_gym.model import linear_system
 
 __all__ = [
-    "CarConfig", "CarModel", "HostConfig", "HostPipeline", "TickResult", "run_lockstep", "split_reference_spec",
+    "CarConfig", "CarModel", "HostConfig", "HostPipeline", "TickResult", "run_lockstep",
 ]  # fmt: skip
 
 DBC_V_MAX = 0.5
 
 
-def split_reference_spec(spec: str) -> tuple[str, dict[str, float]]:
-    """``"sine:theta=0.05,z=0"`` → ``("sine", {"theta": 0.05, "z": 0.0})``: the compact reference
-    spec of ``taps deploy --reference`` (the Rust runtime reads the same form, ``reference_from_spec``
-    in env-core; the env checks the names and values)."""
-    name, _, opts = spec.partition(":")
-    out: dict[str, float] = {}
-    for item in filter(str.strip, opts.split(",")):
-        key, sep, value = item.partition("=")
-        try:
-            x = float(value)
-        except ValueError:
-            x = math.nan
-        if not sep or not math.isfinite(x):
-            raise ConfigError(
-                f"invalid value for `reference.{key.strip()}`: {value.strip()!r} "
-                "(allowed: NAME[:key=value,...] with finite numbers, e.g. sine:theta=0.05,phi=0.05,z=0)"
-            )
-        out[key.strip()] = x
-    return name.strip(), out
+def _controller_agent(name: str) -> tuple[str, Any]:
+    """The deploy controller's agent spec of an agent name, and a Python policy if it needs one.
+
+    ``passive``, ``lqr``, ``mpc`` (with options) and ONNX files run in the Rust controller,
+    as in the ``taps-deploy`` binary; a shipped policy runs as its ONNX export. Only an SB3
+    zip or run directory runs in Python (torch): the controller then builds its observation.
+    """
+    from taps_gym.registry import deploy_agent_spec, resolve_agent
+
+    spec = deploy_agent_spec(name)
+    if spec.endswith(".onnx") and not spec.startswith("onnx:"):
+        spec = f"onnx:{spec}"
+    if spec.split(":", 1)[0].strip() in ("passive", "lqr", "mpc", "onnx"):
+        return spec, None
+    policy = getattr(resolve_agent(name), "policy", None)
+    if policy is None:
+        raise ConfigError(
+            f"invalid value for `agent`: {name!r} (allowed: passive, lqr, mpc, onnx:PATH, a policy)"
+        )
+    return "passive", policy
 
 
 @dataclass
@@ -127,32 +127,41 @@ class HostPipeline:
         clock: Callable[[], float] = time.perf_counter,
         on_event: Callable[[Event], None] | None = None,
     ):
-        from taps_gym.envs import FullCarEnv
-        from taps_gym.registry import resolve_agent
-
         self.cfg = cfg
         self.clock = clock
         self.codec = Codec()
-        factory = resolve_agent(cfg.agent)
-        opts: dict[str, Any] = {
-            "dt": cfg.dt,
-            "preset": cfg.preset,
-            "preview_steps": cfg.preview_steps,
-            "duration": cfg.duration,
-        }
-        if cfg.params:
-            opts["params"] = dict(cfg.params)
-        reference, spec_options = split_reference_spec(cfg.reference)
-        if cfg.reference_options or spec_options:
-            opts["reference_options"] = {**(cfg.reference_options or {}), **spec_options}
-        opts.update(factory.env_options)
-        opts.pop("obs_mode", None)
-        self.env = FullCarEnv(f"flat/{reference}", **opts)
-        self.agent = factory.build(self.env)
-        self.layout = self.env.obs_layout
-        self.params = dict(self.env.params)
-        self.system = linear_system(self.params, self.env.dt)
-        self.dt = float(self.env.dt)
+        spec, self.policy = _controller_agent(cfg.agent)
+        env_options = dict(getattr(self.policy, "env_options", {}) or {})
+        if env_options.get("obs_mode", "full") != "full":
+            raise ConfigError(
+                f"invalid value for `agent`: {cfg.agent!r} reads the {env_options['obs_mode']!r} observation "
+                "(allowed: a policy of the 'full' observation, which the estimator gives)"
+            )
+        self.builder = ObservationBuilder(
+            spec,
+            cfg.reference,
+            reference_options=cfg.reference_options,
+            dt=cfg.dt,
+            duration=cfg.duration,
+            preset=cfg.preset,
+            params=cfg.params,
+            preview_steps=int(env_options.get("preview_steps", cfg.preview_steps)),
+            road_profile=cfg.road_profile,
+            road_preview=cfg.road_preview,
+            scaled=bool(env_options.get("scaled", False)),
+        )
+        self.layout = self.builder.layout
+        if (
+            self.policy is not None
+            and getattr(self.policy, "observation_dim", self.layout.dim) != self.layout.dim
+        ):
+            raise ConfigError(
+                f"invalid value for `agent`: {cfg.agent!r} expects observation dim {self.policy.observation_dim}, "
+                f"the deploy observation has {self.layout.dim} (preview_steps={self.layout.preview_steps})"
+            )
+        self.params = self.builder.params
+        self.dt = float(cfg.dt)
+        self.system = linear_system(self.params, self.dt)
         noise = (
             DEFAULT_SENSOR_NOISE
             if cfg.sensor_noise is None
@@ -160,18 +169,6 @@ class HostPipeline:
         )
         self.kf = SteadyStateKalman(self.system, noise, resolution=sensor_resolution(self.codec))
         self.lpf = ActuatorLpf.from_system(self.system)
-        self.builder = ObservationBuilder(
-            self.layout,
-            reference,
-            dt=self.dt,
-            duration=cfg.duration,
-            preset=opts.get("preset", "default"),
-            params=opts.get("params"),
-            reference_options=opts.get("reference_options"),
-            road_profile=cfg.road_profile,
-        )
-        if cfg.road_preview not in ("hold", "zero"):
-            raise ConfigError(f"invalid value for `road_preview`: {cfg.road_preview!r} (allowed: hold, zero)")
         v_max = cfg.v_max if cfg.v_max is not None else (self.params.get("speed_limit") or 0.3)
         if not 0 < v_max <= DBC_V_MAX:
             raise ConfigError(
@@ -231,8 +228,7 @@ class HostPipeline:
         road_hat = self.kf.road.copy()
         if state is not None:
             x_hat = np.asarray(state, dtype=np.float64)
-        preview = road if road is not None else (road_hat if self.cfg.road_preview == "hold" else None)
-        obs = self.builder.build(x_hat, preview)
+        obs = self.builder.build(x_hat, road_hat if road is None else road)
         y_d = self.builder.reference_now()
         pos, vel = x_hat[ACTUATOR], x_hat[ACTUATOR_SPEED]
         t0 = self.clock()
@@ -240,8 +236,11 @@ class HostPipeline:
         u = v_des = None
         error = ""
         try:
-            raw, _ = self.agent.predict(obs, deterministic=True)
-            action = np.asarray(raw, dtype=np.float64)
+            if self.policy is None:
+                action = self.builder.act()
+            else:
+                raw, _ = self.policy.predict(obs, deterministic=True)
+                action = np.asarray(raw, dtype=np.float64)
         except Exception as e:  # the supervisor turns a failing controller into FAULT
             error = f"{type(e).__name__}: {e}"
         compute = self.clock() - t0
