@@ -70,11 +70,13 @@ def test_export_matches_sb3_on_random_and_real_observations(exports, name):
     assert err <= TOL, f"{name}: max |ONNX - SB3| = {err}"
     # Not a trivial agreement: the actions vary and reach into the action box.
     assert want.std(axis=0).min() > 1e-3
-    # One observation at a time gives the same as the batch.
+    # The exporter's graphs run on the direct evaluator, and one observation at a time gives the
+    # same bits as the batch.
+    assert policy.backend == "mlp", policy.tract_reason
     for i in (0, 17, obs.shape[0] - 1):
         one, _ = policy.predict(obs[i])
         assert one.shape == (4,)
-        np.testing.assert_allclose(one, got[i], atol=1e-6)
+        np.testing.assert_array_equal(one, got[i])  # bit for bit, whatever the batch size
 
 
 def test_vecnormalize_is_inside_the_graph(exports):

@@ -6,7 +6,8 @@
 //!   (a dual active-set method on the factored Hessian) with clarabel as the
 //!   reference and fallback.
 //! * [`passive`]: u = 0.
-//! * [`onnx`]: an exported RL policy (`taps export --onnx`) on `tract-onnx`.
+//! * [`onnx`]: an exported RL policy (`taps export --onnx`) on `tract-onnx`, with a
+//!   direct evaluator for MLP graphs one observation at a time.
 //! * [`agent`]: the common [`Agent`] trait and the batched [`act_batch`].
 //!
 //! Every agent reads x, the reference preview and the road preview from the
@@ -26,6 +27,7 @@ pub mod model;
 pub mod mpc;
 pub mod obs;
 pub mod onnx;
+mod onnx_mlp;
 pub mod passive;
 pub mod qp;
 pub mod riccati;

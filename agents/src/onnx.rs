@@ -27,6 +27,7 @@ use tract_onnx::prelude::*;
 use crate::agent::Agent;
 use crate::error::{AgentError, Result};
 use crate::obs::{ObsChecker, NU};
+use crate::onnx_mlp::MlpProgram;
 
 /// The metadata keys every exported policy carries.
 pub const REQUIRED_KEYS: [&str; 8] = [
@@ -168,6 +169,9 @@ impl OnnxMeta {
     }
 }
 
+/// How far the direct MLP evaluator may differ from tract on the load-time probes (actions are in [−1, 1]).
+const PROBE_TOLERANCE: f32 = 1e-5;
+
 /// An exported policy: raw observation in, env action out, on `tract-onnx`.
 ///
 /// One instance serves any batch size: a plan specialized for one observation
@@ -175,8 +179,17 @@ impl OnnxMeta {
 /// seen (a vector env's batch size is fixed, and tract's kernels are several
 /// times faster on a concrete size), and one for a symbolic batch. The plans are
 /// shared (`Arc`), so clones are cheap and run in parallel.
+///
+/// An MLP graph runs on a direct evaluator instead (`onnx_mlp`; [`OnnxPolicy::backend`] says
+/// which), once it has agreed with tract on probe observations at load. It is faster on one
+/// observation, the control loop's case, and it computes a batch row by row with the same
+/// arithmetic, so an action does not depend on the batch size (tract's kernels sum in another
+/// order for each size).
 #[derive(Debug, Clone)]
 pub struct OnnxPolicy {
+    mlp: Option<MlpProgram>,
+    /// Why the single-observation path is tract's, when it is.
+    tract_reason: Option<String>,
     single: Arc<Plan>,
     batch: Arc<Plan>,
     typed: Arc<TypedModel>,
@@ -257,7 +270,14 @@ impl OnnxPolicy {
             ));
         }
         let checker = ObsChecker::new(&layout);
-        Ok(Self {
+        let compiled = proto
+            .graph
+            .as_ref()
+            .ok_or_else(|| "no graph".to_string())
+            .and_then(|g| MlpProgram::compile(g, meta.obs_dim, meta.action_dim));
+        let mut policy = Self {
+            mlp: None,
+            tract_reason: None,
             single: Arc::new(single),
             batch: Arc::new(batch),
             typed: Arc::new(typed),
@@ -266,7 +286,68 @@ impl OnnxPolicy {
             meta,
             checker,
             path: name.to_string(),
-        })
+        };
+        match compiled {
+            Ok(program) => match policy.probe(&program) {
+                Ok(()) => policy.mlp = Some(program),
+                Err(why) => policy.tract_reason = Some(why),
+            },
+            Err(why) => policy.tract_reason = Some(why),
+        }
+        Ok(policy)
+    }
+
+    /// Runs `program` and tract on a zero observation and on pseudo-random ones; `Err` says where they differ.
+    fn probe(&self, program: &MlpProgram) -> std::result::Result<(), String> {
+        let dim = self.meta.obs_dim;
+        let mut obs = vec![0f32; dim];
+        let mut state: u64 = 0x9e37_79b9_7f4a_7c15;
+        for round in 0..5 {
+            if round > 0 {
+                // Observations of every scale the normalization meets: [-2, 2] times 10^(round-2).
+                let scale = 10f32.powi(round - 2);
+                for v in obs.iter_mut() {
+                    state = state
+                        .wrapping_mul(6_364_136_223_846_793_005)
+                        .wrapping_add(1_442_695_040_888_963_407);
+                    *v = ((state >> 40) as f32 / (1u64 << 24) as f32 * 4.0 - 2.0) * scale;
+                }
+            }
+            let (mut want, mut got) = ([0f32; NU], [0f32; NU]);
+            self.run(&self.single, 1, &obs, &mut want)
+                .map_err(|e| format!("tract failed on a probe: {e}"))?;
+            program.run(&obs, &mut got);
+            for (j, (a, b)) in got.iter().zip(&want).enumerate() {
+                if (a - b).abs() > PROBE_TOLERANCE || !a.is_finite() {
+                    return Err(format!(
+                        "the direct evaluator gave {a} where tract gave {b} (probe {round}, action {j})"
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Which evaluator runs one observation: `"mlp"` (the direct MLP evaluator) or `"tract"`.
+    pub fn backend(&self) -> &'static str {
+        if self.mlp.is_some() {
+            "mlp"
+        } else {
+            "tract"
+        }
+    }
+
+    /// Why one observation runs on tract (`None` when it runs on the direct evaluator).
+    pub fn tract_reason(&self) -> Option<&str> {
+        self.tract_reason.as_deref()
+    }
+
+    /// The same policy with every observation on tract (for comparisons and benchmarks).
+    pub fn tract_only(mut self) -> Self {
+        if self.mlp.take().is_some() {
+            self.tract_reason = Some("tract_only() was asked for".into());
+        }
+        self
     }
 
     fn plans(
@@ -368,15 +449,7 @@ impl OnnxPolicy {
                 format!("{} entries from the graph", view.len()),
             ));
         }
-        if let Some(i) = view.iter().position(|v| !v.is_finite()) {
-            return Err(AgentError::Numerical {
-                what: "ONNX policy",
-                detail: format!(
-                    "the graph returned a non-finite action {} at index {i}",
-                    view[i]
-                ),
-            });
-        }
+        finite_action(view)?;
         actions.copy_from_slice(view);
         Ok(())
     }
@@ -385,20 +458,49 @@ impl OnnxPolicy {
     pub fn action(&self, obs: &[f32], action: &mut [f32]) -> Result<()> {
         crate::obs::check_action(action)?;
         self.check_rows(obs, action)?;
-        self.run(&self.single, 1, obs, action)
+        self.run_one(obs, action)
     }
 
-    /// Actions for a batch (rows × obs_dim → rows × 4), as one graph run.
+    fn run_one(&self, obs: &[f32], action: &mut [f32]) -> Result<()> {
+        match &self.mlp {
+            Some(program) => {
+                program.run(obs, action);
+                finite_action(action)
+            }
+            None => self.run(&self.single, 1, obs, action),
+        }
+    }
+
+    /// Actions for a batch (rows × obs_dim → rows × 4): row by row on the direct evaluator,
+    /// or as one graph run on tract.
     pub fn action_rows(&self, obs: &[f32], actions: &mut [f32]) -> Result<()> {
         let rows = self.check_rows(obs, actions)?;
-        match rows {
-            0 => Ok(()),
-            1 => self.run(&self.single, 1, obs, actions),
-            _ => {
+        match (rows, &self.mlp) {
+            (0, _) => Ok(()),
+            (_, Some(program)) => {
+                program.run_rows(obs, self.meta.obs_dim, actions, NU);
+                finite_action(actions)
+            }
+            (1, None) => self.run(&self.single, 1, obs, actions),
+            (_, None) => {
                 let plan = self.plan_for(rows)?;
                 self.run(&plan, rows, obs, actions)
             }
         }
+    }
+}
+
+/// A non-finite action from the graph is an error, never an output.
+fn finite_action(action: &[f32]) -> Result<()> {
+    match action.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(AgentError::Numerical {
+            what: "ONNX policy",
+            detail: format!(
+                "the graph returned a non-finite action {} at index {i}",
+                action[i]
+            ),
+        }),
+        None => Ok(()),
     }
 }
 
@@ -413,5 +515,30 @@ impl Agent for OnnxPolicy {
 
     fn name(&self) -> &'static str {
         "ONNX"
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+
+    fn shipped(name: &str) -> Vec<u8> {
+        let path = format!(
+            "{}/../py/taps_gym/data/policies/{name}/policy.onnx",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        std::fs::read(path).unwrap()
+    }
+
+    #[test]
+    fn the_probe_rejects_a_program_of_another_graph() {
+        // Two policies of the same shape: the program of one must fail the other's probes.
+        let ppo = OnnxPolicy::from_bytes(&shipped("ppo"), "ppo").unwrap();
+        let robust = OnnxPolicy::from_bytes(&shipped("ppo-robust"), "ppo-robust").unwrap();
+        let program = ppo.mlp.clone().expect("ppo runs on the direct evaluator");
+        assert!(ppo.probe(&program).is_ok());
+        let why = robust.probe(&program).unwrap_err();
+        assert!(why.contains("where tract gave"), "{why}");
     }
 }

@@ -2,9 +2,12 @@
 
 //! `OnnxPolicy` on the shipped exports (`py/taps_gym/data/policies/*/policy.onnx`): metadata, batch
 //! consistency, the agent trait, and the named errors for bad files and bad observations.
-//! That its actions equal onnxruntime's and SB3's is checked from Python (tests/test_onnx.py).
+//! The direct MLP evaluator against tract on the same graphs, and its fallback to tract. That the actions equal onnxruntime's and SB3's is checked from Python
+//! (tests/test_onnx.py).
 
 use std::path::PathBuf;
+
+mod common;
 
 use prost::Message;
 use taps_agents::{act_batch, Agent, AgentError, OnnxPolicy};
@@ -76,16 +79,15 @@ fn batch_rows_equal_single_observations_and_stay_in_the_action_box() {
         let obs = observations(rows, p.obs_dim(), 7);
         let mut batch = vec![0f32; rows * 4];
         p.action_rows(&obs, &mut batch).unwrap();
+        assert_eq!(p.backend(), "mlp", "{name}: {:?}", p.tract_reason());
         let mut one = [0f32; 4];
         let mut moved = 0.0f32;
         for (r, o) in obs.chunks(p.obs_dim()).enumerate() {
             p.action(o, &mut one).unwrap();
+            // Bit for bit: a row's action does not depend on the batch it came in.
+            assert_eq!(one, batch[r * 4..r * 4 + 4], "{name} row {r}");
             for j in 0..4 {
-                let (a, b) = (one[j], batch[r * 4 + j]);
-                assert!(
-                    (a - b).abs() <= 1e-6,
-                    "{name} row {r} action {j}: {a} vs {b}"
-                );
+                let a = one[j];
                 assert!(
                     (-1.0..=1.0).contains(&a),
                     "{name}: action {a} outside [-1, 1]"
@@ -203,4 +205,122 @@ fn bad_files_are_named_errors() {
         Err(AgentError::OnnxMetadata { key, .. }) => assert_eq!(key, "taps.obs_normalization"),
         other => panic!("expected OnnxMetadata, got {other:?}"),
     }
+}
+
+/// The largest |a − b| between the direct evaluator and tract over `rows` observations.
+fn direct_vs_tract(bytes: &[u8], name: &str, rows: usize) -> f32 {
+    let direct = OnnxPolicy::from_bytes(bytes, name).unwrap();
+    assert_eq!(
+        direct.backend(),
+        "mlp",
+        "{name}: {:?}",
+        direct.tract_reason()
+    );
+    let tract = direct.clone().tract_only();
+    assert_eq!(tract.backend(), "tract");
+    let dim = direct.obs_dim();
+    // Observations at the scales a car produces and far beyond (the graph clips them).
+    let mut obs = observations(rows, dim, 11);
+    for (r, row) in obs.chunks_mut(dim).enumerate() {
+        let scale = 10f32.powi((r % 5) as i32 - 2);
+        row.iter_mut().for_each(|v| *v *= scale);
+    }
+    let (mut a, mut b) = ([0f32; 4], [0f32; 4]);
+    let mut worst = 0f32;
+    let mut moved = 0f32;
+    for row in obs.chunks(dim) {
+        direct.action(row, &mut a).unwrap();
+        tract.action(row, &mut b).unwrap();
+        for j in 0..4 {
+            worst = worst.max((a[j] - b[j]).abs());
+            moved = moved.max((a[j] - a[0]).abs());
+        }
+    }
+    assert!(
+        moved > 1e-4,
+        "{name}: the actions do not depend on the observation"
+    );
+    // A batch: tract as one graph run, the direct evaluator row by row.
+    let (mut da, mut ta) = (vec![0f32; rows * 4], vec![0f32; rows * 4]);
+    direct.action_rows(&obs, &mut da).unwrap();
+    tract.action_rows(&obs, &mut ta).unwrap();
+    for (x, y) in da.iter().zip(&ta) {
+        worst = worst.max((x - y).abs());
+    }
+    worst
+}
+
+#[test]
+fn direct_evaluator_runs_the_shipped_policies_as_tract_does() {
+    for name in ["ppo", "sac", "ppo-robust", "ppo-mpc"] {
+        let bytes = std::fs::read(shipped(name)).unwrap();
+        let worst = direct_vs_tract(&bytes, name, 200);
+        // tract sums in another order, with fused multiply-adds: ~1e-6 apart on these graphs.
+        assert!(worst <= 1e-5, "{name}: direct vs tract differ by {worst}");
+    }
+}
+
+#[test]
+fn direct_evaluator_matches_tract_at_other_widths() {
+    let bytes = std::fs::read(shipped("sac")).unwrap();
+    for (width, seed) in [(64, 1u64), (17, 2), (300, 3)] {
+        let resized = common::resize_hidden_layers(&bytes, width, seed);
+        let worst = direct_vs_tract(&resized, &format!("sac-{width}"), 100);
+        assert!(
+            worst <= 1e-5,
+            "width {width}: direct vs tract differ by {worst}"
+        );
+    }
+}
+
+#[test]
+fn a_graph_the_direct_evaluator_cannot_read_stays_on_tract() {
+    let bytes = std::fs::read(shipped("ppo")).unwrap();
+    let mut proto = ModelProto::decode(bytes.as_slice()).unwrap();
+    let graph = proto.graph.as_mut().unwrap();
+    // `Softplus` is an op tract runs and the direct evaluator does not.
+    let tanh = graph.node.iter_mut().find(|n| n.op_type == "Tanh").unwrap();
+    tanh.op_type = "Softplus".into();
+    let p = OnnxPolicy::from_bytes(&proto.encode_to_vec(), "softplus.onnx").unwrap();
+    assert_eq!(p.backend(), "tract");
+    assert_eq!(p.tract_reason(), Some("op Softplus"));
+    let mut a = [0f32; 4];
+    p.action(&observations(1, p.obs_dim(), 5), &mut a).unwrap();
+    assert!(a.iter().all(|v| v.is_finite() && v.abs() <= 1.0), "{a:?}");
+    // Batches of one and of many agree on tract too.
+    let obs = observations(3, p.obs_dim(), 5);
+    let mut rows = [0f32; 12];
+    p.action_rows(&obs, &mut rows).unwrap();
+    for (row, o) in rows.chunks(4).zip(obs.chunks(p.obs_dim())) {
+        p.action(o, &mut a).unwrap();
+        for (x, y) in row.iter().zip(&a) {
+            assert!((x - y).abs() <= 1e-6, "{x} vs {y}");
+        }
+    }
+}
+
+#[test]
+fn gemm_alpha_is_honoured() {
+    // A Gemm with alpha = 0.5: the evaluator must scale as tract does to agree with it.
+    let bytes = std::fs::read(shipped("sac")).unwrap();
+    let mut proto = ModelProto::decode(bytes.as_slice()).unwrap();
+    let graph = proto.graph.as_mut().unwrap();
+    let gemm = graph.node.iter_mut().find(|n| n.op_type == "Gemm").unwrap();
+    gemm.attribute.retain(|a| a.name != "alpha");
+    gemm.attribute.push(tract_onnx::pb::AttributeProto {
+        name: "alpha".into(),
+        f: 0.5,
+        r#type: 1,
+        ..Default::default()
+    });
+    let halved = proto.encode_to_vec();
+    let worst = direct_vs_tract(&halved, "alpha.onnx", 50);
+    assert!(worst <= 1e-5, "alpha: {worst}");
+    let original = OnnxPolicy::from_bytes(&bytes, "sac").unwrap();
+    let changed = OnnxPolicy::from_bytes(&halved, "alpha.onnx").unwrap();
+    let obs = observations(1, original.obs_dim(), 9);
+    let (mut a, mut b) = ([0f32; 4], [0f32; 4]);
+    original.action(&obs, &mut a).unwrap();
+    changed.action(&obs, &mut b).unwrap();
+    assert_ne!(a, b, "alpha must change the action");
 }

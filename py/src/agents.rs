@@ -336,7 +336,8 @@ pub fn solve_dare<'py>(
     Ok(d)
 }
 
-/// An exported policy (`taps export --onnx`) on `tract-onnx`: raw observation in, env action out.
+/// An exported policy (`taps export --onnx`): raw observation in, env action out, on the direct
+/// MLP evaluator or on `tract-onnx` (`backend`).
 #[pyclass(module = "taps_gym._core")]
 #[derive(Debug)]
 pub struct OnnxAgent {
@@ -353,7 +354,7 @@ impl OnnxAgent {
         Ok(Self { inner })
     }
 
-    /// Actions (N × 4, float32) for observations (N × obs_dim, float32), one graph run.
+    /// Actions (N × 4, float32) for observations (N × obs_dim, float32).
     fn act(
         &self,
         py: Python<'_>,
@@ -387,5 +388,15 @@ impl OnnxAgent {
     #[getter]
     fn path(&self) -> String {
         self.inner.path().to_string()
+    }
+
+    #[getter]
+    fn backend(&self) -> &'static str {
+        self.inner.backend()
+    }
+
+    #[getter]
+    fn tract_reason(&self) -> Option<String> {
+        self.inner.tract_reason().map(str::to_string)
     }
 }

@@ -175,7 +175,7 @@ def solve_dare(
 
 @final
 class OnnxAgent:
-    """An exported policy (``taps export --onnx``) on tract-onnx: raw observation in, env action out."""
+    """An exported policy (``taps export --onnx``): raw observation in, env action out, on the direct MLP evaluator or on tract-onnx (``backend``)."""
 
     def __new__(cls, path: str) -> OnnxAgent: ...
     def act(self, obs: npt.NDArray[np.float32], actions: npt.NDArray[np.float32]) -> None: ...
@@ -186,6 +186,10 @@ class OnnxAgent:
     def action_dim(self) -> int: ...
     @property
     def path(self) -> str: ...
+    @property
+    def backend(self) -> str: ...
+    @property
+    def tract_reason(self) -> str | None: ...
 
 # -- the Rust deploy runtime (crate taps-deploy) ---------------------------------------------------
 

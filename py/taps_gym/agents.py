@@ -255,7 +255,11 @@ class MPC(_Agent):
 
 
 class OnnxPolicy(_Agent):
-    """An exported RL policy (``taps export POLICY --onnx OUT``) run in Rust on ``tract-onnx``; no torch.
+    """An exported RL policy (``taps export POLICY --onnx OUT``) run in Rust; no torch.
+
+    An MLP graph (what ``taps export`` writes) runs on a direct evaluator that agreed with
+    ``tract-onnx`` on probe observations at load; any other graph runs on tract. The direct
+    evaluator computes a batch row by row, so an action is bit-identical whatever the batch size.
 
     The graph maps the env's raw observation to the env's action, with the policy's observation
     normalization and action squashing inside, so ``predict`` gives SB3's
@@ -271,6 +275,8 @@ class OnnxPolicy(_Agent):
         env_options: the env options the policy needs: ``scaled``, ``preview_steps``, ``obs_mode``.
         suites: the suites the policy was made for.
         algo: the SB3 algorithm it was trained with.
+        backend: ``"mlp"`` (the direct evaluator) or ``"tract"``.
+        tract_reason: why the graph runs on tract (``None`` on the direct evaluator).
 
     Raises:
         ConfigError: a missing, truncated or invalid file, a graph that is not
@@ -295,6 +301,8 @@ class OnnxPolicy(_Agent):
         }
         self.suites: list[str] = [s for s in m["taps.suites"].split(",") if s]
         self.algo = m.get("taps.algo", "")
+        self.backend: str = self._inner.backend
+        self.tract_reason: str | None = self._inner.tract_reason
         self._layout: ObsLayout | None = None
 
     def __repr__(self) -> str:

@@ -119,3 +119,47 @@ pub fn first_move_state() -> Vec<f64> {
     let mut st = 21u64;
     (0..NX).map(|_| 0.002 * rand_pm1(&mut st)).collect()
 }
+
+/// Rewrites an exported MLP policy (`ModelProto` bytes) to hidden layers of `width` units with
+/// pseudo-random weights (uniform ±1/√fan-in, as a fresh torch layer): the same graph, ops and
+/// normalization as the export, for timing and checking a width we do not ship.
+pub fn resize_hidden_layers(bytes: &[u8], width: usize, seed: u64) -> Vec<u8> {
+    use prost::Message;
+    let mut proto = tract_onnx::pb::ModelProto::decode(bytes).unwrap();
+    let graph = proto.graph.as_mut().unwrap();
+    let dense: Vec<(String, String)> = graph
+        .node
+        .iter()
+        .filter(|n| n.op_type == "Gemm")
+        .map(|n| (n.input[1].clone(), n.input[2].clone()))
+        .collect();
+    assert!(dense.len() >= 2, "not an MLP: {} Gemm nodes", dense.len());
+    let mut state = seed;
+    let last = dense.len() - 1;
+    for (i, (weight, bias)) in dense.iter().enumerate() {
+        let init = |name: &str| {
+            graph
+                .initializer
+                .iter()
+                .position(|t| t.name == name)
+                .unwrap()
+        };
+        let (wi, bi) = (init(weight), init(bias));
+        // Gemm weights are (out, in) with transB=1, as torch exports them.
+        let dims = graph.initializer[wi].dims.clone();
+        let out = if i == last { dims[0] } else { width as i64 };
+        let fan_in = if i == 0 { dims[1] } else { width as i64 };
+        let bound = 1.0 / (fan_in as f64).sqrt();
+        let mut fill = |t: &mut tract_onnx::pb::TensorProto, shape: Vec<i64>| {
+            let n: i64 = shape.iter().product();
+            t.dims = shape;
+            t.float_data.clear();
+            t.raw_data = (0..n)
+                .flat_map(|_| ((rand_pm1(&mut state) * bound) as f32).to_le_bytes())
+                .collect();
+        };
+        fill(&mut graph.initializer[wi], vec![out, fan_in]);
+        fill(&mut graph.initializer[bi], vec![out]);
+    }
+    proto.encode_to_vec()
+}
