@@ -5,6 +5,7 @@ reported, the loop's correctness is asserted.
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -190,3 +191,65 @@ def test_a_fatal_error_sends_safe_frames_then_closes_the_log(tmp_path):
     data = read_log(log)
     assert not data.truncated and data["/command/supervised"]
     assert car.model.cmd.mode == Mode.SAFE
+
+
+class _SignallingBus(_FailingBus):
+    """A virtual bus that sends SIGTERM to this process from inside a send, the middle of a tick."""
+
+    def __init__(self, channel: str, signal_at: int):
+        super().__init__(channel, fail_after=10**9)
+        self.signal_at = signal_at
+        self.signalled_after: int | None = None
+
+    def send(self, msg, timeout=None):
+        import os
+        import signal
+
+        super().send(msg, timeout)
+        if self.signalled_after is None and len(self.sent) >= self.signal_at and msg.arbitration_id == 0x100:
+            self.signalled_after = len(self.sent)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+
+def test_sigterm_in_the_middle_of_a_tick_is_honoured_at_the_tick_boundary(tmp_path):
+    import threading
+    import uuid
+
+    from taps_gym.deploy.codec import Codec
+    from taps_gym.deploy.loop import DeployConfig, DeployLoop
+    from taps_gym.deploy.simcar import SimCar, SimCarConfig
+
+    codec = Codec()
+    assert codec.frame_id("SUSP_CMD") == 0x100  # the id _SignallingBus signals after
+    channel = f"sigterm-{uuid.uuid4().hex[:6]}"
+    car = SimCar(
+        SimCarConfig(interface="virtual", channel=channel, idle_exit=0.3, max_time=20, precise_timing=False)
+    )
+    bus = _SignallingBus(channel, signal_at=300)
+    loop = DeployLoop(
+        DeployConfig(
+            agent="lqr", reference="zero", duration=10.0, channel=channel, timeout_periods=10, deadline=0.1
+        ),
+        bus=bus,  # type: ignore[arg-type]
+    )
+    th = threading.Thread(target=car.run, daemon=True)
+    th.start()
+    rep = loop.run()  # the loop runs in the main thread, so it owns the signal handlers
+    th.join(timeout=10)
+    bus.shutdown()
+    assert rep.exit_code == 130 and rep.reason == "interrupted", rep.to_dict()
+    frames = [codec.decode(m, 0.0) for m in bus.sent]
+    names = [f.name for f in frames]
+    at = bus.signalled_after
+    assert at is not None and names[at - 1] == "SUSP_CMD"
+    # The tick the signal hit still sent its HOST_STATUS: no MODE ACTIVE command without it.
+    assert names[at] == "HOST_STATUS", names[at - 2 : at + 2]
+    assert frames[at - 1].signals["MODE"] != 0  # it was an ACTIVE command
+    # Every tick sent SUSP_CMD then HOST_STATUS, with counters that never skip.
+    assert names == ["SUSP_CMD", "HOST_STATUS"] * (len(names) // 2)
+    for name in ("SUSP_CMD", "HOST_STATUS"):
+        counters = [f.counter for f in frames if f.name == name]
+        assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters)), name
+    # Then SAFE frames, three of them.
+    last = [f for f in frames if f.name == "SUSP_CMD"][-3:]
+    assert all(f.signals["MODE"] == 0 and not any(f.signals[f"V_CMD_{i}"] for i in range(1, 5)) for f in last)

@@ -167,6 +167,8 @@ class DeployLoop:
         self._t0_wall = time.time()
         self._t0 = clock()
         self._stop = threading.Event()
+        #: The signal that asked the loop to stop (SIGINT/SIGTERM), honoured at a tick boundary.
+        self._signalled: int | None = None
         self._send_times: list[float] = []
         self._latencies: list[float] = []
         self._execs: list[float] = []
@@ -268,9 +270,13 @@ class DeployLoop:
         standby_since: float | None = None
         fault_since: float | None = None
         armed_once = False
-        previous_handler = None
+        previous_handlers: dict[int, Any] = {}
         if threading.current_thread() is threading.main_thread():
-            previous_handler = signal.signal(signal.SIGTERM, _raise_interrupt)
+            # A signal sets a flag that the loop reads between ticks, as in the Rust runtime: an
+            # exception raised mid-tick could split a tick (counters advanced, frames unsent) or
+            # leave a library's lock held. A second signal raises, in case the loop is stuck.
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                previous_handlers[signum] = signal.signal(signum, self._on_signal)
         rep = self.report
         realtime(cfg.rt_priority, self._notes)
         # The garbage collector runs after each tick's send, not in the middle of one.
@@ -282,6 +288,8 @@ class DeployLoop:
         tick = 0
         try:
             while not self._stop.is_set():
+                if self._signalled is not None:
+                    raise KeyboardInterrupt(f"signal {self._signalled}")
                 deadline = window + period - guard
                 self._wakes.append(max(0.0, self.clock() - window))
                 complete, arrival, taken = self._receive_until(deadline)
@@ -365,9 +373,14 @@ class DeployLoop:
             if gc_was_enabled:
                 gc.enable()
             self._shutdown(rep)
-            if previous_handler is not None:
-                signal.signal(signal.SIGTERM, previous_handler)
+            for signum, handler in previous_handlers.items():
+                signal.signal(signum, handler)
         return rep
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        if self._signalled is not None:
+            raise KeyboardInterrupt(f"signal {signum} again")
+        self._signalled = signum
 
     def _shutdown(self, rep: DeployReport) -> None:
         host = self.host
@@ -425,7 +438,3 @@ def realtime(priority: int, notes: list[str] | None = None) -> bool:
         if notes is not None:
             notes.append(f"real-time priority {priority} not set: {e}")
         return False
-
-
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
