@@ -14,7 +14,8 @@
 //! initializer, and every activation is one row. Anything else returns the
 //! reason, and [`crate::OnnxPolicy`] keeps running tract. The policy also runs
 //! both on probe observations at load and keeps tract if they disagree, so an
-//! op this module reads wrongly can cost speed but never change an action.
+//! op this module reads wrongly falls back to tract unless it agrees with tract
+//! on every probe.
 
 use std::collections::HashMap;
 use std::sync::Mutex;
