@@ -457,18 +457,7 @@ impl OnnxPolicy {
     /// The action for one observation (`obs_dim` entries → 4).
     pub fn action(&self, obs: &[f32], action: &mut [f32]) -> Result<()> {
         crate::obs::check_action(action)?;
-        self.check_rows(obs, action)?;
-        self.run_one(obs, action)
-    }
-
-    fn run_one(&self, obs: &[f32], action: &mut [f32]) -> Result<()> {
-        match &self.mlp {
-            Some(program) => {
-                program.run(obs, action);
-                finite_action(action)
-            }
-            None => self.run(&self.single, 1, obs, action),
-        }
+        self.action_rows(obs, action)
     }
 
     /// Actions for a batch (rows × obs_dim → rows × 4): row by row on the direct evaluator,

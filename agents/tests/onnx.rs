@@ -273,15 +273,20 @@ fn direct_evaluator_matches_tract_at_other_widths() {
     }
 }
 
-#[test]
-fn a_graph_the_direct_evaluator_cannot_read_stays_on_tract() {
-    let bytes = std::fs::read(shipped("ppo")).unwrap();
+/// The shipped policy `name` with `edit` applied to its first `op` node.
+fn edit_first(name: &str, op: &str, edit: impl FnOnce(&mut tract_onnx::pb::NodeProto)) -> Vec<u8> {
+    let bytes = std::fs::read(shipped(name)).unwrap();
     let mut proto = ModelProto::decode(bytes.as_slice()).unwrap();
     let graph = proto.graph.as_mut().unwrap();
+    edit(graph.node.iter_mut().find(|n| n.op_type == op).unwrap());
+    proto.encode_to_vec()
+}
+
+#[test]
+fn a_graph_the_direct_evaluator_cannot_read_stays_on_tract() {
     // `Softplus` is an op tract runs and the direct evaluator does not.
-    let tanh = graph.node.iter_mut().find(|n| n.op_type == "Tanh").unwrap();
-    tanh.op_type = "Softplus".into();
-    let p = OnnxPolicy::from_bytes(&proto.encode_to_vec(), "softplus.onnx").unwrap();
+    let softplus = edit_first("ppo", "Tanh", |tanh| tanh.op_type = "Softplus".into());
+    let p = OnnxPolicy::from_bytes(&softplus, "softplus.onnx").unwrap();
     assert_eq!(p.backend(), "tract");
     assert_eq!(p.tract_reason(), Some("op Softplus"));
     let mut a = [0f32; 4];
@@ -303,17 +308,15 @@ fn a_graph_the_direct_evaluator_cannot_read_stays_on_tract() {
 fn gemm_alpha_is_honoured() {
     // A Gemm with alpha = 0.5: the evaluator must scale as tract does to agree with it.
     let bytes = std::fs::read(shipped("sac")).unwrap();
-    let mut proto = ModelProto::decode(bytes.as_slice()).unwrap();
-    let graph = proto.graph.as_mut().unwrap();
-    let gemm = graph.node.iter_mut().find(|n| n.op_type == "Gemm").unwrap();
-    gemm.attribute.retain(|a| a.name != "alpha");
-    gemm.attribute.push(tract_onnx::pb::AttributeProto {
-        name: "alpha".into(),
-        f: 0.5,
-        r#type: 1,
-        ..Default::default()
+    let halved = edit_first("sac", "Gemm", |gemm| {
+        gemm.attribute.retain(|a| a.name != "alpha");
+        gemm.attribute.push(tract_onnx::pb::AttributeProto {
+            name: "alpha".into(),
+            f: 0.5,
+            r#type: 1,
+            ..Default::default()
+        });
     });
-    let halved = proto.encode_to_vec();
     let worst = direct_vs_tract(&halved, "alpha.onnx", 50);
     assert!(worst <= 1e-5, "alpha: {worst}");
     let original = OnnxPolicy::from_bytes(&bytes, "sac").unwrap();
