@@ -9,9 +9,13 @@ TAPS   := $(VENV)/bin/taps
 
 .PHONY: setup wheel wheel-smoke demo test test-rust test-py test-all lint stubs docs bench check-page clean
 
+UV     := $(VENV)/bin/uv
+
+# uv (from PyPI) installs the dependencies: from its cache it links files instead of unpacking
+# them again, which made torch's CUDA wheels a minute of every fresh venv. pip stays in the venv.
 $(PY):
 	$(PYTHON) -m venv $(VENV)
-	$(PIP) install --upgrade pip
+	$(PIP) install -q --upgrade pip uv
 
 # The local editable build targets x86-64-v3 (AVX2/FMA) when this CPU has AVX2; the wheel
 # (`make wheel`, what we ship) is built for baseline x86-64. Results are bit-identical.
@@ -21,7 +25,10 @@ LOCAL_RUSTFLAGS ?= $(shell grep -qw avx2 /proc/cpuinfo 2>/dev/null && echo -C ta
 # the tests need (the core alone is `pip install taps-gym`).
 setup: $(PY)
 	rm -f py/taps_gym/_core.cpython-*.so  # an old per-version build would shadow the abi3 one
-	RUSTFLAGS="$(LOCAL_RUSTFLAGS)" $(PIP) install -e '.[test,rl,deploy]'
+	@test -x $(UV) || $(PIP) install -q uv  # a venv made before uv was used
+	# --reinstall-package: uv would otherwise reuse its cached build of the package whatever changed
+	# in the Rust sources; cargo decides what to rebuild.
+	RUSTFLAGS="$(LOCAL_RUSTFLAGS)" $(UV) pip install --python $(PY) --reinstall-package taps-gym -e '.[test,rl,deploy]'
 
 # The shipped wheel in dist/: abi3, baseline x86-64, with an x86-64-v3 build inside that the
 # package takes at import on a CPU with AVX2/FMA (scripts/wheel.py; own cargo target folders).
@@ -42,7 +49,7 @@ test: setup test-rust test-py
 
 # Everything, including the Ray tests against a local Ray instance.
 test-all: test
-	$(PIP) install -e '.[test,ray]'
+	$(UV) pip install --python $(PY) -e '.[test,ray]'
 	$(VENV)/bin/pytest -m ray
 
 # The option tables of _core.pyi and docs/model.md are generated from the Rust SimSpec.

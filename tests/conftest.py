@@ -179,12 +179,19 @@ def only_acceptable_warnings() -> Iterator[list[warnings.WarningMessage]]:
 
 @pytest.fixture(scope="session")
 def binary() -> Path:
-    """The debug build of this checkout's `taps-deploy` (incremental: a no-op after `cargo test`);
-    the package finds it through ``TAPS_DEPLOY_BIN`` from here on."""
+    """This checkout's `taps-deploy` as `make test-rust` builds it (the test profile, in target/debug);
+    the package finds it through ``TAPS_DEPLOY_BIN`` from here on.
+
+    The command is make test-rust's own, so after it this is a no-op: a plain ``cargo build`` would
+    build every dependency again in the dev profile (minutes of CI), and with other features."""
     if shutil.which("cargo") is None:
         pytest.skip("cargo is not installed")
     run = subprocess.run(
-        ["cargo", "build", "-q", "-p", "taps-deploy"], cwd=ROOT, capture_output=True, text=True, timeout=900
+        ["cargo", "test", "-q", "--workspace", "--exclude", "taps-py", "--no-run"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=1800,
     )
     assert run.returncode == 0, run.stderr[-3000:]
     path = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "debug" / "taps-deploy"

@@ -88,6 +88,20 @@ def test_next_step_reset_ignores_the_action_and_gives_reward_zero():
     np.testing.assert_array_equal(info["u"], 0.0)
 
 
+def test_vector_info_counts_are_the_single_env_counts_per_car():
+    """The batched counts (converted in one pass) are each car's own counts, as int64 arrays."""
+    venv = make_vec(num_envs=4, scenario="iso-c/zero", duration=0.5)
+    venv.reset(seed=3)
+    # Car k clips k of its four actions; the step counter runs on.
+    actions = np.array([[2.0 if j < k else 0.1 for j in range(4)] for k in range(4)], np.float32)
+    for step in range(1, 4):
+        _, _, _, _, info = venv.step(actions)
+        np.testing.assert_array_equal(info["clipped"], [0, 1, 2, 3])
+        np.testing.assert_array_equal(info["step"], step)
+        for key in ("clipped", "saturated_travel", "saturated_speed", "step", "lift_off", "end_stop"):
+            assert info[key].dtype == np.int64 and info[key].shape == (4,), key
+
+
 def test_vector_info_has_batched_arrays_and_masks(rng):
     venv = make_vec(num_envs=3, scenario="iso-c/zero", duration=0.5)
     venv.reset(seed=1)

@@ -91,7 +91,9 @@ echo "editable        $h_local"
 [[ "$h_fast" == "$h_base" && "$h_base" == "$h_local" ]] || fail "the builds give different trajectories"
 
 step "add the rl extra, taps train --algo ppo --suite smoke --timesteps 2048"
-"$V/pip" install -q "$WHEEL[rl]"
+# uv (from make setup) resolves the same extra from the same index; it links torch's CUDA wheels
+# from its cache where pip would unpack 4 GB again. The core install above stays on pip.
+"$ROOT/.venv/bin/uv" pip install -q --python "$V/python" "$WHEEL[rl]"
 echo "venv with rl: $(du -sh "$TMP/venv" | cut -f1)"
 "$V/taps" train --algo ppo --suite smoke --timesteps 2048 --out run --quiet >train.log 2>&1 || { cat train.log; fail "taps train"; }
 tail -n 1 train.log

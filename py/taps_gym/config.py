@@ -198,8 +198,12 @@ def info_from_stats(stats: np.ndarray) -> dict[str, Any]:
         "cost_control": stats[:, s["COST_CONTROL"]],
         "lateral_acc": stats[:, s["LATERAL_ACC"]],
     }
-    for key, col in _COUNTS:
-        info[key] = stats[:, col].astype(np.int64)
+    # The count columns are adjacent: one strided pass converts them all into contiguous rows
+    # (six `astype` passes over the same cache lines were a tenth of a 1024-car step).
+    counts = np.empty((len(_COUNTS), stats.shape[0]), dtype=np.int64)
+    np.copyto(counts, stats[:, _COUNT_COLS].T, casting="unsafe")
+    for (key, _), row in zip(_COUNTS, counts, strict=True):
+        info[key] = row
     return info
 
 
@@ -214,4 +218,8 @@ _COUNTS = (
     ("step", STAT["STEP"]),
     ("lift_off", STAT["LIFT_OFF"]),
     ("end_stop", STAT["END_STOP"]),
+)
+_COUNT_COLS = slice(_COUNTS[0][1], _COUNTS[-1][1] + 1)
+assert [c for _, c in _COUNTS] == list(range(_COUNT_COLS.start, _COUNT_COLS.stop)), (
+    "count columns not adjacent"
 )
