@@ -46,6 +46,11 @@ ROOT = Path(__file__).resolve().parents[1]
         ["--bus-arg", "port=abc"],
         ["--bus-arg", "nokey"],
         ["--rate", "abc"],
+        ["--cpu", "4096"],
+        ["--report", "/nonexistent/dir/report.json"],
+        ["--agent", "mpc:horizon=0"],
+        ["--agent", "mpc:horizon=1001"],
+        ["--agent", "mpc:horizon=abc"],
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(binary: Path, args: list[str]):
@@ -66,6 +71,8 @@ def test_bad_arguments_exit_2_with_one_line(binary: Path, args: list[str]):
         (["--reference", "zero:z=1"], "`z`"),
         (["--reference", "custom"], "reference"),
         (["--reference", "sine:period=0"], "reference.period"),
+        (["--reference", "step:theta=1e9"], "reference.theta"),
+        (["--reference", "sine:z=1000"], "reference.z"),
         (["--road-profile", "/nonexistent/road.csv"], "/nonexistent/road.csv"),
     ],
 )
@@ -73,6 +80,30 @@ def test_a_bad_reference_or_road_profile_exits_2_naming_it(binary: Path, args: l
     run = subprocess.run([str(binary), *args, "--duration", "1"], capture_output=True, text=True, timeout=30)
     assert run.returncode == 2, run.stdout + run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and named in run.stderr, run.stderr
+
+
+def test_an_mpc_horizon_beyond_the_default_preview_extends_the_preview(binary: Path, tmp_path: Path):
+    """`--agent mpc:horizon=30` (the example of `--help`) runs: the host previews 30 steps."""
+    report = tmp_path / "report.json"
+    run = subprocess.run(
+        [
+            str(binary),
+            "--agent",
+            "mpc:horizon=30",
+            "--sim-car",
+            "flat",
+            "--duration",
+            "0.3",
+            "--report",
+            str(report),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    rep = json.loads(report.read_text())
+    assert rep["active_ticks"] == 30 and rep["fault"] == "NONE", rep
 
 
 def test_no_hub_is_a_fatal_bus_error_exit_1(binary: Path):

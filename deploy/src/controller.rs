@@ -13,7 +13,7 @@ use taps_env_core::road::{Profile, RoadStream};
 use taps_env_core::{CostWeights, ObsLayout, ObsMode, Reference, Road, VehicleParams};
 
 use crate::error::{DeployError, Result};
-use crate::host::{build_agent, onnx_policy, HostConfig};
+use crate::host::{agent_preview_steps, build_agent, onnx_policy, HostConfig};
 
 /// The agent and its observation: state estimate, reference preview, road preview.
 pub struct Controller {
@@ -79,7 +79,8 @@ impl Controller {
                     (layout, Box::new(policy), scaled)
                 }
                 None => {
-                    let layout = ObsLayout::new(ObsMode::Full, cfg.preview_steps)?;
+                    let steps = agent_preview_steps(&cfg.agent, cfg.preview_steps)?;
+                    let layout = ObsLayout::new(ObsMode::Full, steps)?;
                     let agent = build_agent(&cfg.agent, &cm, &layout)?;
                     (layout, agent, scaled)
                 }

@@ -33,7 +33,8 @@ pub struct HostConfig {
     pub preset: String,
     /// The control period, s.
     pub dt: f64,
-    /// H: the previews cover k..k+H (an ONNX policy's own H replaces it).
+    /// H: the previews cover k..k+H (an ONNX policy's own H replaces it; an MPC horizon
+    /// beyond it extends it, [`agent_preview_steps`]).
     pub preview_steps: usize,
     /// Seconds of ACTIVE control.
     pub duration: f64,
@@ -127,10 +128,8 @@ fn road_model(cm: &ControlModel, kv: &[(String, String)]) -> Result<ControlModel
     Ok(cm.clone().with_road_hold(hold)?)
 }
 
-/// The agent of a spec (`passive`, `lqr[:mode=M]`, `mpc[:horizon=N]`, both with
-/// `road_model=foh|zoh`) for a model and layout (observations in SI units, unscaled).
-/// `onnx:PATH` is built by [`onnx_policy`].
-pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<Box<dyn Agent>> {
+/// The name and the `key=value` options of an agent spec `NAME[:key=value,...]`.
+fn agent_spec(spec: &str) -> Result<(&str, Vec<(String, String)>)> {
     let (name, opts) = spec.split_once(':').unwrap_or((spec, ""));
     let mut kv = Vec::new();
     for item in opts.split(',').filter(|s| !s.trim().is_empty()) {
@@ -139,6 +138,37 @@ pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<
         })?;
         kv.push((k.trim().to_string(), v.trim().to_string()));
     }
+    Ok((name, kv))
+}
+
+fn parse_horizon(v: &str) -> Result<usize> {
+    let max = taps_env_core::observation::MAX_PREVIEW_STEPS;
+    v.parse()
+        .ok()
+        .filter(|h| (1..=max).contains(h))
+        .ok_or_else(|| DeployError::invalid("horizon", v, format!("an integer 1..={max} steps")))
+}
+
+/// The preview steps the host observes for a (non-ONNX) agent spec: `preview_steps`, or an
+/// MPC's horizon where that is longer (its prediction reads the previews over the horizon).
+pub fn agent_preview_steps(spec: &str, preview_steps: usize) -> Result<usize> {
+    let (name, kv) = agent_spec(spec)?;
+    let mut steps = preview_steps;
+    if name == "mpc" {
+        for (k, v) in &kv {
+            if k == "horizon" {
+                steps = steps.max(parse_horizon(v)?);
+            }
+        }
+    }
+    Ok(steps)
+}
+
+/// The agent of a spec (`passive`, `lqr[:mode=M]`, `mpc[:horizon=N]`, both with
+/// `road_model=foh|zoh`) for a model and layout (observations in SI units, unscaled).
+/// `onnx:PATH` is built by [`onnx_policy`].
+pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<Box<dyn Agent>> {
+    let (name, kv) = agent_spec(spec)?;
     let bad_key = |k: &str, allowed: &str| DeployError::invalid("agent option", k, allowed);
     match name {
         "passive" => {
@@ -173,11 +203,7 @@ pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<
             for (k, v) in &kv {
                 let flag = || matches!(v.as_str(), "1" | "true" | "True" | "yes");
                 match k.as_str() {
-                    "horizon" => {
-                        horizon = v.parse().map_err(|_| {
-                            DeployError::invalid("horizon", v, "an integer 1..=preview_steps")
-                        })?;
-                    }
+                    "horizon" => horizon = parse_horizon(v)?,
                     "speed_constraints" => options.speed_constraints = flag(),
                     "travel_state_constraints" => options.travel_state_constraints = flag(),
                     "road_model" => {}

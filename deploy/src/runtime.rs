@@ -859,6 +859,15 @@ pub fn run_host_logged(
     Ok(rep)
 }
 
+/// The ids of the CPUs this process may be pinned to (`--cpu`).
+pub fn available_cpus() -> Vec<usize> {
+    core_affinity::get_core_ids()
+        .unwrap_or_default()
+        .into_iter()
+        .map(|id| id.id)
+        .collect()
+}
+
 /// SCHED_FIFO at `priority` (1..99) for this thread; 0 does nothing. Best effort: a note on failure.
 pub fn realtime(priority: u8, cpu: Option<usize>, mlock: bool, notes: &mut Vec<String>) {
     if priority > 0 {

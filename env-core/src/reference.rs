@@ -9,6 +9,28 @@ use std::sync::Arc;
 
 use crate::error::{EnvError, Result};
 use crate::model::NY;
+use crate::nonlinear::MAX_ATTITUDE;
+
+/// The largest heave a step or sine reference may ask for, m: four times the default
+/// actuator travel (0.25 m), far beyond what a car can follow, so that only a typo or a unit
+/// error (mm for m) is refused.
+pub const MAX_HEAVE: f64 = 1.0;
+
+/// The first of [z, θ, φ] that is not finite or lies beyond what a car can be asked for
+/// (|z| ≤ [`MAX_HEAVE`], |θ|, |φ| ≤ [`MAX_ATTITUDE`], the nonlinear plant's validity
+/// envelope): its name, its value and the allowed range.
+fn out_of_range(zthetaphi: [f64; 3]) -> Option<(&'static str, f64, &'static str)> {
+    const ATTITUDE: &str = "a finite number in [-π/4, π/4] rad (45°, the validity envelope)";
+    let axes = [
+        ("z", MAX_HEAVE, "a finite number in [-1, 1] m"),
+        ("theta", MAX_ATTITUDE, ATTITUDE),
+        ("phi", MAX_ATTITUDE, ATTITUDE),
+    ];
+    axes.into_iter()
+        .zip(zthetaphi)
+        .find(|((_, max, _), v)| !(v.abs() <= *max))
+        .map(|((axis, _, allowed), v)| (axis, v, allowed))
+}
 
 /// A user-supplied reference sampled at the env's dt.
 #[derive(Debug, Clone, PartialEq)]
@@ -33,15 +55,15 @@ impl CustomReference {
                 "at least one row of [z, theta, phi]",
             ));
         }
-        if let Some((i, _)) = positions
+        if let Some((i, (axis, v, allowed))) = positions
             .iter()
             .enumerate()
-            .find(|(_, r)| r.iter().any(|v| !v.is_finite()))
+            .find_map(|(i, r)| out_of_range(*r).map(|e| (i, e)))
         {
             return Err(EnvError::invalid(
-                format!("reference.positions[{i}]"),
-                "non-finite",
-                "finite numbers",
+                format!("reference.positions[{i}].{axis}"),
+                v,
+                allowed,
             ));
         }
         let accelerations = match accelerations {
@@ -179,12 +201,11 @@ impl Reference {
 
     /// Checks the parameters.
     pub fn validate(&self) -> Result<()> {
-        let finite = |field: &str, v: f64| {
-            if v.is_finite() {
-                Ok(())
-            } else {
-                Err(EnvError::invalid(field, v, "a finite number"))
+        let amplitudes = |z: f64, theta: f64, phi: f64| match out_of_range([z, theta, phi]) {
+            Some((axis, v, allowed)) => {
+                Err(EnvError::invalid(format!("reference.{axis}"), v, allowed))
             }
+            None => Ok(()),
         };
         match self {
             Self::Zero | Self::Custom(_) => Ok(()),
@@ -195,9 +216,7 @@ impl Reference {
                 phi,
                 t_step,
             } => {
-                finite("reference.z", *z)?;
-                finite("reference.theta", *theta)?;
-                finite("reference.phi", *phi)?;
+                amplitudes(*z, *theta, *phi)?;
                 if !(t_step.is_finite() && *t_step >= 0.0) {
                     return Err(EnvError::invalid(
                         "reference.t_step",
@@ -213,9 +232,7 @@ impl Reference {
                 phi,
                 period,
             } => {
-                finite("reference.z", *z)?;
-                finite("reference.theta", *theta)?;
-                finite("reference.phi", *phi)?;
+                amplitudes(*z, *theta, *phi)?;
                 if !(period.is_finite() && *period > 0.0) {
                     return Err(EnvError::invalid(
                         "reference.period",
@@ -282,6 +299,56 @@ impl Reference {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn amplitudes_beyond_the_envelope_are_refused_naming_the_field() {
+        let step = |z, theta, phi| Reference::Step {
+            z,
+            theta,
+            phi,
+            t_step: 1.0,
+        };
+        let sine = |z, theta, phi| Reference::Sine {
+            z,
+            theta,
+            phi,
+            period: 2.0,
+        };
+        let field = |r: Reference| match r.validate() {
+            Err(EnvError::InvalidParameter { field, allowed, .. }) => Some((field, allowed)),
+            Ok(()) => None,
+            Err(e) => Some((format!("another error: {e}"), String::new())),
+        };
+        // The bounds themselves are allowed.
+        assert_eq!(field(step(MAX_HEAVE, MAX_ATTITUDE, -MAX_ATTITUDE)), None);
+        assert_eq!(field(sine(-MAX_HEAVE, -MAX_ATTITUDE, MAX_ATTITUDE)), None);
+        let refused = [
+            (step(0.0, 1e9, 0.0), "reference.theta"),
+            (step(0.0, 0.0, -0.8), "reference.phi"),
+            (sine(1.0001, 0.0, 0.0), "reference.z"),
+            (sine(0.0, MAX_ATTITUDE + 1e-12, 0.0), "reference.theta"),
+            (sine(f64::NAN, 0.0, 0.0), "reference.z"),
+        ];
+        for (r, want) in refused {
+            let got = field(r);
+            assert_eq!(got.as_ref().map(|f| f.0.as_str()), Some(want));
+            assert!(got.is_some_and(|f| f.1.contains('[')));
+        }
+        // A custom reference, row by row.
+        let custom =
+            CustomReference::new(vec![[0.0; 3], [0.0, 0.0, 0.0], [0.0, 2.0, 0.0]], None, 0.01);
+        assert!(
+            matches!(&custom, Err(EnvError::InvalidParameter { field, .. }) if field == "reference.positions[2].theta"),
+            "{custom:?}"
+        );
+        assert!(
+            CustomReference::new(vec![[MAX_HEAVE, MAX_ATTITUDE, -MAX_ATTITUDE]], None, 0.01)
+                .is_ok()
+        );
+        // A sum of references is checked part by part.
+        let sum = Reference::Combined(vec![step(0.0, 0.1, 0.0), sine(0.0, 0.0, 2.0)]);
+        assert_eq!(field(sum).map(|f| f.0), Some("reference.phi".into()));
+    }
 
     #[test]
     fn step_switches_at_t_step() {

@@ -77,6 +77,8 @@ class FullCarVectorEnv(VectorEnv):
         )
         self._all_true = np.ones(self.num_envs, dtype=bool)
         self._all_true.flags.writeable = False
+        # Gymnasium's `_key` masks: every car reports every key at every step (one read-only array).
+        self._info_masks = {f"_{k}": self._all_true for k in info_from_stats(self._buffers[1])}
         self._was_reset = False
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
@@ -124,7 +126,7 @@ class FullCarVectorEnv(VectorEnv):
         truncated = (done & _core.DONE_TRUNCATED) != 0
         terminated = (done & _core.DONE_TERMINATED) != 0
         info = info_from_stats(stats)
-        info.update({f"_{k}": self._all_true for k in list(info)})
+        info.update(self._info_masks)
         return obs, rewards, terminated, truncated, info
 
     def state(self, i: int) -> np.ndarray:

@@ -216,6 +216,33 @@ fn config(args: &Args) -> Result<RunConfig> {
     if args.bitrate == 0 {
         return Err(DeployError::invalid("--bitrate", 0, "> 0 bit/s"));
     }
+    if let Some(c) = args.cpu {
+        // Pinning is best effort (a note), but a CPU that is not there is a typo, not a privilege.
+        let cpus = runtime::available_cpus();
+        if !cpus.contains(&c) {
+            let list: Vec<String> = cpus.iter().map(ToString::to_string).collect();
+            return Err(DeployError::invalid(
+                "--cpu",
+                c,
+                format!("a CPU this process may run on: {}", list.join(", ")),
+            ));
+        }
+    }
+    if !args.report.is_empty() {
+        // Found out now, not after the session: the report would be lost.
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(&args.report)
+            .map_err(|e| {
+                DeployError::invalid(
+                    "--report",
+                    &args.report,
+                    format!("a writable file path ({e})"),
+                )
+            })?;
+    }
     preset_params(&args.preset)?;
     for item in &args.bus_arg {
         let (k, v) = item.split_once('=').ok_or_else(|| {
@@ -378,6 +405,10 @@ fn main() -> ExitCode {
     }
     let mut notes = Vec::new();
     runtime::realtime(args.rt_priority, args.cpu, args.mlock, &mut notes);
+    for note in &notes {
+        // Also in the report's events; said here so that a table run does not hide them.
+        eprintln!("warning: {note}");
+    }
     eprintln!(
         "taps-deploy {} on {}:{} at {} Hz (arm {:?}); Ctrl-C sends SAFE and stops",
         args.agent, args.interface, args.channel, args.rate, cfg.arm
