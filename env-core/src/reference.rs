@@ -28,7 +28,7 @@ fn out_of_range(zthetaphi: [f64; 3]) -> Option<(&'static str, f64, &'static str)
     ];
     axes.into_iter()
         .zip(zthetaphi)
-        .find(|((_, max, _), v)| !(v.abs() <= *max))
+        .find(|((_, max, _), v)| !v.is_finite() || v.abs() > *max)
         .map(|((axis, _, allowed), v)| (axis, v, allowed))
 }
 
