@@ -15,7 +15,10 @@ UV     := $(VENV)/bin/uv
 # them again, which made torch's CUDA wheels a minute of every fresh venv. pip stays in the venv.
 $(PY):
 	$(PYTHON) -m venv $(VENV)
-	$(PIP) install -q --upgrade pip uv
+	$(PIP) install -q --upgrade pip
+
+$(UV): $(PY)
+	$(PIP) install -q uv
 
 # The local editable build targets x86-64-v3 (AVX2/FMA) when this CPU has AVX2; the wheel
 # (`make wheel`, what we ship) is built for baseline x86-64. Results are bit-identical.
@@ -23,9 +26,8 @@ LOCAL_RUSTFLAGS ?= $(shell grep -qw avx2 /proc/cpuinfo 2>/dev/null && echo -C ta
 
 # Builds the Rust extension in release mode and installs the package editable, with every extra
 # the tests need (the core alone is `pip install taps-gym`).
-setup: $(PY)
+setup: $(UV)
 	rm -f py/taps_gym/_core.cpython-*.so  # an old per-version build would shadow the abi3 one
-	@test -x $(UV) || $(PIP) install -q uv  # a venv made before uv was used
 	# --reinstall-package: uv would otherwise reuse its cached build of the package whatever changed
 	# in the Rust sources; cargo decides what to rebuild.
 	RUSTFLAGS="$(LOCAL_RUSTFLAGS)" $(UV) pip install --python $(PY) --reinstall-package taps-gym -e '.[test,rl,deploy]'

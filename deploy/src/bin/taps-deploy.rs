@@ -229,11 +229,11 @@ fn config(args: &Args) -> Result<RunConfig> {
         }
     }
     if !args.report.is_empty() {
-        // Found out now, not after the session: the report would be lost.
+        // Found out now, not after the session: the report would be lost. Opened to append, so
+        // that an earlier report at that path survives until this session writes its own.
         std::fs::OpenOptions::new()
-            .write(true)
+            .append(true)
             .create(true)
-            .truncate(true)
             .open(&args.report)
             .map_err(|e| {
                 DeployError::invalid(
