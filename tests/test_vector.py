@@ -102,6 +102,41 @@ def test_vector_info_counts_are_the_single_env_counts_per_car():
             assert info[key].dtype == np.int64 and info[key].shape == (4,), key
 
 
+def test_vector_rewards_masks_and_counts_are_each_cars_own_and_fresh_every_step(rng):
+    """The reward, termination masks and counts the kernel writes beside the stats rows equal
+    the single env's, car by car, through an episode end and the NEXT_STEP reset after it; with
+    copy=False too, the arrays of one step are not overwritten by the next."""
+    n = 3
+    venv = FullCarVectorEnv(num_envs=n, scenario="iso-c/zero", duration=0.05, copy=False)
+    venv.reset(seed=[11, 12, 13])
+    singles = [FullCarEnv(scenario="iso-c/zero", duration=0.05) for _ in range(n)]
+    for i, env in enumerate(singles):
+        env.reset(seed=11 + i)
+    kept = []
+    for k in range(6):
+        actions = random_actions(rng, (n, 4)) * 1.5
+        _, rew, term, trunc, info = venv.step(actions)
+        kept.append((rew, trunc, info["clipped"], rew.copy(), trunc.copy(), info["clipped"].copy()))
+        assert rew.dtype == np.float64 and term.dtype == trunc.dtype == np.bool_
+        if k == 5:
+            # The step after the end: every car resets and reports zeros.
+            np.testing.assert_array_equal(rew, 0.0)
+            np.testing.assert_array_equal(info["step"], 0)
+            np.testing.assert_array_equal(term | trunc, False)
+            break
+        for i, env in enumerate(singles):
+            _, r, te, tr, inf = env.step(actions[i])
+            assert rew[i] == r and term[i] == te and trunc[i] == tr, (k, i)
+            for key in ("clipped", "saturated_travel", "saturated_speed", "step"):
+                assert info[key][i] == inf[key], (k, i, key)
+    assert any(t.any() for _, t, *_ in kept), "the episode ends at step 5"
+    assert sum(int(c.sum()) for *_, c in kept) > 0, "demands beyond 1 are clipped"
+    for rew, trunc, clipped, rew0, trunc0, clipped0 in kept:
+        np.testing.assert_array_equal(rew, rew0)
+        np.testing.assert_array_equal(trunc, trunc0)
+        np.testing.assert_array_equal(clipped, clipped0)
+
+
 def test_vector_info_has_batched_arrays_and_masks(rng):
     venv = make_vec(num_envs=3, scenario="iso-c/zero", duration=0.5)
     venv.reset(seed=1)

@@ -261,6 +261,23 @@ impl OutputMatrix {
         let mut y = [[0.0; LANES]; NY];
         for g in &self.groups {
             let mut acc = [[0.0; LANES]; 3];
+            if 2 * g.len > NX {
+                // Mostly nonzero rows: the dense rows themselves, one pass over x for the three
+                // (no column lists to follow).
+                let rows = g.rows.map(|r| &self.c[r]);
+                for (j, s) in xb.iter().enumerate() {
+                    for (a, row) in acc.iter_mut().zip(rows) {
+                        let c = row[j];
+                        for l in 0..LANES {
+                            a[l] = c.mul_add(s[l], a[l]);
+                        }
+                    }
+                }
+                for (r, a) in g.rows.iter().zip(acc) {
+                    y[*r] = a;
+                }
+                continue;
+            }
             for m in 0..g.len.min(NX) {
                 for (r, a) in acc.iter_mut().enumerate() {
                     let (c, s) = (g.coef[r][m], &xb[g.cols[r][m]]);

@@ -76,6 +76,58 @@ pub mod stat {
     pub const N: usize = 30;
 }
 
+/// Columns of the per-car count fields, in order: `CLIPPED` to `END_STOP` (adjacent in the row).
+pub const COUNT_COLUMNS: std::ops::Range<usize> = stat::CLIPPED..stat::END_STOP + 1;
+
+/// A step's per-car fields in their own typed arrays (the vector env's reward, termination
+/// masks and info counts), written by [`BatchSim::step_fields`] beside the statistics rows
+/// they repeat: block by block while the rows are in cache (a pass over the rows after the
+/// step cost 8 µs of a 110 µs step at N = 1024; six strided NumPy conversions cost more).
+#[derive(Debug)]
+pub struct StepFields<'a> {
+    /// The reward column, N.
+    pub reward: &'a mut [f64],
+    /// [`done::TERMINATED`] set, N.
+    pub terminated: &'a mut [bool],
+    /// [`done::TRUNCATED`] set, N.
+    pub truncated: &'a mut [bool],
+    /// The [`COUNT_COLUMNS`] as integers, N × 6 (car-major, like the rows).
+    pub counts: &'a mut [i64],
+}
+
+/// One block's part of [`StepFields`]; empty slices when the caller asked for none.
+struct BlockFields<'a> {
+    reward: &'a mut [f64],
+    terminated: &'a mut [bool],
+    truncated: &'a mut [bool],
+    counts: &'a mut [i64],
+}
+
+impl BlockFields<'_> {
+    fn none() -> Self {
+        Self {
+            reward: &mut [],
+            terminated: &mut [],
+            truncated: &mut [],
+            counts: &mut [],
+        }
+    }
+
+    /// Lane `l`'s fields: the values its statistics row got (`counts` in [`COUNT_COLUMNS`]
+    /// order) and its done byte.
+    #[inline]
+    fn write(&mut self, l: usize, reward: f64, flags: u8, counts: [i64; 6]) {
+        if self.reward.is_empty() {
+            return;
+        }
+        self.reward[l] = reward;
+        self.terminated[l] = flags & done::TERMINATED != 0;
+        self.truncated[l] = flags & done::TRUNCATED != 0;
+        let n = COUNT_COLUMNS.len();
+        self.counts[l * n..(l + 1) * n].copy_from_slice(&counts);
+    }
+}
+
 /// Bits of the per-car `done` byte.
 pub mod done {
     /// The episode reached its duration.
@@ -679,7 +731,30 @@ impl BatchSim {
         actions: &[T],
         out: StepOut<'_>,
     ) -> Result<()> {
+        self.step_fields(actions, out, None)
+    }
+
+    /// [`BatchSim::step`], and also the per-car fields of `fields` (when given) in their own
+    /// arrays.
+    pub fn step_fields<T: Copy + Into<f64> + Sync>(
+        &mut self,
+        actions: &[T],
+        out: StepOut<'_>,
+        fields: Option<StepFields<'_>>,
+    ) -> Result<()> {
         let (n, dim) = (self.n, self.layout.dim);
+        if let Some(f) = &fields {
+            for (field, len, want) in [
+                ("reward", f.reward.len(), n),
+                ("terminated", f.terminated.len(), n),
+                ("truncated", f.truncated.len(), n),
+                ("counts", f.counts.len(), n * COUNT_COLUMNS.len()),
+            ] {
+                if len != want {
+                    return Err(shape_err(field, want, len));
+                }
+            }
+        }
         if actions.len() != n * NU {
             return Err(EnvError::Shape {
                 field: "action",
@@ -723,12 +798,34 @@ impl BatchSim {
             cfg: &self.cfg,
             layout: &self.layout,
         };
-        let work = |((((((xb, lm), cars), acts), obs), stats), (done, term)): BlockArgs<'_, T>| {
-            step_block(&ctx, xb, lm, cars, acts, obs, stats, done, term)
-        };
+        let work =
+            |((((((xb, lm), cars), acts), obs), stats), ((done, term), fields)): BlockArgs<
+                '_,
+                T,
+            >| { step_block(&ctx, xb, lm, cars, acts, obs, stats, done, term, fields) };
         let parallel = n >= PARALLEL_THRESHOLD && self.cfg.threads != Some(1);
+        let blocks = self.state.len();
+        let nc = COUNT_COLUMNS.len();
         let results: Result<()> = if parallel {
-            let mut run = || {
+            let fields = match fields {
+                Some(f) => rayon::iter::Either::Left(
+                    f.reward
+                        .par_chunks_mut(LANES)
+                        .zip(f.terminated.par_chunks_mut(LANES))
+                        .zip(f.truncated.par_chunks_mut(LANES))
+                        .zip(f.counts.par_chunks_mut(LANES * nc))
+                        .map(|(((reward, terminated), truncated), counts)| BlockFields {
+                            reward,
+                            terminated,
+                            truncated,
+                            counts,
+                        }),
+                ),
+                None => rayon::iter::Either::Right(
+                    (0..blocks).into_par_iter().map(|_| BlockFields::none()),
+                ),
+            };
+            let run = || {
                 self.state
                     .par_iter_mut()
                     .zip(self.plants.par_iter_mut())
@@ -739,7 +836,8 @@ impl BatchSim {
                     .zip(
                         out.done
                             .par_chunks_mut(LANES)
-                            .zip(self.terminal_obs.par_chunks_mut(LANES * dim)),
+                            .zip(self.terminal_obs.par_chunks_mut(LANES * dim))
+                            .zip(fields),
                     )
                     .try_for_each(work)
             };
@@ -748,6 +846,22 @@ impl BatchSim {
                 None => run(),
             }
         } else {
+            let fields = match fields {
+                Some(f) => rayon::iter::Either::Left(
+                    f.reward
+                        .chunks_mut(LANES)
+                        .zip(f.terminated.chunks_mut(LANES))
+                        .zip(f.truncated.chunks_mut(LANES))
+                        .zip(f.counts.chunks_mut(LANES * nc))
+                        .map(|(((reward, terminated), truncated), counts)| BlockFields {
+                            reward,
+                            terminated,
+                            truncated,
+                            counts,
+                        }),
+                ),
+                None => rayon::iter::Either::Right((0..blocks).map(|_| BlockFields::none())),
+            };
             self.state
                 .iter_mut()
                 .zip(self.plants.iter_mut())
@@ -758,7 +872,8 @@ impl BatchSim {
                 .zip(
                     out.done
                         .chunks_mut(LANES)
-                        .zip(self.terminal_obs.chunks_mut(LANES * dim)),
+                        .zip(self.terminal_obs.chunks_mut(LANES * dim))
+                        .zip(fields),
                 )
                 .try_for_each(work)
         };
@@ -780,7 +895,7 @@ type BlockArgs<'a, T> = (
         ),
         &'a mut [f64],
     ),
-    (&'a mut [u8], &'a mut [f32]),
+    ((&'a mut [u8], &'a mut [f32]), BlockFields<'a>),
 );
 
 /// A block's state, twice: the plant writes the next state into the other half, so a step
@@ -880,9 +995,9 @@ fn write_obs(
     let h = ctx.layout.preview_steps;
     let mut at = match ctx.layout.mode {
         ObsMode::Full => {
-            // Put together here and stored in one go (a few wide stores to the output row).
-            let x: [f32; NX] = std::array::from_fn(|j| xb[j][lane] as f32);
-            obs[..NX].copy_from_slice(&x);
+            for (o, x) in obs[..NX].iter_mut().zip(xb) {
+                *o = x[lane] as f32;
+            }
             NX
         }
         ObsMode::Sensor => {
@@ -924,6 +1039,7 @@ fn step_block<T: Copy + Into<f64>>(
     stats: &mut [f64],
     done: &mut [u8],
     term: &mut [f32],
+    mut fields: BlockFields<'_>,
 ) -> Result<()> {
     let plant = plant.as_mut();
     let dim = ctx.layout.dim;
@@ -987,9 +1103,12 @@ fn step_block<T: Copy + Into<f64>>(
         }
     }
     let (tracking, control) = lane_terms(&ctx.cfg.weights, &y_ref, &y_all, &ext);
-    for (l, car) in cars.iter_mut().enumerate() {
-        let row = &mut stats[l * stat::N..(l + 1) * stat::N];
-        let obs_row = &mut obs[l * dim..(l + 1) * dim];
+    for (((l, car), row), obs_row) in cars
+        .iter_mut()
+        .enumerate()
+        .zip(stats.chunks_exact_mut(stat::N))
+        .zip(obs.chunks_exact_mut(dim))
+    {
         if skip[l] {
             let seed = car.rng.next_u64();
             reset_car(ctx, car, xb, plant, l, seed)?;
@@ -998,14 +1117,14 @@ fn step_block<T: Copy + Into<f64>>(
             row.iter_mut().for_each(|v| *v = 0.0);
             fill_signals(row, &y, &ctx.k.reference.row(0), &car.road.contact(0));
             done[l] = done::RESET;
+            fields.write(l, 0.0, done[l], [0; 6]);
             continue;
         }
         car.k += 1;
         car.road.advance_to(car.k);
         let y: [f64; NY] = std::array::from_fn(|i| y_all[i][l]);
         let r = &report[l];
-        // The row is put together here and stored in one go.
-        let mut st = [0.0; stat::N];
+        let st = row;
         st[stat::REWARD] = -(tracking[l] + control[l]);
         st[stat::COST_TRACKING] = tracking[l];
         st[stat::COST_CONTROL] = control[l];
@@ -1026,11 +1145,23 @@ fn step_block<T: Copy + Into<f64>>(
         st[stat::LIFT_OFF] = f64::from(r.lift_off);
         st[stat::END_STOP] = f64::from(r.end_stop);
         st[stat::LATERAL_ACC] = r.lateral_acc;
-        row.copy_from_slice(&st);
         write_obs(ctx, xb, l, &y, car, plant, obs_row);
         let truncated = car.k >= ctx.k.steps;
         done[l] = if truncated { done::TRUNCATED } else { 0 }
             | if r.terminated { done::TERMINATED } else { 0 };
+        fields.write(
+            l,
+            st[stat::REWARD],
+            done[l],
+            [
+                i64::from(clipped[l]),
+                i64::from(r.sat_travel),
+                i64::from(r.sat_speed),
+                car.k as i64,
+                i64::from(r.lift_off),
+                i64::from(r.end_stop),
+            ],
+        );
         if truncated || r.terminated {
             match ctx.cfg.autoreset {
                 AutoReset::Disabled => {}
@@ -1083,6 +1214,99 @@ fn fill_signals(row: &mut [f64], y: &[f64; NY], y_ref: &[f64; NY], w: &[f64; NW]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    /// `step_fields` writes each car's reward, done bits and count columns of the rows it
+    /// writes, through episode ends and NEXT_STEP resets, serial and parallel alike (13 cars:
+    /// a padded block; 300 cars: threads), and rejects a field of the wrong length by name.
+    #[test]
+    fn step_fields_are_the_rows_columns_and_done_bits() {
+        for (n, threads) in [(13, Some(1)), (300, Some(2))] {
+            let cfg = SimConfig {
+                scenario: Scenario::parse("single-side/zero").unwrap(),
+                autoreset: AutoReset::NextStep,
+                threads,
+                ..SimConfig::default()
+            };
+            let cfg = SimConfig {
+                scenario: Scenario {
+                    duration: 0.05,
+                    ..cfg.scenario
+                },
+                ..cfg
+            };
+            let mut sim = BatchSim::new(cfg, n).unwrap();
+            let dim = sim.layout().dim;
+            let (mut obs, mut stats, mut done) =
+                (vec![0.0f32; n * dim], vec![0.0; n * stat::N], vec![0u8; n]);
+            let seeds: Vec<u64> = (0..n as u64).collect();
+            sim.reset(&seeds, &mut obs).unwrap();
+            let nc = COUNT_COLUMNS.len();
+            let (mut reward, mut terminated, mut truncated) =
+                (vec![0.0; n], vec![false; n], vec![false; n]);
+            let mut counts = vec![-1i64; n * nc];
+            let (mut ends, mut clipped) = (0, 0);
+            for k in 0..12 {
+                // Out-of-range demands on some cars, so the clip count is not zero.
+                let actions: Vec<f64> = (0..n * NU)
+                    .map(|i| ((i + k) % 7) as f64 * 0.4 - 1.2)
+                    .collect();
+                sim.step_fields(
+                    &actions,
+                    StepOut {
+                        obs: &mut obs,
+                        stats: &mut stats,
+                        done: &mut done,
+                    },
+                    Some(StepFields {
+                        reward: &mut reward,
+                        terminated: &mut terminated,
+                        truncated: &mut truncated,
+                        counts: &mut counts,
+                    }),
+                )
+                .unwrap();
+                for i in 0..n {
+                    let row = &stats[i * stat::N..(i + 1) * stat::N];
+                    assert_eq!(
+                        reward[i].to_bits(),
+                        row[stat::REWARD].to_bits(),
+                        "car {i} step {k}"
+                    );
+                    assert_eq!(truncated[i], done[i] & done::TRUNCATED != 0);
+                    assert_eq!(terminated[i], done[i] & done::TERMINATED != 0);
+                    for (c, col) in COUNT_COLUMNS.enumerate() {
+                        assert_eq!(counts[i * nc + c] as f64, row[col], "car {i} column {col}");
+                    }
+                    ends += usize::from(truncated[i]);
+                    clipped += counts[i * nc];
+                }
+            }
+            assert_eq!(
+                ends,
+                2 * n,
+                "every car ends twice in 12 steps of 5-step episodes"
+            );
+            assert!(clipped > 0, "some demands are clipped");
+            let mut short = vec![0i64; n * nc - 1];
+            let err = sim
+                .step_fields(
+                    &vec![0.0f32; n * NU],
+                    StepOut {
+                        obs: &mut obs,
+                        stats: &mut stats,
+                        done: &mut done,
+                    },
+                    Some(StepFields {
+                        reward: &mut reward,
+                        terminated: &mut terminated,
+                        truncated: &mut truncated,
+                        counts: &mut short,
+                    }),
+                )
+                .unwrap_err();
+            assert!(err.to_string().contains("counts"), "{err}");
+        }
+    }
 
     /// The lane-wise reward terms give `CostWeights::terms`'s bits in every lane.
     #[test]

@@ -7,7 +7,7 @@ use serde::Deserialize;
 use serde_json::{Map, Value};
 
 use taps_env_core::observation::ObsLayout;
-use taps_env_core::sim::{done, stat};
+use taps_env_core::sim::{done, stat, StepFields};
 use taps_env_core::spec::OPTIONS;
 use taps_env_core::{
     BatchSim, ContinuousModel, DiscreteModel, EnvError, ObsMode, SimConfig, SimSpec, StepOut,
@@ -337,37 +337,41 @@ impl Sim {
         mut stats: PyReadwriteArray2<'_, f64>,
         mut done: PyReadwriteArray1<'_, u8>,
     ) -> PyResult<()> {
-        let obs = obs
-            .as_slice_mut()
-            .map_err(|e| shape_py("obs", e.to_string()))?;
-        let stats = stats
-            .as_slice_mut()
-            .map_err(|e| shape_py("stats", e.to_string()))?;
-        let done = done
-            .as_slice_mut()
-            .map_err(|e| shape_py("done", e.to_string()))?;
-        let inner = &mut self.inner;
-        if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f32>>() {
-            let a = a
-                .try_readonly()
-                .map_err(|e| Class::Action.err(e.to_string()))?;
-            let a = a
-                .as_slice()
-                .map_err(|_| Class::Action.err("`action` must be a contiguous array".into()))?;
-            py.detach(|| inner.step(a, StepOut { obs, stats, done }))
-                .map_err(env_err)
-        } else if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f64>>() {
-            let a = a
-                .try_readonly()
-                .map_err(|e| Class::Action.err(e.to_string()))?;
-            let a = a
-                .as_slice()
-                .map_err(|_| Class::Action.err("`action` must be a contiguous array".into()))?;
-            py.detach(|| inner.step(a, StepOut { obs, stats, done }))
-                .map_err(env_err)
-        } else {
-            Err(Class::Action.err("`action` must be a float32 or float64 numpy array".into()))
-        }
+        let out = step_out(&mut obs, &mut stats, &mut done)?;
+        self.step_with(py, actions, out, None)
+    }
+
+    /// `step`, and also the reward (N f64), the terminated and truncated masks (N bool) and the
+    /// count columns (N × 6 int64, in `stat` order from CLIPPED) in their own arrays.
+    #[allow(clippy::too_many_arguments)]
+    fn step_fields(
+        &mut self,
+        py: Python<'_>,
+        actions: &Bound<'_, PyAny>,
+        mut obs: PyReadwriteArray2<'_, f32>,
+        mut stats: PyReadwriteArray2<'_, f64>,
+        mut done: PyReadwriteArray1<'_, u8>,
+        mut reward: PyReadwriteArray1<'_, f64>,
+        mut terminated: PyReadwriteArray1<'_, bool>,
+        mut truncated: PyReadwriteArray1<'_, bool>,
+        mut counts: PyReadwriteArray2<'_, i64>,
+    ) -> PyResult<()> {
+        let out = step_out(&mut obs, &mut stats, &mut done)?;
+        let fields = StepFields {
+            reward: reward
+                .as_slice_mut()
+                .map_err(|e| shape_py("reward", e.to_string()))?,
+            terminated: terminated
+                .as_slice_mut()
+                .map_err(|e| shape_py("terminated", e.to_string()))?,
+            truncated: truncated
+                .as_slice_mut()
+                .map_err(|e| shape_py("truncated", e.to_string()))?,
+            counts: counts
+                .as_slice_mut()
+                .map_err(|e| shape_py("counts", e.to_string()))?,
+        };
+        self.step_with(py, actions, out, Some(fields))
     }
 
     /// The final observations of the cars that ended in the last same-step step (N × obs_dim copy).
@@ -416,6 +420,60 @@ impl Sim {
     fn discrete_model<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         discrete_to_py(py, self.inner.model())
     }
+}
+
+impl Sim {
+    /// The step of `step` and `step_fields`: the action's dtype picks the kernel's
+    /// instantiation; the GIL is released around it.
+    fn step_with(
+        &mut self,
+        py: Python<'_>,
+        actions: &Bound<'_, PyAny>,
+        out: StepOut<'_>,
+        fields: Option<StepFields<'_>>,
+    ) -> PyResult<()> {
+        let inner = &mut self.inner;
+        if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f32>>() {
+            let a = a
+                .try_readonly()
+                .map_err(|e| Class::Action.err(e.to_string()))?;
+            let a = a
+                .as_slice()
+                .map_err(|_| Class::Action.err("`action` must be a contiguous array".into()))?;
+            py.detach(|| inner.step_fields(a, out, fields))
+                .map_err(env_err)
+        } else if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f64>>() {
+            let a = a
+                .try_readonly()
+                .map_err(|e| Class::Action.err(e.to_string()))?;
+            let a = a
+                .as_slice()
+                .map_err(|_| Class::Action.err("`action` must be a contiguous array".into()))?;
+            py.detach(|| inner.step_fields(a, out, fields))
+                .map_err(env_err)
+        } else {
+            Err(Class::Action.err("`action` must be a float32 or float64 numpy array".into()))
+        }
+    }
+}
+
+/// The kernel's output buffers from the arrays `step` was given.
+fn step_out<'a>(
+    obs: &'a mut PyReadwriteArray2<'_, f32>,
+    stats: &'a mut PyReadwriteArray2<'_, f64>,
+    done: &'a mut PyReadwriteArray1<'_, u8>,
+) -> PyResult<StepOut<'a>> {
+    Ok(StepOut {
+        obs: obs
+            .as_slice_mut()
+            .map_err(|e| shape_py("obs", e.to_string()))?,
+        stats: stats
+            .as_slice_mut()
+            .map_err(|e| shape_py("stats", e.to_string()))?,
+        done: done
+            .as_slice_mut()
+            .map_err(|e| shape_py("done", e.to_string()))?,
+    })
 }
 
 fn shape_py(field: &str, detail: String) -> PyErr {

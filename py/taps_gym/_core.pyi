@@ -84,6 +84,17 @@ class Sim:
         stats: npt.NDArray[np.float64],
         done: npt.NDArray[np.uint8],
     ) -> None: ...
+    def step_fields(
+        self,
+        actions: npt.NDArray[np.float32] | npt.NDArray[np.float64],
+        obs: npt.NDArray[np.float32],
+        stats: npt.NDArray[np.float64],
+        done: npt.NDArray[np.uint8],
+        reward: npt.NDArray[np.float64],
+        terminated: npt.NDArray[np.bool_],
+        truncated: npt.NDArray[np.bool_],
+        counts: npt.NDArray[np.int64],
+    ) -> None: ...
     def terminal_obs(self) -> npt.NDArray[np.float32]: ...
     def terminal_obs_row(self, i: int, out: npt.NDArray[np.float32]) -> None: ...
     def state(self, i: int) -> npt.NDArray[np.float64]: ...

@@ -169,10 +169,12 @@ def layout_of(sim: _core.Sim, scaled: bool) -> ObsLayout:
     return ObsLayout(mode=mode, preview_steps=preview, scaled=scaled, blocks=blocks, dim=sim.obs_dim)
 
 
-def info_from_stats(stats: np.ndarray) -> dict[str, Any]:
+def info_from_stats(stats: np.ndarray, counts: np.ndarray | None = None) -> dict[str, Any]:
     """The info dict of one car (``stats`` is its row) or of a batch (``stats`` is N × stat_n).
 
-    Values are views into ``stats``: pass a fresh array, never a reused buffer.
+    Values are views into ``stats``: pass a fresh array, never a reused buffer. A batch's
+    ``counts`` (N × ``COUNT_FIELDS`` int64, from ``Sim.step_fields``) give the count keys as
+    views; without them the counts are converted from ``stats``.
     """
     s = STAT
     if stats.ndim == 1:
@@ -198,12 +200,11 @@ def info_from_stats(stats: np.ndarray) -> dict[str, Any]:
         "cost_control": stats[:, s["COST_CONTROL"]],
         "lateral_acc": stats[:, s["LATERAL_ACC"]],
     }
-    # The count columns are adjacent: one strided pass converts them all into contiguous rows
-    # (six `astype` passes over the same cache lines were a tenth of a 1024-car step).
-    counts = np.empty((len(_COUNTS), stats.shape[0]), dtype=np.int64)
-    np.copyto(counts, stats[:, _COUNT_COLS].T, casting="unsafe")
-    for (key, _), row in zip(_COUNTS, counts, strict=True):
-        info[key] = row
+    if counts is None:
+        # The count columns are adjacent: one strided pass converts them all.
+        counts = stats[:, _COUNT_COLS].astype(np.int64)
+    for c, (key, _) in enumerate(_COUNTS):
+        info[key] = counts[:, c]
     return info
 
 
@@ -223,3 +224,5 @@ _COUNT_COLS = slice(_COUNTS[0][1], _COUNTS[-1][1] + 1)
 assert [c for _, c in _COUNTS] == list(range(_COUNT_COLS.start, _COUNT_COLS.stop)), (
     "count columns not adjacent"
 )
+#: Columns of the ``counts`` array of ``Sim.step_fields`` (the info keys of the count columns).
+COUNT_FIELDS = len(_COUNTS)

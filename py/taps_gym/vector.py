@@ -10,8 +10,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from taps_gym import _core
-from taps_gym.config import STAT, ObsLayout, build_sim, info_from_stats, layout_of, reject_fixed
+from taps_gym.config import COUNT_FIELDS, STAT, ObsLayout, build_sim, info_from_stats, layout_of, reject_fixed
 from taps_gym.errors import ActionError, ConfigError
 
 _SEED_MASK = 0xFFFF_FFFF_FFFF_FFFF
@@ -120,12 +119,17 @@ class FullCarVectorEnv(VectorEnv):
             done = np.empty(self.num_envs, dtype=np.uint8)
         else:
             obs, stats, done = self._buffers
-        self._sim.step(np.ascontiguousarray(actions), obs, stats, done)
+        n = self.num_envs
+        # Fresh arrays every step (also with copy=False): callers keep rewards, masks and infos.
+        rewards = np.empty(n, dtype=np.float64)
+        terminated = np.empty(n, dtype=bool)
+        truncated = np.empty(n, dtype=bool)
+        counts = np.empty((n, COUNT_FIELDS), dtype=np.int64)
+        if not actions.flags.c_contiguous:
+            actions = np.ascontiguousarray(actions)
+        self._sim.step_fields(actions, obs, stats, done, rewards, terminated, truncated, counts)
         self._obs = obs
-        rewards = stats[:, STAT["REWARD"]].copy()
-        truncated = (done & _core.DONE_TRUNCATED) != 0
-        terminated = (done & _core.DONE_TERMINATED) != 0
-        info = info_from_stats(stats)
+        info = info_from_stats(stats, counts)
         info.update(self._info_masks)
         return obs, rewards, terminated, truncated, info
 
