@@ -217,6 +217,33 @@ impl ObsLayout {
     }
 }
 
+/// `dst.copy_from_slice(src)` for the observation's previews, inline where it can be: a
+/// preview is a few hundred bytes (504 and 336 at the default 20 steps), where a call to
+/// `memcpy` costs about twice the moves. A length from `C` to `2C` floats is two fixed-size
+/// copies that overlap in the middle (the same values written twice); others call `memcpy`.
+#[inline(always)]
+pub(crate) fn copy_preview(dst: &mut [f32], src: &[f32]) {
+    const C: usize = 64;
+    let n = dst.len();
+    if src.len() == n && (C..=2 * C).contains(&n) {
+        copy_fixed::<C>(&mut dst[..C], &src[..C]);
+        copy_fixed::<C>(&mut dst[n - C..], &src[n - C..]);
+    } else if src.len() == n && (C / 2..C).contains(&n) {
+        copy_fixed::<{ C / 2 }>(&mut dst[..C / 2], &src[..C / 2]);
+        copy_fixed::<{ C / 2 }>(&mut dst[n - C / 2..], &src[n - C / 2..]);
+    } else {
+        dst.copy_from_slice(src);
+    }
+}
+
+/// A copy of exactly `K` floats (a fixed size, so the compiler moves them inline).
+#[inline(always)]
+fn copy_fixed<const K: usize>(dst: &mut [f32], src: &[f32]) {
+    if let (Ok(d), Ok(s)) = (<&mut [f32; K]>::try_from(dst), <&[f32; K]>::try_from(src)) {
+        *d = *s;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -237,5 +264,21 @@ mod tests {
     fn sensor_layout_dims() {
         let l = ObsLayout::new(ObsMode::Sensor, 0).ok();
         assert_eq!(l.map(|l| l.dim), Some(17 + 6));
+    }
+
+    /// The inline preview copy gives `copy_from_slice`'s result for every length, the
+    /// two-piece ones (32..=128 floats) and the others alike.
+    #[test]
+    fn copy_preview_is_a_plain_copy_for_every_length() {
+        for n in 0..300 {
+            let src: Vec<f32> = (0..n).map(|i| i as f32 * 0.5 - 7.0).collect();
+            let mut dst = vec![f32::NAN; n];
+            copy_preview(&mut dst, &src);
+            assert_eq!(
+                dst.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                src.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                "length {n}"
+            );
+        }
     }
 }

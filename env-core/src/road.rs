@@ -724,7 +724,7 @@ impl RoadStream {
                 .as_ref()
                 .and_then(|t| t.rows32.get(k * NW..(k + rows) * NW))
             {
-                out[..rows * NW].copy_from_slice(t);
+                crate::observation::copy_preview(&mut out[..rows * NW], t);
                 return;
             }
         }

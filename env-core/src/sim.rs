@@ -318,7 +318,7 @@ impl ReferenceRows {
     fn preview_into(&self, k: usize, out: &mut [f32], w: &mut RefWindow) {
         let rows = out.len() / NY;
         if k + rows <= self.table.len() {
-            out.copy_from_slice(&self.table32[k * NY..(k + rows) * NY]);
+            crate::observation::copy_preview(out, &self.table32[k * NY..(k + rows) * NY]);
             return;
         }
         let cap = w.rows.len();
