@@ -1053,6 +1053,22 @@ fn step_block<T: Copy + Into<f64>>(
         travel: [nominal.travel_limit; LANES],
         speed: [nominal.speed_limit; LANES],
     };
+    // Cars that step from the same k on the batch's shared road table (the usual case: they
+    // were reset together) read the same contact rows, and every car reads the same reference
+    // row at the same k: read them once for the block.
+    let shared = cars
+        .first()
+        .filter(|c0| {
+            cars.iter()
+                .all(|c| !c.pending_reset && c.k == c0.k && c.road.on_table())
+        })
+        .map(|c0| {
+            (
+                c0.road.contact(c0.k),
+                c0.road.contact(c0.k + 1),
+                ctx.k.reference.row_in(c0.k + 1, &c0.refs),
+            )
+        });
     for (l, car) in cars.iter().enumerate() {
         skip[l] = car.pending_reset;
         if car.pending_reset {
@@ -1068,8 +1084,10 @@ fn step_block<T: Copy + Into<f64>>(
             }
             ext[EX_U + j][l] = a.clamp(-1.0, 1.0) * travel;
         }
-        let wk = car.road.contact(car.k);
-        let wk1 = car.road.contact(car.k + 1);
+        let (wk, wk1) = match &shared {
+            Some((wk, wk1, _)) => (*wk, *wk1),
+            None => (car.road.contact(car.k), car.road.contact(car.k + 1)),
+        };
         for j in 0..NW {
             ext[EX_WK + j][l] = wk[j];
             ext[EX_WK1 + j][l] = wk1[j];
@@ -1094,11 +1112,20 @@ fn step_block<T: Copy + Into<f64>>(
     // y_d after this step and the reward terms of every lane at once (lane-wise, the
     // arithmetic of `CostWeights::terms`).
     let mut y_ref = [[0.0; LANES]; NY];
-    for (l, car) in cars.iter().enumerate() {
-        if !skip[l] {
-            let r = ctx.k.reference.row_in(car.k + 1, &car.refs);
-            for i in 0..NY {
-                y_ref[i][l] = r[i];
+    match &shared {
+        Some((_, _, r)) => {
+            for (lanes, v) in y_ref.iter_mut().zip(r) {
+                *lanes = [*v; LANES];
+            }
+        }
+        None => {
+            for (l, car) in cars.iter().enumerate() {
+                if !skip[l] {
+                    let r = ctx.k.reference.row_in(car.k + 1, &car.refs);
+                    for i in 0..NY {
+                        y_ref[i][l] = r[i];
+                    }
+                }
             }
         }
     }
