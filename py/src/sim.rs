@@ -300,9 +300,7 @@ impl Sim {
 
     /// Resets every car (car i with seeds[i]) into `obs` (N × obs_dim, float32).
     fn reset(&mut self, seeds: Vec<u64>, mut obs: PyReadwriteArray2<'_, f32>) -> PyResult<()> {
-        let obs = obs
-            .as_slice_mut()
-            .map_err(|e| shape_py("obs", e.to_string()))?;
+        let obs = writable(&mut obs, "obs")?;
         self.inner.reset(&seeds, obs).map_err(env_err)
     }
 
@@ -313,17 +311,13 @@ impl Sim {
         seed: u64,
         mut obs: PyReadwriteArray1<'_, f32>,
     ) -> PyResult<()> {
-        let obs = obs
-            .as_slice_mut()
-            .map_err(|e| shape_py("obs", e.to_string()))?;
+        let obs = writable(&mut obs, "obs")?;
         self.inner.reset_one(i, seed, obs).map_err(env_err)
     }
 
     /// Resets car `i` with the next seed of its own stream, as an automatic reset would.
     fn reset_next(&mut self, i: usize, mut obs: PyReadwriteArray1<'_, f32>) -> PyResult<()> {
-        let obs = obs
-            .as_slice_mut()
-            .map_err(|e| shape_py("obs", e.to_string()))?;
+        let obs = writable(&mut obs, "obs")?;
         self.inner.reset_next(i, obs).map_err(env_err)
     }
 
@@ -358,18 +352,10 @@ impl Sim {
     ) -> PyResult<()> {
         let out = step_out(&mut obs, &mut stats, &mut done)?;
         let fields = StepFields {
-            reward: reward
-                .as_slice_mut()
-                .map_err(|e| shape_py("reward", e.to_string()))?,
-            terminated: terminated
-                .as_slice_mut()
-                .map_err(|e| shape_py("terminated", e.to_string()))?,
-            truncated: truncated
-                .as_slice_mut()
-                .map_err(|e| shape_py("truncated", e.to_string()))?,
-            counts: counts
-                .as_slice_mut()
-                .map_err(|e| shape_py("counts", e.to_string()))?,
+            reward: writable(&mut reward, "reward")?,
+            terminated: writable(&mut terminated, "terminated")?,
+            truncated: writable(&mut truncated, "truncated")?,
+            counts: writable(&mut counts, "counts")?,
         };
         self.step_with(py, actions, out, Some(fields))
     }
@@ -384,9 +370,7 @@ impl Sim {
     /// Copies the final observation of car `i` into `out`.
     fn terminal_obs_row(&self, i: usize, mut out: PyReadwriteArray1<'_, f32>) -> PyResult<()> {
         let dim = self.inner.layout().dim;
-        let out = out
-            .as_slice_mut()
-            .map_err(|e| shape_py("out", e.to_string()))?;
+        let out = writable(&mut out, "out")?;
         if i >= self.inner.num_cars() || out.len() != dim {
             return Err(Class::Shape.err(format!(
                 "car {i} / out of {} entries (expected car < {}, {dim} entries)",
@@ -464,16 +448,18 @@ fn step_out<'a>(
     done: &'a mut PyReadwriteArray1<'_, u8>,
 ) -> PyResult<StepOut<'a>> {
     Ok(StepOut {
-        obs: obs
-            .as_slice_mut()
-            .map_err(|e| shape_py("obs", e.to_string()))?,
-        stats: stats
-            .as_slice_mut()
-            .map_err(|e| shape_py("stats", e.to_string()))?,
-        done: done
-            .as_slice_mut()
-            .map_err(|e| shape_py("done", e.to_string()))?,
+        obs: writable(obs, "obs")?,
+        stats: writable(stats, "stats")?,
+        done: writable(done, "done")?,
     })
+}
+
+/// The slice of a writable, contiguous array passed as `field`, or a shape error naming it.
+fn writable<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
+    a: &'a mut numpy::PyReadwriteArray<'_, T, D>,
+    field: &str,
+) -> PyResult<&'a mut [T]> {
+    a.as_slice_mut().map_err(|e| shape_py(field, e.to_string()))
 }
 
 fn shape_py(field: &str, detail: String) -> PyErr {
