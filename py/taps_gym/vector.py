@@ -40,8 +40,10 @@ class FullCarVectorEnv(VectorEnv):
     ``threads`` (None: all cores) sets the Rust worker threads; results do not depend on it.
 
     With ``copy=True`` (default, as in Gymnasium's ``SyncVectorEnv``) observations and
-    infos are fresh arrays each step. ``copy=False`` returns the env's own buffers,
-    overwritten by the next step: faster for loops that consume each step at once.
+    infos are fresh arrays each step. ``copy=False`` returns the env's own observation buffer,
+    and info values that are views of its own statistics rows, both overwritten by the next
+    step: faster for loops that consume each step at once. Rewards, ``terminated``,
+    ``truncated`` and the info's counts are fresh arrays either way.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}  # noqa: RUF012
