@@ -137,6 +137,26 @@ def test_vector_env_wrong_float64_batch_shape_raises(shape):
     np.testing.assert_array_equal(reward, twin_reward)
 
 
+@pytest.mark.parametrize("field", ["reward", "terminated", "truncated", "counts"])
+def test_step_fields_of_the_wrong_length_are_shape_errors_that_change_nothing(field):
+    """``Sim.step_fields`` checks its field arrays before any car moves, naming the one that is off."""
+    venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
+    venv.reset(seed=0)
+    before = [venv.state(i).copy() for i in range(3)]
+    obs, stats, done = venv._buffers
+    arrays = {
+        "reward": np.empty(3),
+        "terminated": np.empty(3, dtype=bool),
+        "truncated": np.empty(3, dtype=bool),
+        "counts": np.empty((3, 6), dtype=np.int64),
+    }
+    arrays[field] = arrays[field][:2]
+    with pytest.raises(ShapeError, match=field):
+        venv._sim.step_fields(np.zeros((3, 4), np.float32), obs, stats, done, *arrays.values())
+    for i in range(3):
+        np.testing.assert_array_equal(venv.state(i), before[i])
+
+
 @pytest.mark.filterwarnings("ignore:The `render_mode` attribute is not defined:UserWarning")
 def test_sb3_adapter_wrong_shape_raises():
     venv = TapsVecEnv(num_envs=2, scenario="sine/zero", duration=0.2)
