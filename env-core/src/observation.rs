@@ -236,11 +236,13 @@ pub(crate) fn copy_preview(dst: &mut [f32], src: &[f32]) {
     }
 }
 
-/// A copy of exactly `K` floats (a fixed size, so the compiler moves them inline).
+/// A copy of exactly `K` floats (a fixed size, so the compiler moves them inline); the callers
+/// pass `K`-long slices, any other length is a plain copy.
 #[inline(always)]
 fn copy_fixed<const K: usize>(dst: &mut [f32], src: &[f32]) {
-    if let (Ok(d), Ok(s)) = (<&mut [f32; K]>::try_from(dst), <&[f32; K]>::try_from(src)) {
-        *d = *s;
+    match (<&[f32; K]>::try_from(src), dst.len() == K) {
+        (Ok(s), true) => dst.copy_from_slice(s),
+        _ => dst.copy_from_slice(src),
     }
 }
 

@@ -76,8 +76,11 @@ pub mod stat {
     pub const N: usize = 30;
 }
 
+/// Number of per-car count fields.
+pub const N_COUNTS: usize = stat::END_STOP + 1 - stat::CLIPPED;
+
 /// Columns of the per-car count fields, in order: `CLIPPED` to `END_STOP` (adjacent in the row).
-pub const COUNT_COLUMNS: std::ops::Range<usize> = stat::CLIPPED..stat::END_STOP + 1;
+pub const COUNT_COLUMNS: std::ops::Range<usize> = stat::CLIPPED..stat::CLIPPED + N_COUNTS;
 
 /// A step's per-car fields in their own typed arrays (the vector env's reward, termination
 /// masks and info counts), written by [`BatchSim::step_fields`] beside the statistics rows
@@ -103,7 +106,22 @@ struct BlockFields<'a> {
     counts: &'a mut [i64],
 }
 
-impl BlockFields<'_> {
+/// One block's chunks of the four field arrays, as the step's zips yield them.
+type FieldChunks<'a> = (
+    ((&'a mut [f64], &'a mut [bool]), &'a mut [bool]),
+    &'a mut [i64],
+);
+
+impl<'a> BlockFields<'a> {
+    fn from_chunks((((reward, terminated), truncated), counts): FieldChunks<'a>) -> Self {
+        Self {
+            reward,
+            terminated,
+            truncated,
+            counts,
+        }
+    }
+
     fn none() -> Self {
         Self {
             reward: &mut [],
@@ -116,15 +134,14 @@ impl BlockFields<'_> {
     /// Lane `l`'s fields: the values its statistics row got (`counts` in [`COUNT_COLUMNS`]
     /// order) and its done byte.
     #[inline]
-    fn write(&mut self, l: usize, reward: f64, flags: u8, counts: [i64; 6]) {
+    fn write(&mut self, l: usize, reward: f64, flags: u8, counts: [i64; N_COUNTS]) {
         if self.reward.is_empty() {
             return;
         }
         self.reward[l] = reward;
         self.terminated[l] = flags & done::TERMINATED != 0;
         self.truncated[l] = flags & done::TRUNCATED != 0;
-        let n = COUNT_COLUMNS.len();
-        self.counts[l * n..(l + 1) * n].copy_from_slice(&counts);
+        self.counts[l * N_COUNTS..(l + 1) * N_COUNTS].copy_from_slice(&counts);
     }
 }
 
@@ -748,7 +765,7 @@ impl BatchSim {
                 ("reward", f.reward.len(), n),
                 ("terminated", f.terminated.len(), n),
                 ("truncated", f.truncated.len(), n),
-                ("counts", f.counts.len(), n * COUNT_COLUMNS.len()),
+                ("counts", f.counts.len(), n * N_COUNTS),
             ] {
                 if len != want {
                     return Err(shape_err(field, want, len));
@@ -805,7 +822,6 @@ impl BatchSim {
             >| { step_block(&ctx, xb, lm, cars, acts, obs, stats, done, term, fields) };
         let parallel = n >= PARALLEL_THRESHOLD && self.cfg.threads != Some(1);
         let blocks = self.state.len();
-        let nc = COUNT_COLUMNS.len();
         let results: Result<()> = if parallel {
             let fields = match fields {
                 Some(f) => rayon::iter::Either::Left(
@@ -813,13 +829,8 @@ impl BatchSim {
                         .par_chunks_mut(LANES)
                         .zip(f.terminated.par_chunks_mut(LANES))
                         .zip(f.truncated.par_chunks_mut(LANES))
-                        .zip(f.counts.par_chunks_mut(LANES * nc))
-                        .map(|(((reward, terminated), truncated), counts)| BlockFields {
-                            reward,
-                            terminated,
-                            truncated,
-                            counts,
-                        }),
+                        .zip(f.counts.par_chunks_mut(LANES * N_COUNTS))
+                        .map(BlockFields::from_chunks),
                 ),
                 None => rayon::iter::Either::Right(
                     (0..blocks).into_par_iter().map(|_| BlockFields::none()),
@@ -852,13 +863,8 @@ impl BatchSim {
                         .chunks_mut(LANES)
                         .zip(f.terminated.chunks_mut(LANES))
                         .zip(f.truncated.chunks_mut(LANES))
-                        .zip(f.counts.chunks_mut(LANES * nc))
-                        .map(|(((reward, terminated), truncated), counts)| BlockFields {
-                            reward,
-                            terminated,
-                            truncated,
-                            counts,
-                        }),
+                        .zip(f.counts.chunks_mut(LANES * N_COUNTS))
+                        .map(BlockFields::from_chunks),
                 ),
                 None => rayon::iter::Either::Right((0..blocks).map(|_| BlockFields::none())),
             };
@@ -1144,7 +1150,7 @@ fn step_block<T: Copy + Into<f64>>(
             row.iter_mut().for_each(|v| *v = 0.0);
             fill_signals(row, &y, &ctx.k.reference.row(0), &car.road.contact(0));
             done[l] = done::RESET;
-            fields.write(l, 0.0, done[l], [0; 6]);
+            fields.write(l, 0.0, done[l], [0; N_COUNTS]);
             continue;
         }
         car.k += 1;

@@ -416,29 +416,32 @@ impl Sim {
         out: StepOut<'_>,
         fields: Option<StepFields<'_>>,
     ) -> PyResult<()> {
-        let inner = &mut self.inner;
         if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f32>>() {
-            let a = a
-                .try_readonly()
-                .map_err(|e| Class::Action.err(e.to_string()))?;
-            let a = a
-                .as_slice()
-                .map_err(|_| Class::Action.err("`action` must be a contiguous array".into()))?;
-            py.detach(|| inner.step_fields(a, out, fields))
-                .map_err(env_err)
+            step_typed(py, &mut self.inner, a, out, fields)
         } else if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f64>>() {
-            let a = a
-                .try_readonly()
-                .map_err(|e| Class::Action.err(e.to_string()))?;
-            let a = a
-                .as_slice()
-                .map_err(|_| Class::Action.err("`action` must be a contiguous array".into()))?;
-            py.detach(|| inner.step_fields(a, out, fields))
-                .map_err(env_err)
+            step_typed(py, &mut self.inner, a, out, fields)
         } else {
             Err(Class::Action.err("`action` must be a float32 or float64 numpy array".into()))
         }
     }
+}
+
+/// One step of `inner` with actions of element type `T`, the GIL released around it.
+fn step_typed<T: numpy::Element + Copy + Into<f64> + Sync>(
+    py: Python<'_>,
+    inner: &mut BatchSim,
+    actions: &Bound<'_, numpy::PyArrayDyn<T>>,
+    out: StepOut<'_>,
+    fields: Option<StepFields<'_>>,
+) -> PyResult<()> {
+    let a = actions
+        .try_readonly()
+        .map_err(|e| Class::Action.err(e.to_string()))?;
+    let a = a
+        .as_slice()
+        .map_err(|_| Class::Action.err("`action` must be a contiguous array".into()))?;
+    py.detach(|| inner.step_fields(a, out, fields))
+        .map_err(env_err)
 }
 
 /// The kernel's output buffers from the arrays `step` was given.
