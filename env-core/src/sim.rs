@@ -989,6 +989,7 @@ fn reset_car(
     Ok(())
 }
 
+/// The observation of lane `lane`: its measured block, then its previews, scaled.
 fn write_obs(
     ctx: &Ctx<'_>,
     xb: &[Lane; NX],
@@ -998,8 +999,23 @@ fn write_obs(
     plant: &mut dyn BlockPlant,
     obs: &mut [f32],
 ) {
-    let h = ctx.layout.preview_steps;
-    let mut at = match ctx.layout.mode {
+    let at = write_measured(ctx, xb, lane, y, plant, obs);
+    write_previews(ctx, car, &mut obs[at..]);
+    scale_obs(ctx, obs, 0);
+}
+
+/// The measured block at the start of the observation (the state, or the sensors and
+/// actuators), unscaled; returns its length, where the previews start.
+#[inline(always)]
+fn write_measured(
+    ctx: &Ctx<'_>,
+    xb: &[Lane; NX],
+    lane: usize,
+    y: &[f64; NY],
+    plant: &mut dyn BlockPlant,
+    obs: &mut [f32],
+) -> usize {
+    match ctx.layout.mode {
         ObsMode::Full => {
             for (o, x) in obs[..NX].iter_mut().zip(xb) {
                 *o = x[lane] as f32;
@@ -1018,17 +1034,26 @@ fn write_obs(
             }
             at + 2 * NU
         }
-    };
-    ctx.k
-        .reference
-        .preview_into(car.k, &mut obs[at..at + (h + 1) * NY], &mut car.refs);
-    at += (h + 1) * NY;
-    if ctx.layout.mode == ObsMode::Full {
-        car.road
-            .preview_into(car.k, &mut obs[at..at + (h + 1) * NW]);
     }
+}
+
+/// The reference preview and (full observation) the road preview from the car's step on,
+/// into `out`, the observation after its measured block; unscaled.
+#[inline(always)]
+fn write_previews(ctx: &Ctx<'_>, car: &mut Car, out: &mut [f32]) {
+    let h = ctx.layout.preview_steps;
+    let (refs, road) = out.split_at_mut((h + 1) * NY);
+    ctx.k.reference.preview_into(car.k, refs, &mut car.refs);
+    if ctx.layout.mode == ObsMode::Full {
+        car.road.preview_into(car.k, &mut road[..(h + 1) * NW]);
+    }
+}
+
+/// Divides `obs[from..]` by the nominal scales when the observation is scaled.
+#[inline(always)]
+fn scale_obs(ctx: &Ctx<'_>, obs: &mut [f32], from: usize) {
     if ctx.cfg.scaled {
-        for (o, s) in obs.iter_mut().zip(&ctx.k.inv_scale) {
+        for (o, s) in obs[from..].iter_mut().zip(&ctx.k.inv_scale[from..]) {
             *o *= s;
         }
     }
@@ -1136,6 +1161,9 @@ fn step_block<T: Copy + Into<f64>>(
         }
     }
     let (tracking, control) = lane_terms(&ctx.cfg.weights, &y_ref, &y_all, &ext);
+    // Cars that end their episode here and restart at once (SameStep), after the loop: their
+    // final observation must be whole first, previews included.
+    let mut restart = [false; LANES];
     for (((l, car), row), obs_row) in cars
         .iter_mut()
         .enumerate()
@@ -1178,7 +1206,13 @@ fn step_block<T: Copy + Into<f64>>(
         st[stat::LIFT_OFF] = f64::from(r.lift_off);
         st[stat::END_STOP] = f64::from(r.end_stop);
         st[stat::LATERAL_ACC] = r.lateral_acc;
-        write_obs(ctx, xb, l, &y, car, plant, obs_row);
+        if shared.is_some() {
+            // The previews are the block's, written after the loop.
+            let at = write_measured(ctx, xb, l, &y, plant, obs_row);
+            scale_obs(ctx, &mut obs_row[..at], 0);
+        } else {
+            write_obs(ctx, xb, l, &y, car, plant, obs_row);
+        }
         let truncated = car.k >= ctx.k.steps;
         done[l] = if truncated { done::TRUNCATED } else { 0 }
             | if r.terminated { done::TERMINATED } else { 0 };
@@ -1199,14 +1233,32 @@ fn step_block<T: Copy + Into<f64>>(
             match ctx.cfg.autoreset {
                 AutoReset::Disabled => {}
                 AutoReset::NextStep => car.pending_reset = true,
-                AutoReset::SameStep => {
-                    term[l * dim..(l + 1) * dim].copy_from_slice(obs_row);
-                    let seed = car.rng.next_u64();
-                    reset_car(ctx, car, xb, plant, l, seed)?;
-                    let y0 = plant.output_lane(l, &car.model, xb);
-                    write_obs(ctx, xb, l, &y0, car, plant, obs_row);
-                }
+                AutoReset::SameStep => restart[l] = true,
             }
+        }
+    }
+    if let (Some(_), Some(car0)) = (&shared, cars.first_mut()) {
+        // Every car of the block stepped to the same k on the shared tables: the same previews.
+        let at = dim - ctx.layout.preview_len();
+        let (first, rest) = obs.split_at_mut(dim);
+        write_previews(ctx, car0, &mut first[at..]);
+        scale_obs(ctx, first, at);
+        for row in rest.chunks_exact_mut(dim).take(cars.len() - 1) {
+            crate::observation::copy_floats(&mut row[at..], &first[at..]);
+        }
+    }
+    for (((l, car), obs_row), term_row) in cars
+        .iter_mut()
+        .enumerate()
+        .zip(obs.chunks_exact_mut(dim))
+        .zip(term.chunks_exact_mut(dim))
+    {
+        if restart[l] {
+            term_row.copy_from_slice(obs_row);
+            let seed = car.rng.next_u64();
+            reset_car(ctx, car, xb, plant, l, seed)?;
+            let y0 = plant.output_lane(l, &car.model, xb);
+            write_obs(ctx, xb, l, &y0, car, plant, obs_row);
         }
     }
     Ok(())

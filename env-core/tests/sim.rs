@@ -483,6 +483,78 @@ fn same_step_autoreset_keeps_the_terminal_obs() {
     assert_eq!(run.done, vec![0; n]);
 }
 
+/// A block whose cars all step from the same k on the shared road and reference tables
+/// writes its previews once and copies them to its other cars. Every car of such a batch
+/// must see what it sees alone, in every layout, through resets at other steps than its
+/// neighbours' (the block is then stepped car by car) and same-step restarts.
+#[test]
+fn shared_previews_are_each_cars_own() {
+    use taps_env_core::observation::ObsMode;
+    let layouts = [
+        (ObsMode::Full, 20, false),
+        (ObsMode::Full, 20, true),
+        (ObsMode::Full, 3, false),
+        (ObsMode::Sensor, 20, true),
+        (ObsMode::Full, 0, false),
+    ];
+    for (mode, h, scaled) in layouts {
+        for autoreset in [AutoReset::NextStep, AutoReset::SameStep] {
+            let mut c = cfg("single-side/sine");
+            c.scenario.duration = 0.3;
+            (c.obs_mode, c.preview_steps, c.scaled, c.autoreset) = (mode, h, scaled, autoreset);
+            let what = format!("{mode:?} H={h} scaled={scaled} {autoreset:?}");
+            let n = 11;
+            let seeds: Vec<u64> = (0..n as u64).collect();
+            let mut batch = Run::new(c.clone(), n);
+            batch.reset(&seeds);
+            let mut alone: Vec<Run> = (0..n).map(|_| Run::new(c.clone(), 1)).collect();
+            for (i, r) in alone.iter_mut().enumerate() {
+                r.reset(&[seeds[i]]);
+            }
+            let dim = batch.dim();
+            let mut tails = std::collections::HashSet::new();
+            for k in 0..70 {
+                if k == 13 {
+                    // Car 5 restarts alone: its block no longer steps from one k.
+                    let mut row = vec![0.0; dim];
+                    batch.sim.reset_one(5, 99, &mut row).unwrap();
+                    alone[5].reset(&[99]);
+                    assert!(row == alone[5].obs, "{what}: reset_one obs");
+                }
+                let act = actions(n, k);
+                batch.step(&act);
+                for (i, r) in alone.iter_mut().enumerate() {
+                    r.step(&act[i * NU..(i + 1) * NU]);
+                    assert!(
+                        batch.obs_row(i) == r.obs.as_slice(),
+                        "{what}: car {i}, step {k}: obs"
+                    );
+                    assert!(
+                        batch.stats_row(i) == r.stats.as_slice(),
+                        "{what}: car {i}, step {k}: stats"
+                    );
+                    assert_eq!(batch.done[i], r.done[0], "{what}: car {i}, step {k}");
+                    let at = dim - batch.sim.layout().preview_len();
+                    tails.insert(r.obs[at..].iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+                    if autoreset == AutoReset::SameStep && r.done[0] != 0 {
+                        assert!(
+                            batch.sim.terminal_obs()[i * dim..(i + 1) * dim]
+                                == *r.sim.terminal_obs(),
+                            "{what}: car {i}, step {k}: terminal obs"
+                        );
+                    }
+                }
+            }
+            // The sine road and reference move: the previews compared were not all alike.
+            assert!(
+                tails.len() > 10,
+                "{what}: {} distinct previews",
+                tails.len()
+            );
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------
 // 10. Actuator limits.
 // ---------------------------------------------------------------------------
