@@ -5,6 +5,8 @@
 //! each runs for SECONDS of CPU time.
 //!
 //! `cargo run --release -p taps-env-core --example kernel_profile [-- SECONDS]`
+//! (`KERNEL_PROFILE_ONLY=i` runs variant i alone, `KERNEL_PROFILE_FIELDS=1` with the
+//! vector env's field arrays)
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::print_stdout)]
 
 use std::time::Instant;
@@ -19,7 +21,7 @@ fn cpu_seconds(wall: &Instant) -> f64 {
 }
 
 use taps_env_core::observation::ObsMode;
-use taps_env_core::sim::{stat, Plant};
+use taps_env_core::sim::{stat, Plant, StepFields, N_COUNTS};
 use taps_env_core::{AutoReset, BatchSim, Scenario, SimConfig, StepOut};
 
 const N: usize = 1024;
@@ -33,19 +35,31 @@ fn rate(cfg: SimConfig, seconds: f64) -> f64 {
     let seeds: Vec<u64> = (0..N as u64).collect();
     sim.reset(&seeds, &mut obs).unwrap();
     let actions = vec![0.0f32; N * 4];
+    // KERNEL_PROFILE_FIELDS=1 steps as the vector env does, with the per-car field arrays.
+    let with_fields = std::env::var("KERNEL_PROFILE_FIELDS").is_ok_and(|v| v == "1");
+    let (mut reward, mut terminated, mut truncated) =
+        (vec![0.0; N], vec![false; N], vec![false; N]);
+    let mut counts = vec![0i64; N * N_COUNTS];
     let wall = Instant::now();
     let t0 = cpu_seconds(&wall);
     let mut steps = 0usize;
     while cpu_seconds(&wall) - t0 < seconds {
         steps += 50;
         for _ in 0..50 {
-            sim.step(
+            let fields = with_fields.then(|| StepFields {
+                reward: &mut reward,
+                terminated: &mut terminated,
+                truncated: &mut truncated,
+                counts: &mut counts,
+            });
+            sim.step_fields(
                 &actions,
                 StepOut {
                     obs: &mut obs,
                     stats: &mut stats,
                     done: &mut done,
                 },
+                fields,
             )
             .unwrap();
         }

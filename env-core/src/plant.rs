@@ -427,21 +427,21 @@ impl Coefs for LaneModel {
     }
 }
 
-/// What a plant's step did to one lane.
+/// What a plant's step did to each lane of its block, lane-wise like the state.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct LaneReport {
+pub struct BlockReport {
     /// Actuators held at their travel limit.
-    pub sat_travel: u32,
+    pub sat_travel: [u32; LANES],
     /// Actuators held at their speed limit.
-    pub sat_speed: u32,
+    pub sat_speed: [u32; LANES],
     /// Wheels off the ground.
-    pub lift_off: u32,
+    pub lift_off: [u32; LANES],
     /// Suspensions on their end stops.
-    pub end_stop: u32,
+    pub end_stop: [u32; LANES],
     /// Lateral specific force in the vehicle frame, m/s².
-    pub lateral_acc: f64,
+    pub lateral_acc: Lane,
     /// The car left the plant's validity envelope: the episode terminates.
-    pub terminated: bool,
+    pub terminated: [bool; LANES],
 }
 
 /// The actuator limits of a block's lanes (each car's own when randomized).
@@ -458,7 +458,7 @@ pub(crate) struct LaneLimits {
 pub(crate) trait BlockPlant: std::fmt::Debug + Send + Sync {
     /// One sample for every lane not in `skip`, from the state `x` and `ext` = [u, w_k,
     /// w_{k+1}]: writes
-    /// the next state, its outputs y and a report per lane. Skipped lanes (being reset,
+    /// the next state, its outputs y and its report. Skipped lanes (being reset,
     /// or padding) may hold anything afterwards.
     #[allow(clippy::too_many_arguments)]
     fn step(
@@ -470,7 +470,7 @@ pub(crate) trait BlockPlant: std::fmt::Debug + Send + Sync {
         dt: f64,
         next: &mut [Lane; NX],
         y: &mut [Lane; NY],
-        report: &mut [LaneReport; LANES],
+        report: &mut BlockReport,
     );
 
     /// Lane `lane` runs `model` from now on (a randomized car's draw), with its own
@@ -524,7 +524,7 @@ impl BlockPlant for LinearBlock {
         dt: f64,
         next: &mut [Lane; NX],
         y: &mut [Lane; NY],
-        report: &mut [LaneReport; LANES],
+        report: &mut BlockReport,
     ) {
         match self.lanes.as_deref() {
             Some(lm) => lm.update(x, ext, next),
@@ -565,10 +565,8 @@ impl BlockPlant for LinearBlock {
             next[UP + j] = pos_out;
             next[UPD + j] = vel_out;
         }
-        for l in 0..LANES {
-            report[l].sat_speed += sat_speed[l];
-            report[l].sat_travel += sat_travel[l];
-        }
+        report.sat_speed = sat_speed;
+        report.sat_travel = sat_travel;
         *y = match self.lanes.as_deref() {
             Some(lm) => lm.output(next),
             None => self.nominal.output(next),
@@ -664,7 +662,7 @@ impl BlockPlant for NonlinearBlock {
         _dt: f64,
         next: &mut [Lane; NX],
         y: &mut [Lane; NY],
-        report: &mut [LaneReport; LANES],
+        report: &mut BlockReport,
     ) {
         // The nonlinear car enforces its own actuator limits inside its step.
         for (l, nl) in self.cars.iter_mut().enumerate() {
@@ -682,14 +680,12 @@ impl BlockPlant for NonlinearBlock {
                 y[i][l] = *v;
             }
             let count = |b: &[bool; 4]| b.iter().filter(|b| **b).count() as u32;
-            report[l] = LaneReport {
-                sat_travel: count(&r.travel_limited),
-                sat_speed: count(&r.speed_limited),
-                lift_off: count(&r.lift_off),
-                end_stop: count(&r.end_stop),
-                lateral_acc: r.lateral_acc,
-                terminated: r.left_envelope,
-            };
+            report.sat_travel[l] = count(&r.travel_limited);
+            report.sat_speed[l] = count(&r.speed_limited);
+            report.lift_off[l] = count(&r.lift_off);
+            report.end_stop[l] = count(&r.end_stop);
+            report.lateral_acc[l] = r.lateral_acc;
+            report.terminated[l] = r.left_envelope;
         }
     }
 

@@ -18,7 +18,7 @@ use crate::plant::{
     BlockPlant, CarModel, LaneLimits, LaneModel, LinearBlock, NonlinearBlock, EX_U, EX_WK, EX_WK1,
     NEXT, NIN,
 };
-pub use crate::plant::{Lane, LaneReport, LANES};
+pub use crate::plant::{BlockReport, Lane, LANES};
 use crate::randomize::{ModelCache, Randomization};
 use crate::reference::Reference;
 use crate::reward::CostWeights;
@@ -84,8 +84,9 @@ pub const COUNT_COLUMNS: std::ops::Range<usize> = stat::CLIPPED..stat::CLIPPED +
 
 /// A step's per-car fields in their own typed arrays (the vector env's reward, termination
 /// masks and info counts), written by [`BatchSim::step_fields`] beside the statistics rows
-/// they repeat: block by block while the rows are in cache (a pass over the rows after the
-/// step cost 8 µs of a 110 µs step at N = 1024; six strided NumPy conversions cost more).
+/// they repeat: block by block, lane-wise, while the block's values are in registers and
+/// cache (a pass over the rows after the step cost 8 µs of a 110 µs step at N = 1024; six
+/// strided NumPy conversions cost more).
 #[derive(Debug)]
 pub struct StepFields<'a> {
     /// The reward column, N.
@@ -94,7 +95,8 @@ pub struct StepFields<'a> {
     pub terminated: &'a mut [bool],
     /// [`done::TRUNCATED`] set, N.
     pub truncated: &'a mut [bool],
-    /// The [`COUNT_COLUMNS`] as integers, N × 6 (car-major, like the rows).
+    /// The [`COUNT_COLUMNS`] as integers, 6 × N: one contiguous column of N cars per count,
+    /// in [`COUNT_COLUMNS`] order.
     pub counts: &'a mut [i64],
 }
 
@@ -103,14 +105,28 @@ struct BlockFields<'a> {
     reward: &'a mut [f64],
     terminated: &'a mut [bool],
     truncated: &'a mut [bool],
-    counts: &'a mut [i64],
+    counts: [&'a mut [i64]; N_COUNTS],
 }
 
 /// One block's chunks of the four field arrays, as the step's zips yield them.
 type FieldChunks<'a> = (
     ((&'a mut [f64], &'a mut [bool]), &'a mut [bool]),
-    &'a mut [i64],
+    [&'a mut [i64]; N_COUNTS],
 );
+
+/// Each block's part of the `N_COUNTS × n` counts: its cars' entries of every column.
+fn count_chunks(counts: &mut [i64], n: usize) -> impl Iterator<Item = [&mut [i64]; N_COUNTS]> {
+    let mut columns = counts.chunks_mut(n.max(1));
+    let mut chunks: [std::slice::ChunksMut<'_, i64>; N_COUNTS] =
+        std::array::from_fn(|_| columns.next().unwrap_or_default().chunks_mut(LANES));
+    std::iter::from_fn(move || {
+        let mut block: [&mut [i64]; N_COUNTS] = Default::default();
+        for (b, c) in block.iter_mut().zip(chunks.iter_mut()) {
+            *b = c.next()?;
+        }
+        Some(block)
+    })
+}
 
 impl<'a> BlockFields<'a> {
     fn from_chunks((((reward, terminated), truncated), counts): FieldChunks<'a>) -> Self {
@@ -127,21 +143,35 @@ impl<'a> BlockFields<'a> {
             reward: &mut [],
             terminated: &mut [],
             truncated: &mut [],
-            counts: &mut [],
+            counts: Default::default(),
         }
     }
 
-    /// Lane `l`'s fields: the values its statistics row got (`counts` in [`COUNT_COLUMNS`]
-    /// order) and its done byte.
+    /// The block's fields, lane-wise: the values its statistics rows got (`counts` in
+    /// [`COUNT_COLUMNS`] order) and its done bytes.
     #[inline]
-    fn write(&mut self, l: usize, reward: f64, flags: u8, counts: [i64; N_COUNTS]) {
-        if self.reward.is_empty() {
+    fn write(&mut self, reward: &Lane, done: &[u8], counts: &[[i64; LANES]; N_COUNTS]) {
+        let n = self.reward.len();
+        if n == 0 {
             return;
         }
-        self.reward[l] = reward;
-        self.terminated[l] = flags & done::TERMINATED != 0;
-        self.truncated[l] = flags & done::TRUNCATED != 0;
-        self.counts[l * N_COUNTS..(l + 1) * N_COUNTS].copy_from_slice(&counts);
+        copy_lanes(self.reward, reward);
+        let done: [u8; LANES] = std::array::from_fn(|l| done.get(l).copied().unwrap_or(0));
+        copy_lanes(self.terminated, &done.map(|d| d & done::TERMINATED != 0));
+        copy_lanes(self.truncated, &done.map(|d| d & done::TRUNCATED != 0));
+        for (column, lanes) in self.counts.iter_mut().zip(counts) {
+            copy_lanes(column, lanes);
+        }
+    }
+}
+
+/// `dst.copy_from_slice(&lanes[..dst.len()])`, as a fixed-size move for a whole block (no
+/// call to `memcpy` for 8 values).
+#[inline(always)]
+fn copy_lanes<T: Copy>(dst: &mut [T], lanes: &[T; LANES]) {
+    match <&mut [T; LANES]>::try_from(&mut *dst) {
+        Ok(d) => *d = *lanes,
+        Err(_) => dst.copy_from_slice(&lanes[..dst.len().min(LANES)]),
     }
 }
 
@@ -829,7 +859,7 @@ impl BatchSim {
                         .par_chunks_mut(LANES)
                         .zip(f.terminated.par_chunks_mut(LANES))
                         .zip(f.truncated.par_chunks_mut(LANES))
-                        .zip(f.counts.par_chunks_mut(LANES * N_COUNTS))
+                        .zip(count_chunks(f.counts, n).collect::<Vec<_>>())
                         .map(BlockFields::from_chunks),
                 ),
                 None => rayon::iter::Either::Right(
@@ -863,7 +893,7 @@ impl BatchSim {
                         .chunks_mut(LANES)
                         .zip(f.terminated.chunks_mut(LANES))
                         .zip(f.truncated.chunks_mut(LANES))
-                        .zip(f.counts.chunks_mut(LANES * N_COUNTS))
+                        .zip(count_chunks(f.counts, n))
                         .map(BlockFields::from_chunks),
                 ),
                 None => rayon::iter::Either::Right((0..blocks).map(|_| BlockFields::none())),
@@ -1105,16 +1135,8 @@ fn step_block<T: Copy + Into<f64>>(
         if car.pending_reset {
             continue;
         }
-        let travel = car.model.params.travel_limit;
-        limits.travel[l] = travel;
+        limits.travel[l] = car.model.params.travel_limit;
         limits.speed[l] = car.model.params.speed_limit;
-        for j in 0..NU {
-            let a: f64 = acts[l * NU + j].into();
-            if !(-1.0..=1.0).contains(&a) {
-                clipped[l] += 1;
-            }
-            ext[EX_U + j][l] = a.clamp(-1.0, 1.0) * travel;
-        }
         let (wk, wk1) = match &shared {
             Some((wk, wk1, _)) => (*wk, *wk1),
             None => (car.road.contact(car.k), car.road.contact(car.k + 1)),
@@ -1124,8 +1146,24 @@ fn step_block<T: Copy + Into<f64>>(
             ext[EX_WK1 + j][l] = wk1[j];
         }
     }
+    // The demands, lane-wise: each action clipped to [−1, 1] (and counted) and scaled by its
+    // car's travel; lanes being reset demand nothing.
+    let mut actions = [[0.0; LANES]; NU];
+    for (l, a) in acts.chunks_exact(NU).enumerate().take(LANES) {
+        for j in 0..NU {
+            actions[j][l] = a[j].into();
+        }
+    }
+    for (j, a) in actions.iter().enumerate() {
+        for l in 0..LANES {
+            let out = !(-1.0..=1.0).contains(&a[l]);
+            clipped[l] += u32::from(out & !skip[l]);
+            let u = a[l].clamp(-1.0, 1.0) * limits.travel[l];
+            ext[EX_U + j][l] = if skip[l] { 0.0 } else { u };
+        }
+    }
     let mut y_all = [[0.0; LANES]; NY];
-    let mut report = [LaneReport::default(); LANES];
+    let mut report = BlockReport::default();
     let (x, next) = xs.split();
     plant.step(
         x,
@@ -1161,6 +1199,15 @@ fn step_block<T: Copy + Into<f64>>(
         }
     }
     let (tracking, control) = lane_terms(&ctx.cfg.weights, &y_ref, &y_all, &ext);
+    let reward: Lane = std::array::from_fn(|l| {
+        if skip[l] {
+            0.0
+        } else {
+            -(tracking[l] + control[l])
+        }
+    });
+    // The step index of every lane after this step, for the count fields (0 when reset).
+    let mut steps = [0i64; LANES];
     // Cars that end their episode here and restart at once (SameStep), after the loop: their
     // final observation must be whole first, previews included.
     let mut restart = [false; LANES];
@@ -1178,15 +1225,15 @@ fn step_block<T: Copy + Into<f64>>(
             row.iter_mut().for_each(|v| *v = 0.0);
             fill_signals(row, &y, &ctx.k.reference.row(0), &car.road.contact(0));
             done[l] = done::RESET;
-            fields.write(l, 0.0, done[l], [0; N_COUNTS]);
             continue;
         }
         car.k += 1;
         car.road.advance_to(car.k);
+        steps[l] = car.k as i64;
         let y: [f64; NY] = std::array::from_fn(|i| y_all[i][l]);
-        let r = &report[l];
+        let r = &report;
         let st = row;
-        st[stat::REWARD] = -(tracking[l] + control[l]);
+        st[stat::REWARD] = reward[l];
         st[stat::COST_TRACKING] = tracking[l];
         st[stat::COST_CONTROL] = control[l];
         for i in 0..NY {
@@ -1200,12 +1247,12 @@ fn step_block<T: Copy + Into<f64>>(
             st[stat::U + j] = ext[EX_U + j][l];
         }
         st[stat::CLIPPED] = f64::from(clipped[l]);
-        st[stat::SAT_TRAVEL] = f64::from(r.sat_travel);
-        st[stat::SAT_SPEED] = f64::from(r.sat_speed);
+        st[stat::SAT_TRAVEL] = f64::from(r.sat_travel[l]);
+        st[stat::SAT_SPEED] = f64::from(r.sat_speed[l]);
         st[stat::STEP] = car.k as f64;
-        st[stat::LIFT_OFF] = f64::from(r.lift_off);
-        st[stat::END_STOP] = f64::from(r.end_stop);
-        st[stat::LATERAL_ACC] = r.lateral_acc;
+        st[stat::LIFT_OFF] = f64::from(r.lift_off[l]);
+        st[stat::END_STOP] = f64::from(r.end_stop[l]);
+        st[stat::LATERAL_ACC] = r.lateral_acc[l];
         if shared.is_some() {
             // The previews are the block's, written after the loop.
             let at = write_measured(ctx, xb, l, &y, plant, obs_row);
@@ -1214,28 +1261,31 @@ fn step_block<T: Copy + Into<f64>>(
             write_obs(ctx, xb, l, &y, car, plant, obs_row);
         }
         let truncated = car.k >= ctx.k.steps;
+        let terminated = r.terminated[l];
         done[l] = if truncated { done::TRUNCATED } else { 0 }
-            | if r.terminated { done::TERMINATED } else { 0 };
-        fields.write(
-            l,
-            st[stat::REWARD],
-            done[l],
-            [
-                i64::from(clipped[l]),
-                i64::from(r.sat_travel),
-                i64::from(r.sat_speed),
-                car.k as i64,
-                i64::from(r.lift_off),
-                i64::from(r.end_stop),
-            ],
-        );
-        if truncated || r.terminated {
+            | if terminated { done::TERMINATED } else { 0 };
+        if truncated || terminated {
             match ctx.cfg.autoreset {
                 AutoReset::Disabled => {}
                 AutoReset::NextStep => car.pending_reset = true,
                 AutoReset::SameStep => restart[l] = true,
             }
         }
+    }
+    if !fields.reward.is_empty() {
+        // Lanes being reset count nothing.
+        let count = |c: &[u32; LANES]| -> [i64; LANES] {
+            std::array::from_fn(|l| if skip[l] { 0 } else { i64::from(c[l]) })
+        };
+        let counts = [
+            count(&clipped),
+            count(&report.sat_travel),
+            count(&report.sat_speed),
+            steps,
+            count(&report.lift_off),
+            count(&report.end_stop),
+        ];
+        fields.write(&reward, done, &counts);
     }
     if let (Some(_), Some(car0)) = (&shared, cars.first_mut()) {
         // Every car of the block stepped to the same k on the shared tables: the same previews.
@@ -1300,8 +1350,8 @@ fn fill_signals(row: &mut [f64], y: &[f64; NY], y_ref: &[f64; NY], w: &[f64; NW]
 mod tests {
     use super::*;
 
-    /// `step_fields` writes each car's reward, done bits and count columns of the rows it
-    /// writes, through episode ends and NEXT_STEP resets, serial and parallel alike (13 cars:
+    /// `step_fields` writes each car's reward, done bits and count columns (one column of
+    /// N cars per count) of the rows it writes, through episode ends and NEXT_STEP resets, serial and parallel alike (13 cars:
     /// a padded block; 300 cars: threads), and rejects a field of the wrong length by name.
     #[test]
     fn step_fields_are_the_rows_columns_and_done_bits() {
@@ -1360,10 +1410,10 @@ mod tests {
                     assert_eq!(truncated[i], done[i] & done::TRUNCATED != 0);
                     assert_eq!(terminated[i], done[i] & done::TERMINATED != 0);
                     for (c, col) in COUNT_COLUMNS.enumerate() {
-                        assert_eq!(counts[i * nc + c] as f64, row[col], "car {i} column {col}");
+                        assert_eq!(counts[c * n + i] as f64, row[col], "car {i} column {col}");
                     }
                     ends += usize::from(truncated[i]);
-                    clipped += counts[i * nc];
+                    clipped += counts[i];
                 }
             }
             assert_eq!(

@@ -1,13 +1,16 @@
 //! Binding of the batched simulator and the linear model.
 
-use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadwriteArray1, PyReadwriteArray2, ToPyArray};
+use numpy::{
+    PyArray1, PyArray2, PyArrayMethods, PyReadwriteArray1, PyReadwriteArray2,
+    PyUntypedArrayMethods, ToPyArray,
+};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 use serde::Deserialize;
 use serde_json::{Map, Value};
 
 use taps_env_core::observation::ObsLayout;
-use taps_env_core::sim::{done, stat, StepFields};
+use taps_env_core::sim::{done, stat, StepFields, N_COUNTS};
 use taps_env_core::spec::OPTIONS;
 use taps_env_core::{
     BatchSim, ContinuousModel, DiscreteModel, EnvError, ObsMode, SimConfig, SimSpec, StepOut,
@@ -336,7 +339,8 @@ impl Sim {
     }
 
     /// `step`, and also the reward (N f64), the terminated and truncated masks (N bool) and the
-    /// count columns (N × 6 int64, in `stat` order from CLIPPED) in their own arrays.
+    /// counts (6 × N int64: one row of N cars per count, in `stat` order from CLIPPED) in their
+    /// own arrays.
     #[allow(clippy::too_many_arguments)]
     fn step_fields(
         &mut self,
@@ -350,6 +354,14 @@ impl Sim {
         mut truncated: PyReadwriteArray1<'_, bool>,
         mut counts: PyReadwriteArray2<'_, i64>,
     ) -> PyResult<()> {
+        let want = [N_COUNTS, self.inner.num_cars()];
+        if counts.shape() != want {
+            // Its length alone would take an N × 6 array, in the wrong order.
+            return Err(Class::Shape.err(format!(
+                "`counts` has shape {:?} (allowed: {want:?}, one row per count)",
+                counts.shape()
+            )));
+        }
         let out = step_out(&mut obs, &mut stats, &mut done)?;
         let fields = StepFields {
             reward: writable(&mut reward, "reward")?,

@@ -173,8 +173,8 @@ def info_from_stats(stats: np.ndarray, counts: np.ndarray | None = None) -> dict
     """The info dict of one car (``stats`` is its row) or of a batch (``stats`` is N × stat_n).
 
     Values are views into ``stats``: pass a fresh array, never a reused buffer. A batch's
-    ``counts`` (N × ``COUNT_FIELDS`` int64, from ``Sim.step_fields``) give the count keys as
-    views; without them the counts are converted from ``stats``.
+    ``counts`` (``COUNT_FIELDS`` × N int64, one row per count, from ``Sim.step_fields``) give
+    the count keys as their rows; without them the counts are converted from ``stats``.
     """
     s = STAT
     if stats.ndim == 1:
@@ -191,7 +191,21 @@ def info_from_stats(stats: np.ndarray, counts: np.ndarray | None = None) -> dict
         for key, col in _COUNTS:
             info[key] = int(stats[col])
         return info
-    info = {
+    info = stat_views(stats)
+    if counts is None:
+        # The count columns are adjacent: one strided pass converts them all.
+        counts = stats[:, _COUNT_COLS].T.astype(np.int64)
+    info.update(zip(COUNT_KEYS, counts, strict=True))
+    return info
+
+
+def stat_views(stats: np.ndarray) -> dict[str, np.ndarray]:
+    """The info keys of a batch's float statistics (``stats`` is N × stat_n), as views into it.
+
+    A vector env that reuses its ``stats`` buffer (``copy=False``) makes them once.
+    """
+    s = STAT
+    return {
         "y": stats[:, _Y],
         "reference": stats[:, _REF],
         "road": stats[:, _ROAD],
@@ -200,12 +214,6 @@ def info_from_stats(stats: np.ndarray, counts: np.ndarray | None = None) -> dict
         "cost_control": stats[:, s["COST_CONTROL"]],
         "lateral_acc": stats[:, s["LATERAL_ACC"]],
     }
-    if counts is None:
-        # The count columns are adjacent: one strided pass converts them all.
-        counts = stats[:, _COUNT_COLS].astype(np.int64)
-    for c, (key, _) in enumerate(_COUNTS):
-        info[key] = counts[:, c]
-    return info
 
 
 _Y = slice(STAT["Y"], STAT["Y"] + 6)
@@ -224,5 +232,7 @@ _COUNT_COLS = slice(_COUNTS[0][1], _COUNTS[-1][1] + 1)
 assert [c for _, c in _COUNTS] == list(range(_COUNT_COLS.start, _COUNT_COLS.stop)), (
     "count columns not adjacent"
 )
-#: Columns of the ``counts`` array of ``Sim.step_fields`` (the info keys of the count columns).
+#: The info keys of the count columns, in the order of the rows of ``Sim.step_fields``'s ``counts``.
+COUNT_KEYS = tuple(key for key, _ in _COUNTS)
+#: Rows of the ``counts`` array of ``Sim.step_fields``.
 COUNT_FIELDS = len(_COUNTS)

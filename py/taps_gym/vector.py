@@ -10,7 +10,17 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from taps_gym.config import COUNT_FIELDS, STAT, ObsLayout, build_sim, info_from_stats, layout_of, reject_fixed
+from taps_gym.config import (
+    COUNT_FIELDS,
+    COUNT_KEYS,
+    STAT,
+    ObsLayout,
+    build_sim,
+    info_from_stats,
+    layout_of,
+    reject_fixed,
+    stat_views,
+)
 from taps_gym.errors import ActionError, ConfigError
 
 _SEED_MASK = 0xFFFF_FFFF_FFFF_FFFF
@@ -80,6 +90,8 @@ class FullCarVectorEnv(VectorEnv):
         self._all_true.flags.writeable = False
         # Gymnasium's `_key` masks: every car reports every key at every step (one read-only array).
         self._info_masks = {f"_{k}": self._all_true for k in info_from_stats(self._buffers[1])}
+        # copy=False: the info's float views of the reused stats buffer, made once.
+        self._stat_views = stat_views(self._buffers[1])
         self._was_reset = False
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
@@ -126,12 +138,16 @@ class FullCarVectorEnv(VectorEnv):
         rewards = np.empty(n, dtype=np.float64)
         terminated = np.empty(n, dtype=bool)
         truncated = np.empty(n, dtype=bool)
-        counts = np.empty((n, COUNT_FIELDS), dtype=np.int64)
+        counts = np.empty((COUNT_FIELDS, n), dtype=np.int64)
         if not actions.flags.c_contiguous:
             actions = np.ascontiguousarray(actions)
         self._sim.step_fields(actions, obs, stats, done, rewards, terminated, truncated, counts)
         self._obs = obs
-        info = info_from_stats(stats, counts)
+        if self.copy:
+            info = info_from_stats(stats, counts)
+        else:
+            info = dict(self._stat_views)
+            info.update(zip(COUNT_KEYS, counts, strict=True))
         info.update(self._info_masks)
         return obs, rewards, terminated, truncated, info
 
