@@ -166,7 +166,9 @@ def test_step_fields_counts_in_the_car_major_order_are_a_shape_error():
     obs, stats, done = venv._buffers
     fields = (np.empty(3), np.empty(3, dtype=bool), np.empty(3, dtype=bool))
     with pytest.raises(ShapeError, match=r"`counts` has shape \[3, 6\] \(allowed: \[6, 3\]"):
-        venv._sim.step_fields(np.zeros((3, 4), np.float32), obs, stats, done, *fields, np.empty((3, 6), np.int64))
+        venv._sim.step_fields(
+            np.zeros((3, 4), np.float32), obs, stats, done, *fields, np.empty((3, 6), np.int64)
+        )
     for i in range(3):
         np.testing.assert_array_equal(venv.state(i), before[i])
 
