@@ -148,26 +148,26 @@ def test_step_fields_of_the_wrong_length_are_shape_errors_that_change_nothing(fi
         "reward": np.empty(3),
         "terminated": np.empty(3, dtype=bool),
         "truncated": np.empty(3, dtype=bool),
-        "counts": np.empty((6, 3), dtype=np.int64),
+        "counts": np.empty((3, 6), dtype=np.int64),
     }
-    arrays[field] = arrays[field][:2] if field != "counts" else arrays[field][:, :2].copy()
+    arrays[field] = arrays[field][:2]
     with pytest.raises(ShapeError, match=field):
         venv._sim.step_fields(np.zeros((3, 4), np.float32), obs, stats, done, *arrays.values())
     for i in range(3):
         np.testing.assert_array_equal(venv.state(i), before[i])
 
 
-def test_step_fields_counts_in_the_car_major_order_are_a_shape_error():
-    """``counts`` is one row of N cars per count: an N × 6 array has the right length but the
+def test_step_fields_counts_of_the_transposed_shape_are_a_shape_error():
+    """``counts`` is one row of 6 counts per car: a 6 × N array has the right length but the
     wrong order, and is refused by its shape, before any car moves."""
     venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
     venv.reset(seed=0)
     before = [venv.state(i).copy() for i in range(3)]
     obs, stats, done = venv._buffers
     fields = (np.empty(3), np.empty(3, dtype=bool), np.empty(3, dtype=bool))
-    with pytest.raises(ShapeError, match=r"`counts` has shape \[3, 6\] \(allowed: \[6, 3\]"):
+    with pytest.raises(ShapeError, match=r"`counts` has shape \[6, 3\] \(allowed: \[3, 6\]"):
         venv._sim.step_fields(
-            np.zeros((3, 4), np.float32), obs, stats, done, *fields, np.empty((3, 6), np.int64)
+            np.zeros((3, 4), np.float32), obs, stats, done, *fields, np.empty((6, 3), np.int64)
         )
     for i in range(3):
         np.testing.assert_array_equal(venv.state(i), before[i])

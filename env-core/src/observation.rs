@@ -246,24 +246,6 @@ pub(crate) fn copy_preview(dst: &mut [f32], src: &[f32]) {
     }
 }
 
-/// `dst.copy_from_slice(src)` for a block's shared previews (a few hundred floats), inline:
-/// fixed-size pieces of 64 floats, the last one overlapping its predecessor; shorter
-/// lengths go to [`copy_preview`].
-#[inline(always)]
-pub(crate) fn copy_floats(dst: &mut [f32], src: &[f32]) {
-    const C: usize = 64;
-    let n = dst.len();
-    if src.len() != n || n < C {
-        return copy_preview(dst, src);
-    }
-    let mut i = 0;
-    while i + C < n {
-        copy_fixed::<C>(&mut dst[i..i + C], &src[i..i + C]);
-        i += C;
-    }
-    copy_fixed::<C>(&mut dst[n - C..], &src[n - C..]);
-}
-
 /// A copy of exactly `K` floats (a fixed size, so the compiler moves them inline); the callers
 /// pass `K`-long slices, any other length is a plain copy.
 #[inline(always)]
@@ -294,21 +276,6 @@ mod tests {
     fn sensor_layout_dims() {
         let l = ObsLayout::new(ObsMode::Sensor, 0).ok();
         assert_eq!(l.map(|l| l.dim), Some(17 + 6));
-    }
-
-    /// The block's wide copy gives `copy_from_slice`'s result for every length.
-    #[test]
-    fn copy_floats_is_a_plain_copy_for_every_length() {
-        for n in 0..600 {
-            let src: Vec<f32> = (0..n).map(|i| i as f32 * 0.25 + 3.0).collect();
-            let mut dst = vec![f32::NAN; n];
-            copy_floats(&mut dst, &src);
-            assert_eq!(
-                dst.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                src.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                "length {n}"
-            );
-        }
     }
 
     /// The previews are the last `preview_len` entries: what follows the measured block.

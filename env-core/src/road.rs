@@ -483,6 +483,12 @@ struct TableKey {
 }
 
 impl ContactTable {
+    /// Rows k..k + rows in f32 (rows × 4, flat), when the table holds them: the road preview.
+    #[inline]
+    pub fn preview(&self, k: usize, rows: usize) -> Option<&[f32]> {
+        self.rows32.get(k * NW..(k + rows) * NW)
+    }
+
     /// Number of rows (steps 0..len).
     pub fn len(&self) -> usize {
         self.rows.len()
@@ -714,19 +720,24 @@ impl RoadStream {
         [f[0], f[1], r[0], r[1]]
     }
 
+    /// Whether this episode reads `table` (the batch's shared one) now.
+    #[inline]
+    pub fn reads_table(&self, table: &Arc<ContactTable>) -> bool {
+        self.on_table && self.table.as_ref().is_some_and(|t| Arc::ptr_eq(t, table))
+    }
+
     /// Writes `contact(k + i)` for i in 0..rows into `out` (rows × 4, f32): the road preview.
     #[inline]
     pub fn preview_into(&self, k: usize, out: &mut [f32]) {
         let rows = out.len() / NW;
-        if self.on_table {
-            if let Some(t) = self
-                .table
-                .as_ref()
-                .and_then(|t| t.rows32.get(k * NW..(k + rows) * NW))
-            {
-                crate::observation::copy_preview(&mut out[..rows * NW], t);
-                return;
-            }
+        if let Some(t) = self
+            .table
+            .as_ref()
+            .filter(|_| self.on_table)
+            .and_then(|t| t.preview(k, rows))
+        {
+            crate::observation::copy_preview(&mut out[..rows * NW], t);
+            return;
         }
         if self.delay_frac != 0.0 {
             // A fractional delay: the rear wheels interpolate between samples.

@@ -84,9 +84,8 @@ pub const COUNT_COLUMNS: std::ops::Range<usize> = stat::CLIPPED..stat::CLIPPED +
 
 /// A step's per-car fields in their own typed arrays (the vector env's reward, termination
 /// masks and info counts), written by [`BatchSim::step_fields`] beside the statistics rows
-/// they repeat: block by block, lane-wise, while the block's values are in registers and
-/// cache (a pass over the rows after the step cost 8 µs of a 110 µs step at N = 1024; six
-/// strided NumPy conversions cost more).
+/// they repeat: block by block while the rows are in cache (a pass over the rows after the
+/// step cost 8 µs of a 110 µs step at N = 1024; six strided NumPy conversions cost more).
 #[derive(Debug)]
 pub struct StepFields<'a> {
     /// The reward column, N.
@@ -95,8 +94,7 @@ pub struct StepFields<'a> {
     pub terminated: &'a mut [bool],
     /// [`done::TRUNCATED`] set, N.
     pub truncated: &'a mut [bool],
-    /// The [`COUNT_COLUMNS`] as integers, 6 × N: one contiguous column of N cars per count,
-    /// in [`COUNT_COLUMNS`] order.
+    /// The [`COUNT_COLUMNS`] as integers, N × 6 (car-major, like the rows).
     pub counts: &'a mut [i64],
 }
 
@@ -105,28 +103,14 @@ struct BlockFields<'a> {
     reward: &'a mut [f64],
     terminated: &'a mut [bool],
     truncated: &'a mut [bool],
-    counts: [&'a mut [i64]; N_COUNTS],
+    counts: &'a mut [i64],
 }
 
 /// One block's chunks of the four field arrays, as the step's zips yield them.
 type FieldChunks<'a> = (
     ((&'a mut [f64], &'a mut [bool]), &'a mut [bool]),
-    [&'a mut [i64]; N_COUNTS],
+    &'a mut [i64],
 );
-
-/// Each block's part of the `N_COUNTS × n` counts: its cars' entries of every column.
-fn count_chunks(counts: &mut [i64], n: usize) -> impl Iterator<Item = [&mut [i64]; N_COUNTS]> {
-    let mut columns = counts.chunks_mut(n.max(1));
-    let mut chunks: [std::slice::ChunksMut<'_, i64>; N_COUNTS] =
-        std::array::from_fn(|_| columns.next().unwrap_or_default().chunks_mut(LANES));
-    std::iter::from_fn(move || {
-        let mut block: [&mut [i64]; N_COUNTS] = Default::default();
-        for (b, c) in block.iter_mut().zip(chunks.iter_mut()) {
-            *b = c.next()?;
-        }
-        Some(block)
-    })
-}
 
 impl<'a> BlockFields<'a> {
     fn from_chunks((((reward, terminated), truncated), counts): FieldChunks<'a>) -> Self {
@@ -143,35 +127,21 @@ impl<'a> BlockFields<'a> {
             reward: &mut [],
             terminated: &mut [],
             truncated: &mut [],
-            counts: Default::default(),
+            counts: &mut [],
         }
     }
 
-    /// The block's fields, lane-wise: the values its statistics rows got (`counts` in
-    /// [`COUNT_COLUMNS`] order) and its done bytes.
+    /// Lane `l`'s fields: the values its statistics row got (`counts` in [`COUNT_COLUMNS`]
+    /// order) and its done byte.
     #[inline]
-    fn write(&mut self, reward: &Lane, done: &[u8], counts: &[[i64; LANES]; N_COUNTS]) {
-        let n = self.reward.len();
-        if n == 0 {
+    fn write(&mut self, l: usize, reward: f64, flags: u8, counts: [i64; N_COUNTS]) {
+        if self.reward.is_empty() {
             return;
         }
-        copy_lanes(self.reward, reward);
-        let done: [u8; LANES] = std::array::from_fn(|l| done.get(l).copied().unwrap_or(0));
-        copy_lanes(self.terminated, &done.map(|d| d & done::TERMINATED != 0));
-        copy_lanes(self.truncated, &done.map(|d| d & done::TRUNCATED != 0));
-        for (column, lanes) in self.counts.iter_mut().zip(counts) {
-            copy_lanes(column, lanes);
-        }
-    }
-}
-
-/// `dst.copy_from_slice(&lanes[..dst.len()])`, as a fixed-size move for a whole block (no
-/// call to `memcpy` for 8 values).
-#[inline(always)]
-fn copy_lanes<T: Copy>(dst: &mut [T], lanes: &[T; LANES]) {
-    match <&mut [T; LANES]>::try_from(&mut *dst) {
-        Ok(d) => *d = *lanes,
-        Err(_) => dst.copy_from_slice(&lanes[..dst.len().min(LANES)]),
+        self.reward[l] = reward;
+        self.terminated[l] = flags & done::TERMINATED != 0;
+        self.truncated[l] = flags & done::TRUNCATED != 0;
+        self.counts[l * N_COUNTS..(l + 1) * N_COUNTS].copy_from_slice(&counts);
     }
 }
 
@@ -359,13 +329,19 @@ impl ReferenceRows {
         }
     }
 
+    /// Rows k..k + rows as the table's slice (f32), when the table holds them.
+    #[inline]
+    fn table_preview(&self, k: usize, rows: usize) -> Option<&[f32]> {
+        self.table32.get(k * NY..(k + rows) * NY)
+    }
+
     /// Rows k..k + out.len()/NY into `out` (f32): a slice of the table, or past it the car's
     /// window, which computes one new row per step.
     #[inline]
     fn preview_into(&self, k: usize, out: &mut [f32], w: &mut RefWindow) {
         let rows = out.len() / NY;
-        if k + rows <= self.table.len() {
-            crate::observation::copy_preview(out, &self.table32[k * NY..(k + rows) * NY]);
+        if let Some(t) = self.table_preview(k, rows) {
+            crate::observation::copy_preview(out, t);
             return;
         }
         let cap = w.rows.len();
@@ -859,7 +835,7 @@ impl BatchSim {
                         .par_chunks_mut(LANES)
                         .zip(f.terminated.par_chunks_mut(LANES))
                         .zip(f.truncated.par_chunks_mut(LANES))
-                        .zip(count_chunks(f.counts, n).collect::<Vec<_>>())
+                        .zip(f.counts.par_chunks_mut(LANES * N_COUNTS))
                         .map(BlockFields::from_chunks),
                 ),
                 None => rayon::iter::Either::Right(
@@ -893,7 +869,7 @@ impl BatchSim {
                         .chunks_mut(LANES)
                         .zip(f.terminated.chunks_mut(LANES))
                         .zip(f.truncated.chunks_mut(LANES))
-                        .zip(count_chunks(f.counts, n))
+                        .zip(f.counts.chunks_mut(LANES * N_COUNTS))
                         .map(BlockFields::from_chunks),
                 ),
                 None => rayon::iter::Either::Right((0..blocks).map(|_| BlockFields::none())),
@@ -1206,11 +1182,23 @@ fn step_block<T: Copy + Into<f64>>(
             -(tracking[l] + control[l])
         }
     });
-    // The step index of every lane after this step, for the count fields (0 when reset).
-    let mut steps = [0i64; LANES];
-    // Cars that end their episode here and restart at once (SameStep), after the loop: their
-    // final observation must be whole first, previews included.
-    let mut restart = [false; LANES];
+    // Every car of a shared block steps to the same k: where the tables hold its previews,
+    // they are the same slices for every car, found once (a car whose road leaves the table
+    // at this step writes its own).
+    let at = dim - ctx.layout.preview_len();
+    let sources = shared.as_ref().and_then(|_| {
+        let c0 = cars.first()?;
+        let rows = ctx.layout.preview_steps + 1;
+        let reference = ctx.k.reference.table_preview(c0.k + 1, rows)?;
+        let road = match ctx.layout.mode {
+            ObsMode::Full => {
+                let table = ctx.k.road_table.as_ref()?;
+                Some((table, table.preview(c0.k + 1, rows)?))
+            }
+            ObsMode::Sensor => None,
+        };
+        Some((reference, road))
+    });
     for (((l, car), row), obs_row) in cars
         .iter_mut()
         .enumerate()
@@ -1225,11 +1213,11 @@ fn step_block<T: Copy + Into<f64>>(
             row.iter_mut().for_each(|v| *v = 0.0);
             fill_signals(row, &y, &ctx.k.reference.row(0), &car.road.contact(0));
             done[l] = done::RESET;
+            fields.write(l, 0.0, done[l], [0; N_COUNTS]);
             continue;
         }
         car.k += 1;
         car.road.advance_to(car.k);
-        steps[l] = car.k as i64;
         let y: [f64; NY] = std::array::from_fn(|i| y_all[i][l]);
         let r = &report;
         let st = row;
@@ -1253,62 +1241,47 @@ fn step_block<T: Copy + Into<f64>>(
         st[stat::LIFT_OFF] = f64::from(r.lift_off[l]);
         st[stat::END_STOP] = f64::from(r.end_stop[l]);
         st[stat::LATERAL_ACC] = r.lateral_acc[l];
-        if shared.is_some() {
-            // The previews are the block's, written after the loop.
-            let at = write_measured(ctx, xb, l, &y, plant, obs_row);
-            scale_obs(ctx, &mut obs_row[..at], 0);
-        } else {
-            write_obs(ctx, xb, l, &y, car, plant, obs_row);
+        match sources {
+            Some((reference, road)) if road.is_none_or(|(t, _)| car.road.reads_table(t)) => {
+                write_measured(ctx, xb, l, &y, plant, obs_row);
+                let (r, w) = obs_row[at..].split_at_mut(reference.len());
+                crate::observation::copy_preview(r, reference);
+                if let Some((_, road)) = road {
+                    crate::observation::copy_preview(&mut w[..road.len()], road);
+                }
+                scale_obs(ctx, obs_row, 0);
+            }
+            _ => write_obs(ctx, xb, l, &y, car, plant, obs_row),
         }
         let truncated = car.k >= ctx.k.steps;
         let terminated = r.terminated[l];
         done[l] = if truncated { done::TRUNCATED } else { 0 }
             | if terminated { done::TERMINATED } else { 0 };
+        fields.write(
+            l,
+            reward[l],
+            done[l],
+            [
+                i64::from(clipped[l]),
+                i64::from(r.sat_travel[l]),
+                i64::from(r.sat_speed[l]),
+                car.k as i64,
+                i64::from(r.lift_off[l]),
+                i64::from(r.end_stop[l]),
+            ],
+        );
         if truncated || terminated {
             match ctx.cfg.autoreset {
                 AutoReset::Disabled => {}
                 AutoReset::NextStep => car.pending_reset = true,
-                AutoReset::SameStep => restart[l] = true,
+                AutoReset::SameStep => {
+                    term[l * dim..(l + 1) * dim].copy_from_slice(obs_row);
+                    let seed = car.rng.next_u64();
+                    reset_car(ctx, car, xb, plant, l, seed)?;
+                    let y0 = plant.output_lane(l, &car.model, xb);
+                    write_obs(ctx, xb, l, &y0, car, plant, obs_row);
+                }
             }
-        }
-    }
-    if !fields.reward.is_empty() {
-        // Lanes being reset count nothing.
-        let count = |c: &[u32; LANES]| -> [i64; LANES] {
-            std::array::from_fn(|l| if skip[l] { 0 } else { i64::from(c[l]) })
-        };
-        let counts = [
-            count(&clipped),
-            count(&report.sat_travel),
-            count(&report.sat_speed),
-            steps,
-            count(&report.lift_off),
-            count(&report.end_stop),
-        ];
-        fields.write(&reward, done, &counts);
-    }
-    if let (Some(_), Some(car0)) = (&shared, cars.first_mut()) {
-        // Every car of the block stepped to the same k on the shared tables: the same previews.
-        let at = dim - ctx.layout.preview_len();
-        let (first, rest) = obs.split_at_mut(dim);
-        write_previews(ctx, car0, &mut first[at..]);
-        scale_obs(ctx, first, at);
-        for row in rest.chunks_exact_mut(dim).take(cars.len() - 1) {
-            crate::observation::copy_floats(&mut row[at..], &first[at..]);
-        }
-    }
-    for (((l, car), obs_row), term_row) in cars
-        .iter_mut()
-        .enumerate()
-        .zip(obs.chunks_exact_mut(dim))
-        .zip(term.chunks_exact_mut(dim))
-    {
-        if restart[l] {
-            term_row.copy_from_slice(obs_row);
-            let seed = car.rng.next_u64();
-            reset_car(ctx, car, xb, plant, l, seed)?;
-            let y0 = plant.output_lane(l, &car.model, xb);
-            write_obs(ctx, xb, l, &y0, car, plant, obs_row);
         }
     }
     Ok(())
@@ -1350,8 +1323,8 @@ fn fill_signals(row: &mut [f64], y: &[f64; NY], y_ref: &[f64; NY], w: &[f64; NW]
 mod tests {
     use super::*;
 
-    /// `step_fields` writes each car's reward, done bits and count columns (one column of
-    /// N cars per count) of the rows it writes, through episode ends and NEXT_STEP resets, serial and parallel alike (13 cars:
+    /// `step_fields` writes each car's reward, done bits and count columns of the rows it
+    /// writes, through episode ends and NEXT_STEP resets, serial and parallel alike (13 cars:
     /// a padded block; 300 cars: threads), and rejects a field of the wrong length by name.
     #[test]
     fn step_fields_are_the_rows_columns_and_done_bits() {
@@ -1410,10 +1383,10 @@ mod tests {
                     assert_eq!(truncated[i], done[i] & done::TRUNCATED != 0);
                     assert_eq!(terminated[i], done[i] & done::TERMINATED != 0);
                     for (c, col) in COUNT_COLUMNS.enumerate() {
-                        assert_eq!(counts[c * n + i] as f64, row[col], "car {i} column {col}");
+                        assert_eq!(counts[i * nc + c] as f64, row[col], "car {i} column {col}");
                     }
                     ends += usize::from(truncated[i]);
-                    clipped += counts[i];
+                    clipped += counts[i * nc];
                 }
             }
             assert_eq!(

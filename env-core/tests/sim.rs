@@ -484,9 +484,9 @@ fn same_step_autoreset_keeps_the_terminal_obs() {
 }
 
 /// A block whose cars all step from the same k on the shared road and reference tables
-/// writes its previews once and copies them to its other cars. Every car of such a batch
-/// must see what it sees alone, in every layout, through resets at other steps than its
-/// neighbours' (the block is then stepped car by car) and same-step restarts.
+/// finds its previews' table slices once and copies them to every car. Every car of such a
+/// batch must see what it sees alone, in every layout, through resets at other steps than
+/// its neighbours' (the block is then stepped car by car) and same-step restarts.
 #[test]
 fn shared_previews_are_each_cars_own() {
     use taps_env_core::observation::ObsMode;

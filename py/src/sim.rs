@@ -339,8 +339,7 @@ impl Sim {
     }
 
     /// `step`, and also the reward (N f64), the terminated and truncated masks (N bool) and the
-    /// counts (6 × N int64: one row of N cars per count, in `stat` order from CLIPPED) in their
-    /// own arrays.
+    /// count columns (N × 6 int64, in `stat` order from CLIPPED) in their own arrays.
     #[allow(clippy::too_many_arguments)]
     fn step_fields(
         &mut self,
@@ -354,11 +353,11 @@ impl Sim {
         mut truncated: PyReadwriteArray1<'_, bool>,
         mut counts: PyReadwriteArray2<'_, i64>,
     ) -> PyResult<()> {
-        let want = [N_COUNTS, self.inner.num_cars()];
+        let want = [self.inner.num_cars(), N_COUNTS];
         if counts.shape() != want {
-            // Its length alone would take an N × 6 array, in the wrong order.
+            // Its length alone would take a 6 × N array, in the wrong order.
             return Err(Class::Shape.err(format!(
-                "`counts` has shape {:?} (allowed: {want:?}, one row per count)",
+                "`counts` has shape {:?} (allowed: {want:?}, one row per car)",
                 counts.shape()
             )));
         }

@@ -173,8 +173,8 @@ def info_from_stats(stats: np.ndarray, counts: np.ndarray | None = None) -> dict
     """The info dict of one car (``stats`` is its row) or of a batch (``stats`` is N × stat_n).
 
     Values are views into ``stats``: pass a fresh array, never a reused buffer. A batch's
-    ``counts`` (``COUNT_FIELDS`` × N int64, one row per count, from ``Sim.step_fields``) give
-    the count keys as their rows; without them the counts are converted from ``stats``.
+    ``counts`` (N × ``COUNT_FIELDS`` int64, from ``Sim.step_fields``) give the count keys as
+    views of their columns; without them the counts are converted from ``stats``.
     """
     s = STAT
     if stats.ndim == 1:
@@ -194,8 +194,8 @@ def info_from_stats(stats: np.ndarray, counts: np.ndarray | None = None) -> dict
     info = stat_views(stats)
     if counts is None:
         # The count columns are adjacent: one strided pass converts them all.
-        counts = stats[:, _COUNT_COLS].T.astype(np.int64)
-    info.update(zip(COUNT_KEYS, counts, strict=True))
+        counts = stats[:, _COUNT_COLS].astype(np.int64)
+    info.update(zip(COUNT_KEYS, counts.T, strict=True))
     return info
 
 
@@ -232,7 +232,7 @@ _COUNT_COLS = slice(_COUNTS[0][1], _COUNTS[-1][1] + 1)
 assert [c for _, c in _COUNTS] == list(range(_COUNT_COLS.start, _COUNT_COLS.stop)), (
     "count columns not adjacent"
 )
-#: The info keys of the count columns, in the order of the rows of ``Sim.step_fields``'s ``counts``.
+#: The info keys of the count columns, in the order of the columns of ``Sim.step_fields``'s ``counts``.
 COUNT_KEYS = tuple(key for key, _ in _COUNTS)
-#: Rows of the ``counts`` array of ``Sim.step_fields``.
+#: Columns of the ``counts`` array of ``Sim.step_fields``.
 COUNT_FIELDS = len(_COUNTS)

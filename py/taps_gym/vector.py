@@ -138,7 +138,7 @@ class FullCarVectorEnv(VectorEnv):
         rewards = np.empty(n, dtype=np.float64)
         terminated = np.empty(n, dtype=bool)
         truncated = np.empty(n, dtype=bool)
-        counts = np.empty((COUNT_FIELDS, n), dtype=np.int64)
+        counts = np.empty((n, COUNT_FIELDS), dtype=np.int64)
         if not actions.flags.c_contiguous:
             actions = np.ascontiguousarray(actions)
         self._sim.step_fields(actions, obs, stats, done, rewards, terminated, truncated, counts)
@@ -147,7 +147,7 @@ class FullCarVectorEnv(VectorEnv):
             info = info_from_stats(stats, counts)
         else:
             info = dict(self._stat_views)
-            info.update(zip(COUNT_KEYS, counts, strict=True))
+            info.update(zip(COUNT_KEYS, counts.T, strict=True))
         info.update(self._info_masks)
         return obs, rewards, terminated, truncated, info
 
