@@ -268,5 +268,10 @@ def test_copy_false_reuses_buffers_and_gives_the_same_results():
         b = reused.step(actions)
         np.testing.assert_array_equal(a[0], b[0])
         np.testing.assert_array_equal(a[1], b[1])
+        # The info of the reused buffers (views made once) holds the same values, key by key.
+        assert a[4].keys() == b[4].keys()
+        for key in a[4]:
+            np.testing.assert_array_equal(a[4][key], b[4][key], err_msg=key)
         first = b[0] if first is None else first
     assert first is b[0]  # the same buffer, overwritten in place
+    assert b[4] is not reused.step(actions)[4]  # a fresh dict every step, also with copy=False
