@@ -200,16 +200,6 @@ impl ObsLayout {
         })
     }
 
-    /// Length of the previews at the end of the observation (reference, and road in the full
-    /// observation): they follow the measured block.
-    pub fn preview_len(&self) -> usize {
-        let per_step = match self.mode {
-            ObsMode::Full => NY + NW,
-            ObsMode::Sensor => NY,
-        };
-        (self.preview_steps + 1) * per_step
-    }
-
     /// The block of a name.
     pub fn block(&self, name: &str) -> Option<&ObsBlock> {
         self.blocks.iter().find(|b| b.name == name)
@@ -276,21 +266,6 @@ mod tests {
     fn sensor_layout_dims() {
         let l = ObsLayout::new(ObsMode::Sensor, 0).ok();
         assert_eq!(l.map(|l| l.dim), Some(17 + 6));
-    }
-
-    /// The previews are the last `preview_len` entries: what follows the measured block.
-    #[test]
-    fn previews_are_the_blocks_after_the_measured_one() {
-        for mode in [ObsMode::Full, ObsMode::Sensor] {
-            for h in [0, 1, 20, 57] {
-                let l = ObsLayout::new(mode, h).ok();
-                assert_eq!(
-                    l.as_ref().map(|l| l.dim - l.preview_len()),
-                    l.as_ref().map(|l| l.blocks[1].start),
-                    "{mode:?} H={h}"
-                );
-            }
-        }
     }
 
     /// The inline preview copy gives `copy_from_slice`'s result for every length, the

@@ -730,14 +730,11 @@ impl RoadStream {
     #[inline]
     pub fn preview_into(&self, k: usize, out: &mut [f32]) {
         let rows = out.len() / NW;
-        if let Some(t) = self
-            .table
-            .as_ref()
-            .filter(|_| self.on_table)
-            .and_then(|t| t.preview(k, rows))
-        {
-            crate::observation::copy_preview(&mut out[..rows * NW], t);
-            return;
+        if self.on_table {
+            if let Some(t) = self.table.as_ref().and_then(|t| t.preview(k, rows)) {
+                crate::observation::copy_preview(&mut out[..rows * NW], t);
+                return;
+            }
         }
         if self.delay_frac != 0.0 {
             // A fractional delay: the rear wheels interpolate between samples.

@@ -732,7 +732,7 @@ impl BatchSim {
         let xb = self.state[b].x_mut();
         reset_car(&ctx, car, xb, plant, l, seed)?;
         let y = plant.output_lane(l, &car.model, xb);
-        write_obs(&ctx, xb, l, &y, car, plant, obs);
+        write_obs(&ctx, xb, l, &y, car, plant, obs, None);
         Ok(())
     }
 
@@ -995,7 +995,35 @@ fn reset_car(
     Ok(())
 }
 
-/// The observation of lane `lane`: its measured block, then its previews, scaled.
+/// The preview rows every car of a shared block reads at this step: slices of the batch's
+/// tables, found once per block.
+#[derive(Debug, Clone, Copy)]
+struct SharedPreviews<'k> {
+    reference: &'k [f32],
+    /// The road table and its slice (full observation only).
+    road: Option<(&'k Arc<ContactTable>, &'k [f32])>,
+}
+
+impl<'k> SharedPreviews<'k> {
+    /// The block's previews from step `k` on, when the tables hold them.
+    fn find(ctx: &Ctx<'k>, k: usize) -> Option<Self> {
+        let rows = ctx.layout.preview_steps + 1;
+        let reference = ctx.k.reference.table_preview(k, rows)?;
+        let road = match ctx.layout.mode {
+            ObsMode::Full => {
+                let table = ctx.k.road_table.as_ref()?;
+                Some((table, table.preview(k, rows)?))
+            }
+            ObsMode::Sensor => None,
+        };
+        Some(Self { reference, road })
+    }
+}
+
+/// The observation of lane `lane`: its measured block, then its previews (the block's shared
+/// ones when given), scaled.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn write_obs(
     ctx: &Ctx<'_>,
     xb: &[Lane; NX],
@@ -1004,9 +1032,10 @@ fn write_obs(
     car: &mut Car,
     plant: &mut dyn BlockPlant,
     obs: &mut [f32],
+    shared: Option<&SharedPreviews<'_>>,
 ) {
     let at = write_measured(ctx, xb, lane, y, plant, obs);
-    write_previews(ctx, car, &mut obs[at..]);
+    write_previews(ctx, car, &mut obs[at..], shared);
     scale_obs(ctx, obs, 0);
 }
 
@@ -1044,14 +1073,35 @@ fn write_measured(
 }
 
 /// The reference preview and (full observation) the road preview from the car's step on,
-/// into `out`, the observation after its measured block; unscaled.
+/// into `out`, the observation after its measured block; unscaled. The block's `shared`
+/// slices serve unless the car's road has just left the shared table.
 #[inline(always)]
-fn write_previews(ctx: &Ctx<'_>, car: &mut Car, out: &mut [f32]) {
+fn write_previews(
+    ctx: &Ctx<'_>,
+    car: &mut Car,
+    out: &mut [f32],
+    shared: Option<&SharedPreviews<'_>>,
+) {
     let h = ctx.layout.preview_steps;
     let (refs, road) = out.split_at_mut((h + 1) * NY);
-    ctx.k.reference.preview_into(car.k, refs, &mut car.refs);
-    if ctx.layout.mode == ObsMode::Full {
-        car.road.preview_into(car.k, &mut road[..(h + 1) * NW]);
+    let road = &mut road[..if ctx.layout.mode == ObsMode::Full {
+        (h + 1) * NW
+    } else {
+        0
+    }];
+    match shared {
+        Some(s) if s.road.is_none_or(|(t, _)| car.road.reads_table(t)) => {
+            crate::observation::copy_preview(refs, s.reference);
+            if let Some((_, rows)) = s.road {
+                crate::observation::copy_preview(road, rows);
+            }
+        }
+        _ => {
+            ctx.k.reference.preview_into(car.k, refs, &mut car.refs);
+            if ctx.layout.mode == ObsMode::Full {
+                car.road.preview_into(car.k, road);
+            }
+        }
     }
 }
 
@@ -1111,8 +1161,16 @@ fn step_block<T: Copy + Into<f64>>(
         if car.pending_reset {
             continue;
         }
-        limits.travel[l] = car.model.params.travel_limit;
+        let travel = car.model.params.travel_limit;
+        limits.travel[l] = travel;
         limits.speed[l] = car.model.params.speed_limit;
+        for j in 0..NU {
+            let a: f64 = acts[l * NU + j].into();
+            if !(-1.0..=1.0).contains(&a) {
+                clipped[l] += 1;
+            }
+            ext[EX_U + j][l] = a.clamp(-1.0, 1.0) * travel;
+        }
         let (wk, wk1) = match &shared {
             Some((wk, wk1, _)) => (*wk, *wk1),
             None => (car.road.contact(car.k), car.road.contact(car.k + 1)),
@@ -1120,22 +1178,6 @@ fn step_block<T: Copy + Into<f64>>(
         for j in 0..NW {
             ext[EX_WK + j][l] = wk[j];
             ext[EX_WK1 + j][l] = wk1[j];
-        }
-    }
-    // The demands, lane-wise: each action clipped to [−1, 1] (and counted) and scaled by its
-    // car's travel; lanes being reset demand nothing.
-    let mut actions = [[0.0; LANES]; NU];
-    for (l, a) in acts.chunks_exact(NU).enumerate().take(LANES) {
-        for j in 0..NU {
-            actions[j][l] = a[j].into();
-        }
-    }
-    for (j, a) in actions.iter().enumerate() {
-        for l in 0..LANES {
-            let out = !(-1.0..=1.0).contains(&a[l]);
-            clipped[l] += u32::from(out & !skip[l]);
-            let u = a[l].clamp(-1.0, 1.0) * limits.travel[l];
-            ext[EX_U + j][l] = if skip[l] { 0.0 } else { u };
         }
     }
     let mut y_all = [[0.0; LANES]; NY];
@@ -1183,22 +1225,10 @@ fn step_block<T: Copy + Into<f64>>(
         }
     });
     // Every car of a shared block steps to the same k: where the tables hold its previews,
-    // they are the same slices for every car, found once (a car whose road leaves the table
-    // at this step writes its own).
-    let at = dim - ctx.layout.preview_len();
-    let sources = shared.as_ref().and_then(|_| {
-        let c0 = cars.first()?;
-        let rows = ctx.layout.preview_steps + 1;
-        let reference = ctx.k.reference.table_preview(c0.k + 1, rows)?;
-        let road = match ctx.layout.mode {
-            ObsMode::Full => {
-                let table = ctx.k.road_table.as_ref()?;
-                Some((table, table.preview(c0.k + 1, rows)?))
-            }
-            ObsMode::Sensor => None,
-        };
-        Some((reference, road))
-    });
+    // they are the same slices for every car, found once.
+    let previews = shared
+        .as_ref()
+        .and_then(|_| SharedPreviews::find(ctx, cars.first()?.k + 1));
     for (((l, car), row), obs_row) in cars
         .iter_mut()
         .enumerate()
@@ -1209,7 +1239,7 @@ fn step_block<T: Copy + Into<f64>>(
             let seed = car.rng.next_u64();
             reset_car(ctx, car, xb, plant, l, seed)?;
             let y = plant.output_lane(l, &car.model, xb);
-            write_obs(ctx, xb, l, &y, car, plant, obs_row);
+            write_obs(ctx, xb, l, &y, car, plant, obs_row, None);
             row.iter_mut().for_each(|v| *v = 0.0);
             fill_signals(row, &y, &ctx.k.reference.row(0), &car.road.contact(0));
             done[l] = done::RESET;
@@ -1241,18 +1271,7 @@ fn step_block<T: Copy + Into<f64>>(
         st[stat::LIFT_OFF] = f64::from(r.lift_off[l]);
         st[stat::END_STOP] = f64::from(r.end_stop[l]);
         st[stat::LATERAL_ACC] = r.lateral_acc[l];
-        match sources {
-            Some((reference, road)) if road.is_none_or(|(t, _)| car.road.reads_table(t)) => {
-                write_measured(ctx, xb, l, &y, plant, obs_row);
-                let (r, w) = obs_row[at..].split_at_mut(reference.len());
-                crate::observation::copy_preview(r, reference);
-                if let Some((_, road)) = road {
-                    crate::observation::copy_preview(&mut w[..road.len()], road);
-                }
-                scale_obs(ctx, obs_row, 0);
-            }
-            _ => write_obs(ctx, xb, l, &y, car, plant, obs_row),
-        }
+        write_obs(ctx, xb, l, &y, car, plant, obs_row, previews.as_ref());
         let truncated = car.k >= ctx.k.steps;
         let terminated = r.terminated[l];
         done[l] = if truncated { done::TRUNCATED } else { 0 }
@@ -1279,7 +1298,7 @@ fn step_block<T: Copy + Into<f64>>(
                     let seed = car.rng.next_u64();
                     reset_car(ctx, car, xb, plant, l, seed)?;
                     let y0 = plant.output_lane(l, &car.model, xb);
-                    write_obs(ctx, xb, l, &y0, car, plant, obs_row);
+                    write_obs(ctx, xb, l, &y0, car, plant, obs_row, None);
                 }
             }
         }

@@ -534,7 +534,7 @@ fn shared_previews_are_each_cars_own() {
                         "{what}: car {i}, step {k}: stats"
                     );
                     assert_eq!(batch.done[i], r.done[0], "{what}: car {i}, step {k}");
-                    let at = dim - batch.sim.layout().preview_len();
+                    let at = batch.sim.layout().block("reference").unwrap().start;
                     tails.insert(r.obs[at..].iter().map(|v| v.to_bits()).collect::<Vec<_>>());
                     if autoreset == AutoReset::SameStep && r.done[0] != 0 {
                         assert!(
