@@ -64,7 +64,7 @@ fn kkt(
     }
     // grad + Σ λ_j a_j = 0 with σ_j λ_j ≥ 0.
     let at = DMatrix::from_columns(&rows.iter().map(|(r, _)| r.clone()).collect::<Vec<_>>());
-    let lam = at.clone().svd(true, true).solve(&(-&grad), 1e-12).unwrap();
+    let lam = active_multipliers(&at, &grad);
     let resid = (&grad + &at * &lam).amax();
     let wrong = rows
         .iter()
@@ -72,6 +72,43 @@ fn kkt(
         .map(|((_, s), l)| -(s * l))
         .fold(0.0, f64::max);
     (viol, resid, wrong)
+}
+
+/// The least-squares multipliers λ of `grad + At λ = 0`: a column of At that depends on
+/// the ones before it (a duplicate row) gets λ = 0, the rest come from a QR solve of the
+/// independent columns. Not an SVD: nalgebra's SVD returned factors 4e-5 off for a
+/// well-conditioned 7 × 7 active set (singular values 0.39–1.35), which failed a
+/// correct solve.
+fn active_multipliers(at: &DMatrix<f64>, grad: &DVector<f64>) -> DVector<f64> {
+    // Modified Gram–Schmidt, twice, to tell the independent columns.
+    let mut basis: Vec<DVector<f64>> = Vec::new();
+    let mut kept = Vec::new();
+    for (j, col) in at.column_iter().enumerate() {
+        let mut v = col.into_owned();
+        for _ in 0..2 {
+            for b in &basis {
+                let d = b.dot(&v);
+                v.axpy(-d, b, 1.0);
+            }
+        }
+        let norm = v.norm();
+        if norm > 1e-10 * col.norm().max(1e-300) {
+            basis.push(v / norm);
+            kept.push(j);
+        }
+    }
+    let mut lam = DVector::zeros(at.ncols());
+    if kept.is_empty() {
+        return lam;
+    }
+    let independent = at.select_columns(&kept);
+    let qr = independent.qr();
+    let rhs = qr.q().transpose() * -grad;
+    let sub = qr.r().solve_upper_triangular(&rhs).unwrap();
+    for (k, &j) in kept.iter().enumerate() {
+        lam[j] = sub[k];
+    }
+    lam
 }
 
 fn solve_dense(
