@@ -7,7 +7,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 TAPS   := $(VENV)/bin/taps
 
-.PHONY: setup wheel wheel-smoke demo test test-rust test-py test-all lint stubs docs bench check-page clean
+.PHONY: setup wheel wheel-smoke demo test test-rust test-explore test-py test-all lint stubs docs bench check-page clean
 
 UV     := $(VENV)/bin/uv
 
@@ -41,8 +41,16 @@ wheel: setup
 demo: setup
 	$(TAPS) leaderboard --suite paper --agents all --seeds 5 --out results
 
+# The property tests draw from a fixed seed, so the gate passes or fails on the code, not on
+# the draw; cases that once failed are replayed first from the *.proptest-regressions files.
+# `make test-explore` draws new cases (a fresh seed each run) to look for what the fixed draw misses.
+PROPTEST_RNG_SEED ?= 20261224
 test-rust:
-	cargo test --workspace --exclude taps-py
+	PROPTEST_RNG_SEED=$(PROPTEST_RNG_SEED) cargo test --workspace --exclude taps-py
+
+test-explore: setup
+	env -u PROPTEST_RNG_SEED cargo test --workspace --exclude taps-py
+	HYPOTHESIS_PROFILE=explore $(VENV)/bin/pytest
 
 test-py: setup
 	$(VENV)/bin/pytest

@@ -21,7 +21,14 @@ import numpy as np
 import pytest
 import scipy.linalg
 import taps_gym
+from hypothesis import settings
 from taps_gym import FullCarEnv
+
+# The gate's Hypothesis draw is fixed (as make test's proptest seed), so a run passes or fails on
+# the code; HYPOTHESIS_PROFILE=explore draws anew each run to look for what the fixed draw misses.
+settings.register_profile("gate", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "gate"))
 
 ENV_ID = "taps_gym/FullCar-v0"
 ROOT = Path(__file__).resolve().parents[1]
