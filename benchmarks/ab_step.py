@@ -7,8 +7,11 @@ table gives each build's minimum and median µs per call and the median of the p
 (other / this: above 1 means this build is faster). A build compared with itself gives
 1.00 ± 0.01 at 1 500 rounds.
 
-Usage: ``python benchmarks/ab_step.py OTHER_CORE_SO [--rounds 1500] [--calls 20] [--fields]``.
-OTHER_CORE_SO is the other build's ``taps_gym/_core.abi3.so``, e.g. unzipped from its wheel.
+Usage: ``python benchmarks/ab_step.py OTHER_CORE_SO [--this THIS_CORE_SO] [--rounds 1500]
+[--calls 20] [--fields]``. OTHER_CORE_SO is the other build's ``taps_gym/_core.abi3.so``, e.g.
+unzipped from its wheel; THIS_CORE_SO (default: the installed ``taps_gym._core``) lets two builds
+be compared without installing either, e.g. ``target/release/lib_core.so`` from
+``cargo build --release -p taps-py``.
 """
 
 from __future__ import annotations
@@ -63,12 +66,14 @@ def stepper(core: ModuleType, n: int, fields: bool):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("other", type=Path, help="the other build's _core.abi3.so")
+    parser.add_argument("--this", type=Path, help="this build's _core.abi3.so (default: the installed one)")
     parser.add_argument("--rounds", type=int, default=1500)
     parser.add_argument("--calls", type=int, default=20, help="steps per round and build")
     parser.add_argument("--num-envs", type=int, default=1024)
     parser.add_argument("--fields", action="store_true", help="time step_fields, as the vector env does")
     args = parser.parse_args()
-    this_run = stepper(this_core, args.num_envs, args.fields)
+    this = this_core if args.this is None else load("taps_gym_this._core", args.this)
+    this_run = stepper(this, args.num_envs, args.fields)
     other_run = stepper(load("taps_gym_other._core", args.other), args.num_envs, args.fields)
     this_t, other_t, ratios = [], [], []
     for r in range(args.rounds):
@@ -84,7 +89,7 @@ def main() -> None:
     print(f"N = {args.num_envs}, one thread, {args.rounds} rounds of {args.calls} `{call}` calls per build")
     print("| build | min µs/call | median µs/call |\n|---|---:|---:|")
     print(
-        f"| this ({Path(this_core.__file__).parent}) | {min(this_t):.1f} | {statistics.median(this_t):.1f} |"
+        f"| this ({Path(this.__file__ or '').parent}) | {min(this_t):.1f} | {statistics.median(this_t):.1f} |"
     )
     print(f"| other ({args.other.parent}) | {min(other_t):.1f} | {statistics.median(other_t):.1f} |")
     print(
