@@ -173,6 +173,47 @@ def test_step_fields_counts_of_the_transposed_shape_are_a_shape_error():
         np.testing.assert_array_equal(venv.state(i), before[i])
 
 
+@pytest.mark.parametrize("field", ["obs", "stats"])
+def test_step_buffers_of_the_transposed_shape_are_shape_errors(field):
+    """``obs`` and ``stats`` are one row per car: a transposed array has the right length and
+    would be filled in the wrong order, so it is refused by its shape, before any car moves."""
+    venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
+    venv.reset(seed=0)
+    before = [venv.state(i).copy() for i in range(3)]
+    buffers = dict(zip(("obs", "stats", "done"), venv._buffers, strict=True))
+    rows, width = buffers[field].shape
+    buffers[field] = np.empty((width, rows), buffers[field].dtype)
+    want = rf"`{field}` has shape \[{width}, 3\] \(allowed: \[3, {width}\], one row per car\)"
+    with pytest.raises(ShapeError, match=want):
+        venv._sim.step(np.zeros((3, 4), np.float32), *buffers.values())
+    for i in range(3):
+        np.testing.assert_array_equal(venv.state(i), before[i])
+    dim = venv._sim.obs_dim
+    with pytest.raises(ShapeError, match=rf"`obs` has shape \[{dim}, 3\]"):
+        venv._sim.reset([0, 1, 2], np.empty((dim, 3), np.float32))
+    # A wrong length is still the kernel's error, with the length it expects.
+    with pytest.raises(ShapeError, match="obs"):
+        venv._sim.reset([0, 1, 2], np.empty((2, dim), np.float32))
+
+
+def test_agent_batches_of_the_wrong_shape_are_named_errors():
+    """A batch call's observations are N × obs_dim and its actions N × 4: a transposed
+    observation array (the right length) and mismatched action rows are refused, each naming
+    its array, and the MPC does not replicate a solver per row of a malformed batch."""
+    sim = taps_gym._core.Sim({"scenario": "iso-c/zero", "num_envs": 1})
+    dim = sim.obs_dim
+    lqr = taps_gym._core.LqrAgent(sim)
+    mpc = taps_gym._core.MpcAgent(sim, horizon=5)
+    for agent in (lqr, mpc):
+        with pytest.raises(ObservationError, match=rf"`obs` has shape \[{dim}, 2\] \(allowed: \[N, {dim}\]"):
+            agent.act(np.zeros((dim, 2), np.float32), np.zeros((dim, 4), np.float32))
+        with pytest.raises(ShapeError, match=r"`actions` has shape \[4, 2\] \(allowed: \[2, 4\]"):
+            agent.act(np.zeros((2, dim), np.float32), np.zeros((4, 2), np.float32))
+        actions = np.full((2, 4), np.nan, np.float32)
+        agent.act(np.zeros((2, dim), np.float32), actions)
+        assert np.isfinite(actions).all()
+
+
 @pytest.mark.filterwarnings("ignore:The `render_mode` attribute is not defined:UserWarning")
 def test_sb3_adapter_wrong_shape_raises():
     venv = TapsVecEnv(num_envs=2, scenario="sine/zero", duration=0.2)

@@ -2,7 +2,8 @@
 
 use nalgebra::DMatrix;
 use numpy::{
-    PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadwriteArray2, ToPyArray,
+    PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadwriteArray2,
+    PyUntypedArrayMethods, ToPyArray,
 };
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -10,10 +11,11 @@ use pyo3::types::PyDict;
 use taps_agents::{
     act_batch, act_batch_serial, Lqr, LqrMode, Mpc, MpcOptions, MpcStats, QpSolverKind,
 };
+use taps_env_core::model::NU;
 use taps_env_core::sim::Plant;
 use taps_env_core::{EnvError, RoadHold, SimConfig};
 
-use crate::errors::{agent_err, env_err, raise};
+use crate::errors::{agent_err, env_err, Class};
 use crate::sim::Sim;
 
 fn to_py<'py>(py: Python<'py>, m: &DMatrix<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
@@ -28,25 +30,32 @@ fn from_py(a: &PyReadonlyArray2<'_, f64>) -> DMatrix<f64> {
     DMatrix::from_fn(v.nrows(), v.ncols(), |i, j| v[(i, j)])
 }
 
+/// The observation rows (N × `dim`) and action rows (N × 4) of a batch call, or the error that
+/// names the array: a wrong width, a transposed array, or one that is not C-contiguous.
 fn slices<'a>(
-    py: Python<'_>,
     obs: &'a PyReadonlyArray2<'_, f32>,
     actions: &'a mut PyReadwriteArray2<'_, f32>,
+    dim: usize,
 ) -> PyResult<(&'a [f32], &'a mut [f32])> {
-    let o = obs.as_slice().map_err(|_| {
-        raise(
-            py,
-            "ObservationError",
-            "`obs` must be a C-contiguous float32 array".into(),
-        )
-    })?;
-    let a = actions.as_slice_mut().map_err(|_| {
-        raise(
-            py,
-            "ShapeError",
-            "`actions` must be a C-contiguous float32 array".into(),
-        )
-    })?;
+    let rows = obs.shape()[0];
+    if obs.shape()[1] != dim {
+        return Err(Class::Observation.err(format!(
+            "`obs` has shape {:?} (allowed: [N, {dim}], one observation per row)",
+            obs.shape()
+        )));
+    }
+    if actions.shape() != [rows, NU] {
+        return Err(Class::Shape.err(format!(
+            "`actions` has shape {:?} (allowed: [{rows}, {NU}], one row per observation)",
+            actions.shape()
+        )));
+    }
+    let o = obs
+        .as_slice()
+        .map_err(|_| Class::Observation.err("`obs` must be a C-contiguous float32 array".into()))?;
+    let a = actions
+        .as_slice_mut()
+        .map_err(|_| Class::Shape.err("`actions` must be a C-contiguous float32 array".into()))?;
     Ok((o, a))
 }
 
@@ -121,16 +130,16 @@ impl LqrAgent {
         obs: PyReadonlyArray2<'_, f32>,
         mut actions: PyReadwriteArray2<'_, f32>,
     ) -> PyResult<()> {
-        let (o, a) = slices(py, &obs, &mut actions)?;
+        let (o, a) = slices(&obs, &mut actions, self.inner.obs_dim())?;
         let inner = &self.inner;
         py.detach(|| inner.action_rows(o, a)).map_err(agent_err)
     }
 
     /// Actuator demands u in metres for one observation.
     fn control<'py>(&self, obs: PyReadonlyArray1<'py, f32>) -> PyResult<Vec<f64>> {
-        let o = obs
-            .as_slice()
-            .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?;
+        let o = obs.as_slice().map_err(|e| {
+            Class::Observation.err(format!("`obs` must be a contiguous float32 array: {e}"))
+        })?;
         self.inner
             .control_obs(o)
             .map(|u| u.to_vec())
@@ -215,14 +224,15 @@ impl MpcAgent {
         obs: PyReadonlyArray2<'_, f32>,
         mut actions: PyReadwriteArray2<'_, f32>,
     ) -> PyResult<()> {
-        let n = obs.as_array().nrows();
+        // Checked before the solvers are replicated, one per row.
+        let (o, a) = slices(&obs, &mut actions, self.agents[0].obs_dim())?;
+        let n = obs.shape()[0];
         if self.agents.len() < n {
             let more = self.agents[0]
                 .replicas(n - self.agents.len())
                 .map_err(agent_err)?;
             self.agents.extend(more);
         }
-        let (o, a) = slices(py, &obs, &mut actions)?;
         let agents = &mut self.agents[..n];
         let (pool, serial) = (&self.pool, self.serial);
         py.detach(|| {
@@ -276,11 +286,7 @@ impl MpcAgent {
         obs: PyReadonlyArray1<'py, f32>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let o = obs.as_slice().map_err(|_| {
-            raise(
-                py,
-                "ObservationError",
-                "`obs` must be a contiguous float32 array".into(),
-            )
+            Class::Observation.err("`obs` must be a contiguous float32 array".into())
         })?;
         let qp = self.agents[0].qp_from_obs(o).map_err(agent_err)?;
         let d = PyDict::new(py);
@@ -361,7 +367,7 @@ impl OnnxAgent {
         obs: PyReadonlyArray2<'_, f32>,
         mut actions: PyReadwriteArray2<'_, f32>,
     ) -> PyResult<()> {
-        let (o, a) = slices(py, &obs, &mut actions)?;
+        let (o, a) = slices(&obs, &mut actions, self.inner.meta().obs_dim)?;
         let inner = &self.inner;
         if o.len() <= inner.meta().obs_dim {
             // One observation: the GIL round trip would cost more than the graph.

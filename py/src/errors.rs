@@ -50,27 +50,6 @@ impl Class {
             Self::Numerical => NumericalError::new_err(message),
         }
     }
-
-    /// The class called `name` (the call sites that name a class by its literal).
-    fn named(name: &str) -> Self {
-        match name {
-            "ConfigError" => Self::Config,
-            "UnknownNameError" => Self::UnknownName,
-            "ProfileError" => Self::Profile,
-            "ShapeError" => Self::Shape,
-            "ActionError" => Self::Action,
-            "ObservationError" => Self::Observation,
-            "AgentError" => Self::Agent,
-            "ResetNeeded" => Self::ResetNeeded,
-            "NumericalError" => Self::Numerical,
-            _ => Self::Taps,
-        }
-    }
-}
-
-/// Raises the exception class of `taps_gym.errors` written `class` with `message`.
-pub fn raise(_py: Python<'_>, class: &str, message: String) -> PyErr {
-    Class::named(class).err(message)
 }
 
 /// The exception class for an env-core error.

@@ -303,6 +303,7 @@ impl Sim {
 
     /// Resets every car (car i with seeds[i]) into `obs` (N × obs_dim, float32).
     fn reset(&mut self, seeds: Vec<u64>, mut obs: PyReadwriteArray2<'_, f32>) -> PyResult<()> {
+        check_rows(obs.shape(), "obs", [seeds.len(), self.inner.layout().dim])?;
         let obs = writable(&mut obs, "obs")?;
         self.inner.reset(&seeds, obs).map_err(env_err)
     }
@@ -334,7 +335,7 @@ impl Sim {
         mut stats: PyReadwriteArray2<'_, f64>,
         mut done: PyReadwriteArray1<'_, u8>,
     ) -> PyResult<()> {
-        let out = step_out(&mut obs, &mut stats, &mut done)?;
+        let out = self.step_out(&mut obs, &mut stats, &mut done)?;
         self.step_with(py, actions, out, None)
     }
 
@@ -353,15 +354,8 @@ impl Sim {
         mut truncated: PyReadwriteArray1<'_, bool>,
         mut counts: PyReadwriteArray2<'_, i64>,
     ) -> PyResult<()> {
-        let want = [self.inner.num_cars(), N_COUNTS];
-        if counts.shape() != want {
-            // Its length alone would take a 6 × N array, in the wrong order.
-            return Err(Class::Shape.err(format!(
-                "`counts` has shape {:?} (allowed: {want:?}, one row per car)",
-                counts.shape()
-            )));
-        }
-        let out = step_out(&mut obs, &mut stats, &mut done)?;
+        check_rows(counts.shape(), "counts", [self.inner.num_cars(), N_COUNTS])?;
+        let out = self.step_out(&mut obs, &mut stats, &mut done)?;
         let fields = StepFields {
             reward: writable(&mut reward, "reward")?,
             terminated: writable(&mut terminated, "terminated")?,
@@ -418,6 +412,23 @@ impl Sim {
 }
 
 impl Sim {
+    /// The kernel's output buffers from the arrays `step` was given: one row per car.
+    fn step_out<'a>(
+        &self,
+        obs: &'a mut PyReadwriteArray2<'_, f32>,
+        stats: &'a mut PyReadwriteArray2<'_, f64>,
+        done: &'a mut PyReadwriteArray1<'_, u8>,
+    ) -> PyResult<StepOut<'a>> {
+        let n = self.inner.num_cars();
+        check_rows(obs.shape(), "obs", [n, self.inner.layout().dim])?;
+        check_rows(stats.shape(), "stats", [n, stat::N])?;
+        Ok(StepOut {
+            obs: writable(obs, "obs")?,
+            stats: writable(stats, "stats")?,
+            done: writable(done, "done")?,
+        })
+    }
+
     /// The step of `step` and `step_fields`: the action's dtype picks the kernel's
     /// instantiation; the GIL is released around it.
     fn step_with(
@@ -455,17 +466,16 @@ fn step_typed<T: numpy::Element + Copy + Into<f64> + Sync>(
         .map_err(env_err)
 }
 
-/// The kernel's output buffers from the arrays `step` was given.
-fn step_out<'a>(
-    obs: &'a mut PyReadwriteArray2<'_, f32>,
-    stats: &'a mut PyReadwriteArray2<'_, f64>,
-    done: &'a mut PyReadwriteArray1<'_, u8>,
-) -> PyResult<StepOut<'a>> {
-    Ok(StepOut {
-        obs: writable(obs, "obs")?,
-        stats: writable(stats, "stats")?,
-        done: writable(done, "done")?,
-    })
+/// A per-car array of the right length but another shape (a transposed one: its length alone
+/// would pass, read in the wrong order) is a shape error naming `field`. A wrong length is the
+/// kernel's to report, with the length it expects.
+fn check_rows(shape: &[usize], field: &str, want: [usize; 2]) -> PyResult<()> {
+    if shape != want && shape.iter().product::<usize>() == want[0] * want[1] {
+        return Err(Class::Shape.err(format!(
+            "`{field}` has shape {shape:?} (allowed: {want:?}, one row per car)"
+        )));
+    }
+    Ok(())
 }
 
 /// The slice of a writable, contiguous array passed as `field`, or a shape error naming it.
