@@ -195,8 +195,16 @@ def info_from_stats(stats: np.ndarray, counts: np.ndarray | None = None) -> dict
     if counts is None:
         # The count columns are adjacent: one strided pass converts them all.
         counts = stats[:, _COUNT_COLS].astype(np.int64)
-    info.update(zip(COUNT_KEYS, counts.T, strict=True))
+    info.update(count_views(counts))
     return info
+
+
+def count_views(counts: np.ndarray) -> dict[str, np.ndarray]:
+    """The info keys of a batch's counts (``counts`` is N × ``COUNT_FIELDS``), as column views.
+
+    Column by column: iterating ``counts.T`` makes the same views at about twice the cost.
+    """
+    return {key: counts[:, j] for j, key in enumerate(COUNT_KEYS)}
 
 
 def stat_views(stats: np.ndarray) -> dict[str, np.ndarray]:

@@ -12,10 +12,10 @@ from gymnasium.vector.utils import batch_space
 
 from taps_gym.config import (
     COUNT_FIELDS,
-    COUNT_KEYS,
     STAT,
     ObsLayout,
     build_sim,
+    count_views,
     info_from_stats,
     layout_of,
     reject_fixed,
@@ -147,7 +147,7 @@ class FullCarVectorEnv(VectorEnv):
             info = info_from_stats(stats, counts)
         else:
             info = dict(self._stat_views)
-            info.update(zip(COUNT_KEYS, counts.T, strict=True))
+            info.update(count_views(counts))
         info.update(self._info_masks)
         return obs, rewards, terminated, truncated, info
 
