@@ -1082,24 +1082,19 @@ fn write_previews(
     out: &mut [f32],
     shared: Option<&SharedPreviews<'_>>,
 ) {
-    let h = ctx.layout.preview_steps;
-    let (refs, road) = out.split_at_mut((h + 1) * NY);
-    let road = &mut road[..if ctx.layout.mode == ObsMode::Full {
-        (h + 1) * NW
-    } else {
-        0
-    }];
+    let rows = ctx.layout.preview_steps + 1;
+    let (refs, road) = out.split_at_mut(rows * NY);
     match shared {
         Some(s) if s.road.is_none_or(|(t, _)| car.road.reads_table(t)) => {
             crate::observation::copy_preview(refs, s.reference);
-            if let Some((_, rows)) = s.road {
-                crate::observation::copy_preview(road, rows);
+            if let Some((_, from)) = s.road {
+                crate::observation::copy_preview(&mut road[..rows * NW], from);
             }
         }
         _ => {
             ctx.k.reference.preview_into(car.k, refs, &mut car.refs);
             if ctx.layout.mode == ObsMode::Full {
-                car.road.preview_into(car.k, road);
+                car.road.preview_into(car.k, &mut road[..rows * NW]);
             }
         }
     }
@@ -1229,7 +1224,7 @@ fn step_block<T: Copy + Into<f64>>(
     let previews = shared
         .as_ref()
         .and_then(|_| SharedPreviews::find(ctx, cars.first()?.k + 1));
-    for (((l, car), row), obs_row) in cars
+    for (((l, car), st), obs_row) in cars
         .iter_mut()
         .enumerate()
         .zip(stats.chunks_exact_mut(stat::N))
@@ -1240,8 +1235,8 @@ fn step_block<T: Copy + Into<f64>>(
             reset_car(ctx, car, xb, plant, l, seed)?;
             let y = plant.output_lane(l, &car.model, xb);
             write_obs(ctx, xb, l, &y, car, plant, obs_row, None);
-            row.iter_mut().for_each(|v| *v = 0.0);
-            fill_signals(row, &y, &ctx.k.reference.row(0), &car.road.contact(0));
+            st.iter_mut().for_each(|v| *v = 0.0);
+            fill_signals(st, &y, &ctx.k.reference.row(0), &car.road.contact(0));
             done[l] = done::RESET;
             fields.write(l, 0.0, done[l], [0; N_COUNTS]);
             continue;
@@ -1249,8 +1244,6 @@ fn step_block<T: Copy + Into<f64>>(
         car.k += 1;
         car.road.advance_to(car.k);
         let y: [f64; NY] = std::array::from_fn(|i| y_all[i][l]);
-        let r = &report;
-        let st = row;
         st[stat::REWARD] = reward[l];
         st[stat::COST_TRACKING] = tracking[l];
         st[stat::COST_CONTROL] = control[l];
@@ -1265,15 +1258,15 @@ fn step_block<T: Copy + Into<f64>>(
             st[stat::U + j] = ext[EX_U + j][l];
         }
         st[stat::CLIPPED] = f64::from(clipped[l]);
-        st[stat::SAT_TRAVEL] = f64::from(r.sat_travel[l]);
-        st[stat::SAT_SPEED] = f64::from(r.sat_speed[l]);
+        st[stat::SAT_TRAVEL] = f64::from(report.sat_travel[l]);
+        st[stat::SAT_SPEED] = f64::from(report.sat_speed[l]);
         st[stat::STEP] = car.k as f64;
-        st[stat::LIFT_OFF] = f64::from(r.lift_off[l]);
-        st[stat::END_STOP] = f64::from(r.end_stop[l]);
-        st[stat::LATERAL_ACC] = r.lateral_acc[l];
+        st[stat::LIFT_OFF] = f64::from(report.lift_off[l]);
+        st[stat::END_STOP] = f64::from(report.end_stop[l]);
+        st[stat::LATERAL_ACC] = report.lateral_acc[l];
         write_obs(ctx, xb, l, &y, car, plant, obs_row, previews.as_ref());
         let truncated = car.k >= ctx.k.steps;
-        let terminated = r.terminated[l];
+        let terminated = report.terminated[l];
         done[l] = if truncated { done::TRUNCATED } else { 0 }
             | if terminated { done::TERMINATED } else { 0 };
         fields.write(
@@ -1282,11 +1275,11 @@ fn step_block<T: Copy + Into<f64>>(
             done[l],
             [
                 i64::from(clipped[l]),
-                i64::from(r.sat_travel[l]),
-                i64::from(r.sat_speed[l]),
+                i64::from(report.sat_travel[l]),
+                i64::from(report.sat_speed[l]),
                 car.k as i64,
-                i64::from(r.lift_off[l]),
-                i64::from(r.end_stop[l]),
+                i64::from(report.lift_off[l]),
+                i64::from(report.end_stop[l]),
             ],
         );
         if truncated || terminated {

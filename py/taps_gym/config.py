@@ -169,12 +169,12 @@ def layout_of(sim: _core.Sim, scaled: bool) -> ObsLayout:
     return ObsLayout(mode=mode, preview_steps=preview, scaled=scaled, blocks=blocks, dim=sim.obs_dim)
 
 
-def info_from_stats(stats: np.ndarray, counts: np.ndarray | None = None) -> dict[str, Any]:
+def info_from_stats(stats: np.ndarray) -> dict[str, Any]:
     """The info dict of one car (``stats`` is its row) or of a batch (``stats`` is N × stat_n).
 
-    Values are views into ``stats``: pass a fresh array, never a reused buffer. A batch's
-    ``counts`` (N × ``COUNT_FIELDS`` int64, from ``Sim.step_fields``) give the count keys as
-    views of their columns; without them the counts are converted from ``stats``.
+    Values are views into ``stats``: pass a fresh array, never a reused buffer. A batch's counts
+    are converted from ``stats``; the vector env takes ``Sim.step_fields``'s own ``counts``
+    (``count_views``) instead.
     """
     s = STAT
     if stats.ndim == 1:
@@ -192,10 +192,8 @@ def info_from_stats(stats: np.ndarray, counts: np.ndarray | None = None) -> dict
             info[key] = int(stats[col])
         return info
     info = stat_views(stats)
-    if counts is None:
-        # The count columns are adjacent: one strided pass converts them all.
-        counts = stats[:, _COUNT_COLS].astype(np.int64)
-    info.update(count_views(counts))
+    # The count columns are adjacent: one strided pass converts them all.
+    info.update(count_views(stats[:, _COUNT_COLS].astype(np.int64)))
     return info
 
 

@@ -143,11 +143,9 @@ class FullCarVectorEnv(VectorEnv):
             actions = np.ascontiguousarray(actions)
         self._sim.step_fields(actions, obs, stats, done, rewards, terminated, truncated, counts)
         self._obs = obs
-        if self.copy:
-            info = info_from_stats(stats, counts)
-        else:
-            info = dict(self._stat_views)
-            info.update(count_views(counts))
+        # copy=False reuses the stats buffer, and so the float views made once of it.
+        info = stat_views(stats) if self.copy else dict(self._stat_views)
+        info.update(count_views(counts))
         info.update(self._info_masks)
         return obs, rewards, terminated, truncated, info
 
