@@ -223,6 +223,39 @@ def test_sb3_adapter_wrong_shape_raises():
 
 
 @pytest.mark.filterwarnings("ignore:The `render_mode` attribute is not defined:UserWarning")
+@pytest.mark.parametrize(
+    ("seed", "field"),
+    [
+        (-1, "seed"),
+        (2.0, "seed"),
+        ("7", "seed"),
+        (True, "seed"),
+        ([1, -2, 3], "seed[1]"),
+        ([0, 1.5, 2], "seed[1]"),
+    ],
+)
+def test_bad_seeds_are_config_errors_that_change_nothing(seed, field):
+    venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero")
+    venv.reset(seed=4)
+    state = [venv.state(i) for i in range(3)]
+    with pytest.raises(ConfigError, match=re.escape(f"`{field}`") + r".*allowed: an integer >= 0"):
+        venv.reset(seed=seed)
+    np.testing.assert_array_equal([venv.state(i) for i in range(3)], state)
+    # The seeds the env draws next are the ones it would have drawn without the bad call.
+    fresh = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero")
+    fresh.reset(seed=4)
+    np.testing.assert_array_equal(venv.reset()[0], fresh.reset()[0])
+    if not isinstance(seed, list):
+        env = FullCarEnv(scenario="iso-c/zero")
+        first, _ = env.reset(seed=4)
+        with pytest.raises(ConfigError, match=re.escape("`seed`")):
+            env.reset(seed=seed)
+        ref = FullCarEnv(scenario="iso-c/zero")
+        np.testing.assert_array_equal(first, ref.reset(seed=4)[0])
+        action = np.full(4, 0.3, np.float32)
+        np.testing.assert_array_equal(env.step(action)[0], ref.step(action)[0])
+
+
 def test_step_before_reset_raises():
     with pytest.raises(ResetNeeded, match="reset"):
         FullCarEnv(scenario="sine/zero", duration=0.5).step(np.zeros(4, np.float32))

@@ -151,6 +151,17 @@ def _distribution(name: str, spec: Any) -> tuple[str, float, float]:
     )
 
 
+#: Seeds are taken modulo 2**64 (the Rust side's u64).
+SEED_MASK = 0xFFFF_FFFF_FFFF_FFFF
+
+
+def checked_seed(seed: Any, field: str = "seed") -> int:
+    """``seed`` as the u64 a car is seeded with; a ``ConfigError`` unless it is an integer >= 0."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"invalid value for `{field}`: {seed!r} (allowed: an integer >= 0, or None)")
+    return int(seed) & SEED_MASK
+
+
 def layout_of(sim: _core.Sim, scaled: bool) -> ObsLayout:
     """The :class:`ObsLayout` of a simulator."""
     blocks = {}

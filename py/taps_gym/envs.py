@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from taps_gym import _core
-from taps_gym.config import STAT, ObsLayout, build_sim, info_from_stats, layout_of, reject_fixed
+from taps_gym.config import STAT, ObsLayout, build_sim, checked_seed, info_from_stats, layout_of, reject_fixed
 
 
 class FullCarEnv(gym.Env):
@@ -106,10 +106,11 @@ class FullCarEnv(gym.Env):
         self._seeded = False
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        car_seed = None if seed is None else checked_seed(seed)
         super().reset(seed=seed)
         row = self._obs[0]
-        if seed is not None:
-            self._sim.reset_one(0, int(seed) & 0xFFFF_FFFF_FFFF_FFFF, row)
+        if car_seed is not None:
+            self._sim.reset_one(0, car_seed, row)
         elif not self._seeded:
             self._sim.reset_one(0, int(self.np_random.integers(0, 2**63)), row)
         else:

@@ -12,9 +12,11 @@ from gymnasium.vector.utils import batch_space
 
 from taps_gym.config import (
     COUNT_FIELDS,
+    SEED_MASK,
     STAT,
     ObsLayout,
     build_sim,
+    checked_seed,
     count_views,
     info_from_stats,
     layout_of,
@@ -23,20 +25,34 @@ from taps_gym.config import (
 )
 from taps_gym.errors import ActionError, ConfigError
 
-_SEED_MASK = 0xFFFF_FFFF_FFFF_FFFF
 
+def checked_seeds(seed: Any, num_envs: int) -> int | list[int | None] | None:
+    """A vector env's ``seed`` argument, checked: None, an int, or num_envs ints or Nones.
 
-def seeds_for(seed: int | list[int] | None, num_envs: int, rng: np.random.Generator) -> list[int]:
-    """Gymnasium's convention: an int seeds car i with ``seed + i``; a list gives each car its own."""
-    if seed is None:
-        return [int(s) for s in rng.integers(0, 2**63, size=num_envs)]
-    if isinstance(seed, (int, np.integer)):
-        return [(int(seed) + i) & _SEED_MASK for i in range(num_envs)]
+    Raises ``ConfigError`` (naming the entry) before anything is drawn or reset.
+    """
+    if seed is None or isinstance(seed, (int, np.integer)):
+        return None if seed is None else checked_seed(seed)
+    if isinstance(seed, (str, bytes, float)) or not hasattr(seed, "__len__"):
+        raise ConfigError(
+            f"invalid value for `seed`: {seed!r} (allowed: an integer >= 0, a list of num_envs of them, or None)"
+        )
     seeds = list(seed)
     if len(seeds) != num_envs:
         raise ConfigError(f"`seed` list has {len(seeds)} entries (allowed: exactly num_envs = {num_envs})")
-    base = [int(s) for s in rng.integers(0, 2**63, size=num_envs)]
-    return [base[i] if s is None else int(s) & _SEED_MASK for i, s in enumerate(seeds)]
+    return [None if s is None else checked_seed(s, f"seed[{i}]") for i, s in enumerate(seeds)]
+
+
+def seeds_for(seed: Any, num_envs: int, rng: np.random.Generator) -> list[int]:
+    """Gymnasium's convention: an int seeds car i with ``seed + i``; a list gives each car its own
+    (None: drawn from ``rng``, as is every car's for ``seed=None``)."""
+    checked = checked_seeds(seed, num_envs)
+    if isinstance(checked, int):
+        return [(checked + i) & SEED_MASK for i in range(num_envs)]
+    drawn = [int(s) for s in rng.integers(0, 2**63, size=num_envs)]
+    if checked is None:
+        return drawn
+    return [drawn[i] if s is None else s for i, s in enumerate(checked)]
 
 
 class FullCarVectorEnv(VectorEnv):
@@ -95,7 +111,9 @@ class FullCarVectorEnv(VectorEnv):
         self._was_reset = False
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
-        # Gymnasium seeds its own generator with an int only; a list seeds the cars directly.
+        # Checked before anything changes. Gymnasium seeds its own generator with an int only;
+        # a list seeds the cars directly.
+        checked_seeds(seed, self.num_envs)
         super().reset(seed=int(seed) if isinstance(seed, (int, np.integer)) else None)
         seeds = seeds_for(seed, self.num_envs, self.np_random)
         mask = None if options is None else options.get("reset_mask")

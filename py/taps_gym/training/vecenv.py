@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from taps_gym import _core
-from taps_gym.config import STAT
+from taps_gym.config import SEED_MASK, STAT
 from taps_gym.errors import ActionError, ConfigError
 from taps_gym.extras import requires
 from taps_gym.scenarios import ScenarioSpec, Suite, load_suite
@@ -72,7 +72,7 @@ _SEED_BITS = (1 << 62) - 1
 
 
 def _derive_seed(*entropy: int) -> int:
-    return int(np.random.SeedSequence([int(e) & 0xFFFF_FFFF_FFFF_FFFF for e in entropy]).generate_state(
+    return int(np.random.SeedSequence([int(e) & SEED_MASK for e in entropy]).generate_state(
         2, np.uint32
     ).view(np.uint64)[0]) & _SEED_BITS  # fmt: skip
 
