@@ -143,7 +143,7 @@ def test_step_fields_of_the_wrong_length_are_shape_errors_that_change_nothing(fi
     venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
     venv.reset(seed=0)
     before = [venv.state(i).copy() for i in range(3)]
-    obs, stats, done = venv._buffers
+    obs, stats, done, _ = venv._buffers
     arrays = {
         "reward": np.empty(3),
         "terminated": np.empty(3, dtype=bool),
@@ -163,7 +163,7 @@ def test_step_fields_counts_of_the_transposed_shape_are_a_shape_error():
     venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
     venv.reset(seed=0)
     before = [venv.state(i).copy() for i in range(3)]
-    obs, stats, done = venv._buffers
+    obs, stats, done, _ = venv._buffers
     fields = (np.empty(3), np.empty(3, dtype=bool), np.empty(3, dtype=bool))
     with pytest.raises(ShapeError, match=r"`counts` has shape \[6, 3\] \(allowed: \[3, 6\]"):
         venv._sim.step_fields(
@@ -180,7 +180,7 @@ def test_step_buffers_of_the_transposed_shape_are_shape_errors(field):
     venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
     venv.reset(seed=0)
     before = [venv.state(i).copy() for i in range(3)]
-    buffers = dict(zip(("obs", "stats", "done"), venv._buffers, strict=True))
+    buffers = dict(zip(("obs", "stats", "done"), venv._buffers[:3], strict=True))
     rows, width = buffers[field].shape
     buffers[field] = np.empty((width, rows), buffers[field].dtype)
     want = rf"`{field}` has shape \[{width}, 3\] \(allowed: \[3, {width}\], one row per car\)"

@@ -105,7 +105,8 @@ def test_vector_info_counts_are_the_single_env_counts_per_car():
 def test_vector_rewards_masks_and_counts_are_each_cars_own_and_fresh_every_step(rng):
     """The reward, termination masks and counts the kernel writes beside the stats rows equal
     the single env's, car by car, through an episode end and the NEXT_STEP reset after it; with
-    copy=False too, the arrays of one step are not overwritten by the next."""
+    copy=False too, the rewards and masks of one step are not overwritten by the next (the
+    info's counts are reused buffers there, as its floats are)."""
     n = 3
     venv = FullCarVectorEnv(num_envs=n, scenario="iso-c/zero", duration=0.05, copy=False)
     venv.reset(seed=[11, 12, 13])
@@ -116,7 +117,7 @@ def test_vector_rewards_masks_and_counts_are_each_cars_own_and_fresh_every_step(
     for k in range(6):
         actions = random_actions(rng, (n, 4)) * 1.5
         _, rew, term, trunc, info = venv.step(actions)
-        kept.append((rew, trunc, info["clipped"], rew.copy(), trunc.copy(), info["clipped"].copy()))
+        kept.append((rew, trunc, rew.copy(), trunc.copy(), info["clipped"].copy()))
         assert rew.dtype == np.float64 and term.dtype == trunc.dtype == np.bool_
         if k == 5:
             # The step after the end: every car resets and reports zeros.
@@ -131,10 +132,9 @@ def test_vector_rewards_masks_and_counts_are_each_cars_own_and_fresh_every_step(
                 assert info[key][i] == inf[key], (k, i, key)
     assert any(t.any() for _, t, *_ in kept), "the episode ends at step 5"
     assert sum(int(c.sum()) for *_, c in kept) > 0, "demands beyond 1 are clipped"
-    for rew, trunc, clipped, rew0, trunc0, clipped0 in kept:
+    for rew, trunc, rew0, trunc0, _ in kept:
         np.testing.assert_array_equal(rew, rew0)
         np.testing.assert_array_equal(trunc, trunc0)
-        np.testing.assert_array_equal(clipped, clipped0)
 
 
 def test_vector_info_has_batched_arrays_and_masks(rng):
@@ -274,4 +274,13 @@ def test_copy_false_reuses_buffers_and_gives_the_same_results():
             np.testing.assert_array_equal(a[4][key], b[4][key], err_msg=key)
         first = b[0] if first is None else first
     assert first is b[0]  # the same buffer, overwritten in place
-    assert b[4] is not reused.step(actions)[4]  # a fresh dict every step, also with copy=False
+    after = reused.step(actions)
+    assert b[4] is not after[4]  # a fresh dict every step, also with copy=False
+    # The info's arrays are the reused buffers' (floats and counts alike), the masks read-only.
+    for key in ("y", "cost_tracking", "step", "clipped"):
+        assert b[4][key] is after[4][key], key
+    # ... which now hold this step's values.
+    np.testing.assert_array_equal(b[4]["step"], fresh.step(actions)[4]["step"])
+    assert not after[4]["_step"].flags.writeable
+    # Rewards and masks are fresh arrays (callers keep them), as in SyncVectorEnv.
+    assert b[1] is not after[1] and b[2] is not after[2] and b[3] is not after[3]

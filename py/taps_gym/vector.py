@@ -67,9 +67,9 @@ class FullCarVectorEnv(VectorEnv):
 
     With ``copy=True`` (default, as in Gymnasium's ``SyncVectorEnv``) observations and
     infos are fresh arrays each step. ``copy=False`` returns the env's own observation buffer,
-    and info values that are views of its own statistics rows, both overwritten by the next
-    step: faster for loops that consume each step at once. Rewards, ``terminated``,
-    ``truncated`` and the info's counts are fresh arrays either way.
+    and info values that are views of its own statistics and count rows, all overwritten by
+    the next step: faster for loops that consume each step at once. Rewards, ``terminated``
+    and ``truncated`` are fresh arrays either way (as in ``SyncVectorEnv``).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}  # noqa: RUF012
@@ -101,13 +101,18 @@ class FullCarVectorEnv(VectorEnv):
             np.zeros((self.num_envs, dim), dtype=np.float32),
             np.zeros((self.num_envs, STAT["N"]), dtype=np.float64),
             np.zeros(self.num_envs, dtype=np.uint8),
+            np.zeros((self.num_envs, COUNT_FIELDS), dtype=np.int64),
         )
         self._all_true = np.ones(self.num_envs, dtype=bool)
         self._all_true.flags.writeable = False
         # Gymnasium's `_key` masks: every car reports every key at every step (one read-only array).
         self._info_masks = {f"_{k}": self._all_true for k in info_from_stats(self._buffers[1])}
-        # copy=False: the info's float views of the reused stats buffer, made once.
-        self._stat_views = stat_views(self._buffers[1])
+        # copy=False: the info of the reused stats and counts buffers, made once.
+        self._reused_info = {
+            **stat_views(self._buffers[1]),
+            **count_views(self._buffers[3]),
+            **self._info_masks,
+        }
         self._was_reset = False
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
@@ -149,22 +154,25 @@ class FullCarVectorEnv(VectorEnv):
             obs = np.empty((self.num_envs, self._sim.obs_dim), dtype=np.float32)
             stats = np.empty((self.num_envs, STAT["N"]), dtype=np.float64)
             done = np.empty(self.num_envs, dtype=np.uint8)
+            counts = np.empty((self.num_envs, COUNT_FIELDS), dtype=np.int64)
         else:
-            obs, stats, done = self._buffers
+            obs, stats, done, counts = self._buffers
         n = self.num_envs
-        # Fresh arrays every step (also with copy=False): callers keep rewards, masks and infos.
+        # Fresh arrays every step (also with copy=False): callers keep rewards and masks.
         rewards = np.empty(n, dtype=np.float64)
         terminated = np.empty(n, dtype=bool)
         truncated = np.empty(n, dtype=bool)
-        counts = np.empty((n, COUNT_FIELDS), dtype=np.int64)
         if not actions.flags.c_contiguous:
             actions = np.ascontiguousarray(actions)
         self._sim.step_fields(actions, obs, stats, done, rewards, terminated, truncated, counts)
         self._obs = obs
-        # copy=False reuses the stats buffer, and so the float views made once of it.
-        info = stat_views(stats) if self.copy else dict(self._stat_views)
-        info.update(count_views(counts))
-        info.update(self._info_masks)
+        if self.copy:
+            info = stat_views(stats)
+            info.update(count_views(counts))
+            info.update(self._info_masks)
+        else:
+            # The same arrays every step, overwritten by it; a fresh dict, so callers may add keys.
+            info = dict(self._reused_info)
         return obs, rewards, terminated, truncated, info
 
     def state(self, i: int) -> np.ndarray:
