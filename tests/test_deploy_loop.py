@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from taps_gym import _core
 from taps_gym.deploy import harness
 from taps_gym.deploy.estimator import evaluate_estimator
 from taps_gym.deploy.harness import car_attitude_errors, run_closed_loop
@@ -194,24 +195,28 @@ def test_a_fatal_error_sends_safe_frames_then_closes_the_log(tmp_path):
 
 
 class _SignallingBus(_FailingBus):
-    """A virtual bus that sends SIGTERM to this process from inside a send, the middle of a tick."""
+    """A virtual bus that sends `signum` to this process from inside a send, the middle of a tick."""
 
-    def __init__(self, channel: str, signal_at: int):
+    def __init__(self, channel: str, signal_at: int, signum: int):
         super().__init__(channel, fail_after=10**9)
         self.signal_at = signal_at
+        self.signum = signum
         self.signalled_after: int | None = None
 
     def send(self, msg, timeout=None):
         import os
-        import signal
 
         super().send(msg, timeout)
         if self.signalled_after is None and len(self.sent) >= self.signal_at and msg.arbitration_id == 0x100:
             self.signalled_after = len(self.sent)
-            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), self.signum)
 
 
-def test_sigterm_in_the_middle_of_a_tick_is_honoured_at_the_tick_boundary(tmp_path):
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP", "SIGUSR1", "SIGTSTP"])
+def test_a_stop_signal_in_the_middle_of_a_tick_is_honoured_at_the_tick_boundary(tmp_path, signame):
+    """SIGTERM, and the signals whose default action would kill (SIGHUP, SIGUSR1) or suspend
+    (SIGTSTP) the Python loop between ticks: each is the Rust runtime's stop list's."""
+    import signal
     import threading
     import uuid
 
@@ -225,7 +230,17 @@ def test_sigterm_in_the_middle_of_a_tick_is_honoured_at_the_tick_boundary(tmp_pa
     car = SimCar(
         SimCarConfig(interface="virtual", channel=channel, idle_exit=0.3, max_time=20, precise_timing=False)
     )
-    bus = _SignallingBus(channel, signal_at=300)
+    signum = getattr(signal, signame)
+    assert signum in _core.deploy_stop_signals()
+    # A handler of the test's own, which the loop must replace while it runs: a loop that did
+    # not would run to its end (and fail below) instead of killing or suspending pytest.
+    missed: list[int] = []
+
+    def before(n: int, _frame: object) -> None:
+        missed.append(n)
+
+    original = signal.signal(signum, before)
+    bus = _SignallingBus(channel, signal_at=300, signum=signum)
     loop = DeployLoop(
         DeployConfig(
             agent="lqr", reference="zero", duration=10.0, channel=channel, timeout_periods=10, deadline=0.1
@@ -234,9 +249,14 @@ def test_sigterm_in_the_middle_of_a_tick_is_honoured_at_the_tick_boundary(tmp_pa
     )
     th = threading.Thread(target=car.run, daemon=True)
     th.start()
-    rep = loop.run()  # the loop runs in the main thread, so it owns the signal handlers
+    try:
+        rep = loop.run()  # the loop runs in the main thread, so it owns the signal handlers
+        assert signal.getsignal(signum) == before  # the loop gives the handler back
+    finally:
+        signal.signal(signum, original)
     th.join(timeout=10)
     bus.shutdown()
+    assert not missed, f"{signame} reached the test's handler, not the loop's"
     assert rep.exit_code == 130 and rep.reason == "interrupted", rep.to_dict()
     frames = [codec.decode(m, 0.0) for m in bus.sent]
     names = [f.name for f in frames]

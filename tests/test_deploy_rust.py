@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from taps_gym import _core
 from taps_gym.deploy.harness import run_closed_loop
 from taps_gym.deploy.hub import SocketcandHub
 from taps_gym.deploy.rust import EXIT_CODES, deploy_command
@@ -104,6 +105,54 @@ def test_an_mpc_horizon_beyond_the_default_preview_extends_the_preview(binary: P
     assert run.returncode == 0, run.stdout + run.stderr
     rep = json.loads(report.read_text())
     assert rep["active_ticks"] == 30 and rep["fault"] == "NONE", rep
+
+
+@pytest.mark.parametrize("signame", ["SIGHUP", "SIGUSR1", "SIGTSTP", "SIGXCPU", "SIGRTMIN"])
+def test_every_stop_signal_stops_at_a_tick_boundary_with_safe_frames(
+    binary: Path, tmp_path: Path, signame: str
+):
+    """Not only SIGTERM/SIGINT: a hangup (a dropped ssh session), a stray USR1, a Ctrl-Z, a CPU
+    limit or a real-time signal ends the session like Ctrl-C (exit 130, ESTOP/INTERRUPTED last),
+    where their default action would kill or suspend the loop without SAFE frames."""
+    sig = getattr(signal, signame)
+    assert sig in _core.deploy_stop_signals()
+    report = tmp_path / "report.json"
+    dep = subprocess.Popen(
+        [str(binary), "--agent", "lqr", "--sim-car", "flat", "--duration", "60", "--report", str(report)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        time.sleep(1.5)
+        dep.send_signal(sig)
+        out, _ = dep.communicate(timeout=20)
+    finally:
+        if dep.poll() is None:
+            dep.kill()
+    assert dep.returncode == 130, out
+    assert "panicked" not in out
+    rep = json.loads(report.read_text())
+    assert rep["reason"] == "interrupted (signal)" and rep["active_ticks"] > 0, rep
+    assert rep["last_status"] == {"state": "ESTOP", "fault": "INTERRUPTED"}
+
+
+@pytest.mark.parametrize("stdout", ["/dev/full", "closed pipe"])
+def test_an_unwritable_stdout_loses_the_table_not_the_exit_code(binary: Path, tmp_path: Path, stdout: str):
+    """The table after the session goes to a full device or a pipe whose reader is gone: the
+    session still ends with its own exit code, and no panic."""
+    report = tmp_path / "report.json"
+    args = [str(binary), "--agent", "lqr", "--sim-car", "flat", "--duration", "0.3", "--report", str(report)]
+    if stdout == "/dev/full":
+        with open("/dev/full", "w") as full:
+            run = subprocess.run(args, stdout=full, stderr=subprocess.PIPE, text=True, timeout=60)
+        code, err = run.returncode, run.stderr
+    else:
+        dep = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert dep.stdout is not None
+        dep.stdout.close()  # the reader goes away before the table is written
+        code, err = dep.wait(timeout=60), dep.stderr.read() if dep.stderr else ""
+    assert code == 0, err
+    assert "panicked" not in err
+    assert json.loads(report.read_text())["active_ticks"] == 30
 
 
 def test_no_hub_is_a_fatal_bus_error_exit_1(binary: Path):

@@ -6,8 +6,8 @@
 //!   queued) or the window's deadline, run the host pipeline, send SUSP_CMD and
 //!   HOST_STATUS. The statistics go into buffers reserved before the loop; the
 //!   tick allocates only when the supervisor logs an event.
-//! - A stop request (SIGTERM/SIGINT through [`install_signal_flag`]) is checked
-//!   at the tick boundary only, so a tick is never split: the counters stay
+//! - A stop request (any of [`stop_signals`], through [`install_signal_flag`]) is
+//!   checked at the tick boundary only, so a tick is never split: the counters stay
 //!   continuous and the shutdown's SAFE frames follow a complete tick.
 //! - `--fault-exit`: after a latched FAULT/ESTOP, SAFE frames for that long,
 //!   then exit 3; the hold restarts after every reset and re-arm.
@@ -107,10 +107,43 @@ pub fn sleep_until(t: f64, spin: f64) {
     }
 }
 
-/// A flag set by SIGTERM and SIGINT (checked at tick boundaries).
+/// The signals that stop a deploy session at the next tick boundary, with the shutdown's
+/// SAFE frames: every signal whose default action would end or suspend the process and that
+/// can be caught. So a hangup (a dropped ssh session), a stray `kill -USR1`, a CPU-time
+/// limit or a Ctrl-Z never leaves the car between ticks without them. SIGKILL and SIGSTOP
+/// cannot be caught; SIGPIPE is ignored by the Rust runtime (a write returns EPIPE);
+/// SIGTTIN/SIGTTOU are left alone (a caught one makes a background terminal write retry).
+/// The Python loop takes the same list through the bindings.
+pub fn stop_signals() -> Vec<i32> {
+    use nix::libc;
+    let mut signals = vec![
+        libc::SIGHUP,
+        libc::SIGINT,
+        libc::SIGQUIT,
+        libc::SIGTERM,
+        libc::SIGUSR1,
+        libc::SIGUSR2,
+        libc::SIGALRM,
+        libc::SIGTSTP,
+        libc::SIGXCPU,
+        libc::SIGXFSZ,
+        libc::SIGVTALRM,
+        libc::SIGPROF,
+        libc::SIGIO,
+    ];
+    #[cfg(any(target_os = "linux", target_os = "android"))]
+    {
+        signals.extend([libc::SIGPWR, libc::SIGSTKFLT]);
+        // The real-time signals the C library leaves to applications.
+        signals.extend(libc::SIGRTMIN()..=libc::SIGRTMAX());
+    }
+    signals
+}
+
+/// A flag set by any of [`stop_signals`] (checked at tick boundaries).
 pub fn install_signal_flag() -> Result<Arc<AtomicBool>> {
     let flag = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+    for sig in stop_signals() {
         signal_hook::flag::register(sig, Arc::clone(&flag))?;
     }
     Ok(flag)

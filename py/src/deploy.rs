@@ -40,6 +40,13 @@ pub fn deploy_crc8_autosar(data: &[u8]) -> u8 {
     taps_deploy::crc8_autosar(data)
 }
 
+/// The signal numbers that stop a deploy session at a tick boundary (the Rust runtime's list,
+/// `taps_deploy::runtime::stop_signals`, so the Python loop catches the same ones).
+#[pyfunction]
+pub fn deploy_stop_signals() -> Vec<i32> {
+    taps_deploy::runtime::stop_signals()
+}
+
 /// The shipped DBC's codec (raw integer units, strict encoding).
 #[pyclass(name = "DeployCodec", module = "taps_gym._core")]
 #[derive(Debug)]

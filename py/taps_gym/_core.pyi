@@ -207,6 +207,9 @@ class OnnxAgent:
 def deploy_crc8_autosar(data: bytes) -> int:
     """CRC-8/AUTOSAR (poly 0x2F, init 0xFF, xorout 0xFF) through the ``crc`` crate."""
 
+def deploy_stop_signals() -> list[int]:
+    """The signal numbers that stop a deploy session at a tick boundary (the Rust runtime's list)."""
+
 @final
 class DeployCodec:
     """The shipped DBC's codec in Rust: raw integer units, strict encoding."""

@@ -2,7 +2,8 @@
 //!
 //! The flags, exit codes and JSON report are those of `taps deploy`:
 //! 0 scenario done, 1 fatal (bus), 2 bad arguments, 3 latched FAULT/ESTOP after
-//! `--fault-exit` of SAFE frames, 4 not ACTIVE within `--max-wait`, 130 SIGINT/SIGTERM.
+//! `--fault-exit` of SAFE frames, 4 not ACTIVE within `--max-wait`, 130 stopped by a signal
+//! (SIGINT, SIGTERM, SIGHUP, … : `runtime::stop_signals`).
 
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -16,6 +17,23 @@ use taps_deploy::host::{preset_params, HostConfig};
 use taps_deploy::log::SessionLog;
 use taps_deploy::runtime::{self, exit, ArmMode, RunConfig};
 use taps_deploy::simcar::SimCar;
+
+/// `println!` that cannot panic: a closed, broken or full stdout (`| head`, `/dev/full`)
+/// loses the table, never the session's exit code.
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout().lock(), $($arg)*);
+    }};
+}
+
+/// `eprintln!` that cannot panic (as [`out!`], for stderr).
+macro_rules! err {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr().lock(), $($arg)*);
+    }};
+}
 
 #[derive(Debug, Parser)]
 #[command(
@@ -368,28 +386,28 @@ fn main() -> ExitCode {
     let cfg = match config(&args) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("error: {e}");
+            err!("error: {e}");
             return ExitCode::from(exit::BAD_ARGS as u8);
         }
     };
     let host = match runtime::build_host(&cfg) {
         Ok(h) => h,
         Err(e) => {
-            eprintln!("error: {e}");
+            err!("error: {e}");
             return ExitCode::from(exit::BAD_ARGS as u8);
         }
     };
     let stop = match runtime::install_signal_flag() {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("error: signal handlers: {e}");
+            err!("error: signal handlers: {e}");
             return ExitCode::from(exit::FATAL as u8);
         }
     };
     let mut bus = match open_bus(&args) {
         Ok(b) => b,
         Err(e) => {
-            eprintln!("error: {e}");
+            err!("error: {e}");
             return ExitCode::from(exit::FATAL as u8);
         }
     };
@@ -398,7 +416,7 @@ fn main() -> ExitCode {
         // The in-process bus: the car shares the host's hub.
         let hub = InProcBus::new();
         if let Err(e) = spawn_car(&hub, &cfg, Arc::clone(&car_done), args.rt_priority) {
-            eprintln!("error: sim-car: {e}");
+            err!("error: sim-car: {e}");
             return ExitCode::from(exit::FATAL as u8);
         }
         bus = Box::new(hub);
@@ -407,11 +425,15 @@ fn main() -> ExitCode {
     runtime::realtime(args.rt_priority, args.cpu, args.mlock, &mut notes);
     for note in &notes {
         // Also in the report's events; said here so that a table run does not hide them.
-        eprintln!("warning: {note}");
+        err!("warning: {note}");
     }
-    eprintln!(
+    err!(
         "taps-deploy {} on {}:{} at {} Hz (arm {:?}); Ctrl-C sends SAFE and stops",
-        args.agent, args.interface, args.channel, args.rate, cfg.arm
+        args.agent,
+        args.interface,
+        args.channel,
+        args.rate,
+        cfg.arm
     );
     let log = if args.log.is_empty() {
         None
@@ -426,7 +448,7 @@ fn main() -> ExitCode {
         match SessionLog::create(std::path::Path::new(&args.log), "deploy", config) {
             Ok(l) => Some(l),
             Err(e) => {
-                eprintln!("error: {e}");
+                err!("error: {e}");
                 return ExitCode::from(exit::BAD_ARGS as u8);
             }
         }
@@ -435,7 +457,7 @@ fn main() -> ExitCode {
         Ok(r) => r,
         Err(e) => {
             car_done.store(true, Ordering::SeqCst);
-            eprintln!("error: {e}");
+            err!("error: {e}");
             return ExitCode::from(exit::FATAL as u8);
         }
     };
@@ -451,22 +473,28 @@ fn main() -> ExitCode {
     if !args.report.is_empty() {
         let text = serde_json::to_string_pretty(&j).unwrap_or_default();
         if let Err(e) = std::fs::write(&args.report, text) {
-            eprintln!("error: report {}: {e}", args.report);
+            err!("error: report {}: {e}", args.report);
         }
     }
     if args.json {
-        println!("{}", serde_json::to_string(&j).unwrap_or_default());
+        out!("{}", serde_json::to_string(&j).unwrap_or_default());
     } else {
         for line in &rep.events {
-            println!("{line}");
+            out!("{line}");
         }
-        println!(
+        out!(
             "deploy: {} (final {}, fault {})",
-            rep.reason, rep.final_state, rep.fault
+            rep.reason,
+            rep.final_state,
+            rep.fault
         );
-        println!(
+        out!(
             "{:>24} {:>7} {:>9} {:>9} {:>9}",
-            "", "n", "p50 [ms]", "p99 [ms]", "max [ms]"
+            "",
+            "n",
+            "p50 [ms]",
+            "p99 [ms]",
+            "max [ms]"
         );
         for (name, key) in [
             ("period jitter", "jitter_s"),
@@ -475,7 +503,7 @@ fn main() -> ExitCode {
             ("wake-up lateness", "wake_s"),
         ] {
             let s = &j[key];
-            println!(
+            out!(
                 "{name:>24} {:>7} {:>9} {:>9} {:>9}",
                 s["n"],
                 ms(s, "p50"),
@@ -483,7 +511,7 @@ fn main() -> ExitCode {
                 ms(s, "max")
             );
         }
-        println!(
+        out!(
             "ticks {}, ACTIVE {}, incomplete {}, late {}, limited {}, bus errors {}",
             rep.ticks,
             rep.active_ticks,

@@ -2,7 +2,8 @@
 
 Each tick: receive the car's frames, estimate, predict, supervise, encode, send.
 Frames are sent from the loop itself (never ``send_periodic``), so commands stop
-when the loop stops. On Ctrl-C, SIGTERM or a fatal error the loop sends SAFE
+when the loop stops. On Ctrl-C, SIGTERM, SIGHUP (any of ``_core.deploy_stop_signals()``)
+or a fatal error the loop sends SAFE
 frames, then closes the bus and the log.
 
 Timing. The loop runs at ``rate`` with an absolute schedule. Within each period's
@@ -37,6 +38,7 @@ from typing import Any
 import can
 import numpy as np
 
+from taps_gym import _core
 from taps_gym.deploy.host import HostConfig, HostPipeline, TickResult
 from taps_gym.deploy.mcaplog import SessionLog
 from taps_gym.deploy.supervisor import Event, Fault, State
@@ -275,7 +277,8 @@ class DeployLoop:
             # A signal sets a flag that the loop reads between ticks, as in the Rust runtime: an
             # exception raised mid-tick could split a tick (counters advanced, frames unsent) or
             # leave a library's lock held. A second signal raises, in case the loop is stuck.
-            for signum in (signal.SIGINT, signal.SIGTERM):
+            # The Rust runtime's list: every catchable signal that would end or suspend us.
+            for signum in _core.deploy_stop_signals():
                 previous_handlers[signum] = signal.signal(signum, self._on_signal)
         rep = self.report
         realtime(cfg.rt_priority, self._notes)
