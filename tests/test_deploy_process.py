@@ -138,3 +138,47 @@ def _msg(codec: Codec, data: bytes):
     import can
 
     return can.Message(arbitration_id=codec.frame_id("SUSP_CMD"), data=data, is_extended_id=False)
+
+
+@pytest.mark.parametrize("stdout", ["/dev/full", "closed pipe"])
+def test_an_unwritable_stdout_loses_the_output_not_the_session(tmp_path, stdout):
+    """`taps deploy` (the Python loop) with its output on a full device or a pipe whose reader
+    is gone: the session runs to its end with exit 0, no traceback, and the report is written."""
+    report = tmp_path / "report.json"
+    args = _cli(
+        "deploy", "--agent", "lqr", "--sim-car", "flat", "--duration", "0.5", "--runtime", "python",
+        "--report", str(report),
+    )  # fmt: skip
+    if stdout == "/dev/full":
+        with open("/dev/full", "w") as full:
+            run = subprocess.run(args, stdout=full, stderr=subprocess.PIPE, text=True, timeout=120)
+        code, err = run.returncode, run.stderr
+    else:
+        proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert proc.stdout is not None and proc.stderr is not None
+        proc.stdout.close()  # the reader goes away before the first line
+        code, err = proc.wait(timeout=120), proc.stderr.read()
+    assert code == 0, err
+    assert "Traceback" not in err and "Error" not in err, err
+    assert json.loads(report.read_text())["active_ticks"] == 50
+
+
+def test_sighup_stops_the_python_loop_with_safe_frames(tmp_path):
+    """A dropped ssh session (SIGHUP) ends `taps deploy` like Ctrl-C: exit 130, report written."""
+    report = tmp_path / "report.json"
+    proc = subprocess.Popen(
+        _cli("deploy", "--agent", "lqr", "--sim-car", "flat", "--duration", "60", "--runtime", "python",
+             "--report", str(report)),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        time.sleep(5.0)  # imports, bus, arming: the loop is stepping by then
+        proc.send_signal(signal.SIGHUP)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, out
+    assert "Traceback" not in out
+    rep = json.loads(report.read_text())
+    assert rep["reason"] == "interrupted" and rep["exit_code"] == 130, rep

@@ -8,6 +8,7 @@ documented exit code.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -419,3 +420,34 @@ def test_the_binary_writes_the_session_log_on_the_shared_schemas(binary: Path, t
         "BODY_ACCEL",
         *(f"ACT_STATUS_{i}" for i in range(1, 5)),
     } <= rx_names
+
+
+def test_taps_deploy_runtime_rust_passes_sim_car_to_the_binary(binary: Path, tmp_path: Path):
+    """`taps deploy --runtime rust --sim-car flat` runs the binary's in-process car (it used to
+    drop `--sim-car` and wait for a car that never came: exit 4); another road is refused by
+    the binary in one line (exit 2)."""
+    env = {**os.environ, "TAPS_DEPLOY_BIN": str(binary)}
+    report = tmp_path / "report.json"
+    base = [
+        sys.executable,
+        "-m",
+        "taps_gym.cli",
+        "deploy",
+        "--agent",
+        "lqr",
+        "--runtime",
+        "rust",
+        "--duration",
+        "0.3",
+    ]
+    run = subprocess.run(
+        [*base, "--sim-car", "flat", "--report", str(report)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert json.loads(report.read_text())["active_ticks"] == 30
+    bad = subprocess.run([*base, "--sim-car", "sine"], capture_output=True, text=True, timeout=120, env=env)
+    assert bad.returncode == 2 and "`--sim-car`" in bad.stderr, bad.stdout + bad.stderr

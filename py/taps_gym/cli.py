@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import sys
+from typing import Any
+
 import numpy as np
 import typer
 from rich.console import Console
@@ -769,6 +773,8 @@ def deploy(
             "no_arm": not arm, "arm_delay": arm_delay, "max_wait": max_wait, "fault_exit": fault_exit,
             "report": report or None, "rt_priority": rt_priority, "log": log or None,
             "road_profile": road_profile or None,
+            # The binary's own in-process car (flat road, virtual bus; it refuses anything else).
+            "sim_car": sim_car or None,
         }  # fmt: skip
         try:
             code = rust_rt.run(opts, bus_arg)
@@ -943,8 +949,50 @@ def export(
     )
 
 
+class _LossyStream:
+    """stdout or stderr that drops what it cannot write (a reader gone, ``| head``; a full
+    disk, ``/dev/full``) instead of raising: a command, a car session above all, ends with its
+    own exit code and never with a traceback about its output. The first failure points the
+    file descriptor at /dev/null, so the interpreter's last flush has nothing to complain of."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self.lost = False
+
+    def write(self, text: str) -> int:
+        if not self.lost:
+            try:
+                self._stream.write(text)
+                self._stream.flush()
+            except OSError:
+                self._lose()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.lost:
+            try:
+                self._stream.flush()
+            except OSError:
+                self._lose()
+
+    def _lose(self) -> None:
+        self.lost = True
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self._stream.fileno())
+            os.close(devnull)
+        except (OSError, ValueError):
+            pass
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 def main() -> None:
     """The ``taps`` script: the app, with a missing extra reported in one line (exit 2), never a traceback."""
+    # Output that cannot be written is dropped, not raised (a closed pipe, a full device).
+    sys.stdout = _LossyStream(sys.stdout)  # type: ignore[assignment]
+    sys.stderr = _LossyStream(sys.stderr)  # type: ignore[assignment]
     try:
         app()
     except MissingExtraError as e:
