@@ -12,6 +12,7 @@ import os
 import re
 import shutil
 import subprocess
+import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -151,6 +152,32 @@ def rear_delay_steps(env: FullCarEnv) -> int:
     delay = (p["a"] + p["b"]) / (p["speed"] * env.dt)
     assert abs(delay - round(delay)) < 1e-9, "the tests assume a whole-sample rear delay"
     return round(delay)
+
+
+def signal_after(proc: subprocess.Popen, sig: int, delay: float, timeout: float = 30) -> str:
+    """Sends ``sig`` to ``proc`` after ``delay`` seconds; returns its output once it exits
+    (killed if it outlives ``timeout``)."""
+    try:
+        time.sleep(delay)
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return out or ""
+
+
+def run_with_unwritable_stdout(args: Sequence[str], stdout: str, timeout: float = 120) -> tuple[int, str]:
+    """Runs ``args`` with stdout on ``/dev/full`` or (``"closed pipe"``) a pipe whose reader
+    closes before the first line; returns the exit code and stderr."""
+    if stdout == "/dev/full":
+        with open("/dev/full", "w") as full:
+            run = subprocess.run(list(args), stdout=full, stderr=subprocess.PIPE, text=True, timeout=timeout)
+        return run.returncode, run.stderr
+    proc = subprocess.Popen(list(args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    return proc.wait(timeout=timeout), proc.stderr.read()
 
 
 def write_profile(path: Path, rows: np.ndarray, header: bool = True) -> Path:

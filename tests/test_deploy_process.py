@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import run_with_unwritable_stdout, signal_after
 from taps_gym.deploy.codec import Codec
 from taps_gym.deploy.hub import SocketcandHub
 from taps_gym.deploy.mcaplog import read_log
@@ -149,15 +150,7 @@ def test_an_unwritable_stdout_loses_the_output_not_the_session(tmp_path, stdout)
         "deploy", "--agent", "lqr", "--sim-car", "flat", "--duration", "0.5", "--runtime", "python",
         "--report", str(report),
     )  # fmt: skip
-    if stdout == "/dev/full":
-        with open("/dev/full", "w") as full:
-            run = subprocess.run(args, stdout=full, stderr=subprocess.PIPE, text=True, timeout=120)
-        code, err = run.returncode, run.stderr
-    else:
-        proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        assert proc.stdout is not None and proc.stderr is not None
-        proc.stdout.close()  # the reader goes away before the first line
-        code, err = proc.wait(timeout=120), proc.stderr.read()
+    code, err = run_with_unwritable_stdout(args, stdout)
     assert code == 0, err
     assert "Traceback" not in err and "Error" not in err, err
     assert json.loads(report.read_text())["active_ticks"] == 50
@@ -171,13 +164,7 @@ def test_sighup_stops_the_python_loop_with_safe_frames(tmp_path):
              "--report", str(report)),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip
-    try:
-        time.sleep(5.0)  # imports, bus, arming: the loop is stepping by then
-        proc.send_signal(signal.SIGHUP)
-        out, _ = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    out = signal_after(proc, signal.SIGHUP, delay=5.0)  # imports, bus, arming: stepping by then
     assert proc.returncode == 130, out
     assert "Traceback" not in out
     rep = json.loads(report.read_text())

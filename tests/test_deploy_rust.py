@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_with_unwritable_stdout, signal_after
 from taps_gym import _core
 from taps_gym.deploy.harness import run_closed_loop
 from taps_gym.deploy.hub import SocketcandHub
@@ -122,13 +123,7 @@ def test_every_stop_signal_stops_at_a_tick_boundary_with_safe_frames(
         [str(binary), "--agent", "lqr", "--sim-car", "flat", "--duration", "60", "--report", str(report)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip
-    try:
-        time.sleep(1.5)
-        dep.send_signal(sig)
-        out, _ = dep.communicate(timeout=20)
-    finally:
-        if dep.poll() is None:
-            dep.kill()
+    out = signal_after(dep, sig, delay=1.5)
     assert dep.returncode == 130, out
     assert "panicked" not in out
     rep = json.loads(report.read_text())
@@ -142,15 +137,7 @@ def test_an_unwritable_stdout_loses_the_table_not_the_exit_code(binary: Path, tm
     session still ends with its own exit code, and no panic."""
     report = tmp_path / "report.json"
     args = [str(binary), "--agent", "lqr", "--sim-car", "flat", "--duration", "0.3", "--report", str(report)]
-    if stdout == "/dev/full":
-        with open("/dev/full", "w") as full:
-            run = subprocess.run(args, stdout=full, stderr=subprocess.PIPE, text=True, timeout=60)
-        code, err = run.returncode, run.stderr
-    else:
-        dep = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        assert dep.stdout is not None
-        dep.stdout.close()  # the reader goes away before the table is written
-        code, err = dep.wait(timeout=60), dep.stderr.read() if dep.stderr else ""
+    code, err = run_with_unwritable_stdout(args, stdout)
     assert code == 0, err
     assert "panicked" not in err
     assert json.loads(report.read_text())["active_ticks"] == 30
