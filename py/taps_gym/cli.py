@@ -957,10 +957,10 @@ class _LossyStream:
 
     def __init__(self, stream: Any) -> None:
         self._stream = stream
-        self.lost = False
+        self._lost = False
 
     def write(self, text: str) -> int:
-        if not self.lost:
+        if not self._lost:
             try:
                 self._stream.write(text)
                 self._stream.flush()
@@ -969,14 +969,14 @@ class _LossyStream:
         return len(text)
 
     def flush(self) -> None:
-        if not self.lost:
+        if not self._lost:
             try:
                 self._stream.flush()
             except OSError:
                 self._lose()
 
     def _lose(self) -> None:
-        self.lost = True
+        self._lost = True
         try:
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, self._stream.fileno())

@@ -18,7 +18,6 @@ from taps_gym.config import (
     build_sim,
     checked_seed,
     count_views,
-    info_from_stats,
     layout_of,
     reject_fixed,
     stat_views,
@@ -46,7 +45,11 @@ def checked_seeds(seed: Any, num_envs: int) -> int | list[int | None] | None:
 def seeds_for(seed: Any, num_envs: int, rng: np.random.Generator) -> list[int]:
     """Gymnasium's convention: an int seeds car i with ``seed + i``; a list gives each car its own
     (None: drawn from ``rng``, as is every car's for ``seed=None``)."""
-    checked = checked_seeds(seed, num_envs)
+    return draw_seeds(checked_seeds(seed, num_envs), num_envs, rng)
+
+
+def draw_seeds(checked: int | list[int | None] | None, num_envs: int, rng: np.random.Generator) -> list[int]:
+    """:func:`seeds_for` of an argument already checked by :func:`checked_seeds`."""
     if isinstance(checked, int):
         return [(checked + i) & SEED_MASK for i in range(num_envs)]
     drawn = [int(s) for s in rng.integers(0, 2**63, size=num_envs)]
@@ -105,22 +108,19 @@ class FullCarVectorEnv(VectorEnv):
         )
         self._all_true = np.ones(self.num_envs, dtype=bool)
         self._all_true.flags.writeable = False
+        stats, counts = self._buffers[1], self._buffers[3]
         # Gymnasium's `_key` masks: every car reports every key at every step (one read-only array).
-        self._info_masks = {f"_{k}": self._all_true for k in info_from_stats(self._buffers[1])}
+        self._info_masks = {f"_{k}": self._all_true for k in (*stat_views(stats), *count_views(counts))}
         # copy=False: the info of the reused stats and counts buffers, made once.
-        self._reused_info = {
-            **stat_views(self._buffers[1]),
-            **count_views(self._buffers[3]),
-            **self._info_masks,
-        }
+        self._reused_info = self._info(stats, counts)
         self._was_reset = False
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
         # Checked before anything changes. Gymnasium seeds its own generator with an int only;
         # a list seeds the cars directly.
-        checked_seeds(seed, self.num_envs)
+        checked = checked_seeds(seed, self.num_envs)
         super().reset(seed=int(seed) if isinstance(seed, (int, np.integer)) else None)
-        seeds = seeds_for(seed, self.num_envs, self.np_random)
+        seeds = draw_seeds(checked, self.num_envs, self.np_random)
         mask = None if options is None else options.get("reset_mask")
         obs = np.empty((self.num_envs, self._sim.obs_dim), dtype=np.float32)
         if mask is None:
@@ -166,14 +166,14 @@ class FullCarVectorEnv(VectorEnv):
             actions = np.ascontiguousarray(actions)
         self._sim.step_fields(actions, obs, stats, done, rewards, terminated, truncated, counts)
         self._obs = obs
-        if self.copy:
-            info = stat_views(stats)
-            info.update(count_views(counts))
-            info.update(self._info_masks)
-        else:
-            # The same arrays every step, overwritten by it; a fresh dict, so callers may add keys.
-            info = dict(self._reused_info)
+        # copy=False: the same arrays every step, overwritten by it; a fresh dict, so callers may
+        # add keys.
+        info = self._info(stats, counts) if self.copy else dict(self._reused_info)
         return obs, rewards, terminated, truncated, info
+
+    def _info(self, stats: np.ndarray, counts: np.ndarray) -> dict[str, np.ndarray]:
+        """The step's info: views of its stats and counts rows, and the masks."""
+        return {**stat_views(stats), **count_views(counts), **self._info_masks}
 
     def state(self, i: int) -> np.ndarray:
         """The full state of car ``i`` (``NX`` = 22 entries, names in ``taps_gym.config.STATE_NAMES``)."""

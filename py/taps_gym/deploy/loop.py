@@ -3,8 +3,7 @@
 Each tick: receive the car's frames, estimate, predict, supervise, encode, send.
 Frames are sent from the loop itself (never ``send_periodic``), so commands stop
 when the loop stops. On Ctrl-C, SIGTERM, SIGHUP (any of ``_core.deploy_stop_signals()``)
-or a fatal error the loop sends SAFE
-frames, then closes the bus and the log.
+or a fatal error the loop sends SAFE frames, then closes the bus and the log.
 
 Timing. The loop runs at ``rate`` with an absolute schedule. Within each period's
 window it waits for the car's sensor set and acts as soon as the set is complete
