@@ -66,6 +66,22 @@ def test_bad_arguments_exit_2_with_one_line(binary: Path, args: list[str]):
 
 
 @pytest.mark.parametrize(
+    ("args", "shown"),
+    [
+        (["--duration", "1e300"], "`--duration`: 1e300 ("),
+        (["--rate=-1e-300"], "`--rate`: -1e-300 ("),
+        (["--rate", "1e300"], "`--rate`: 1e300 ("),
+        (["--max-wait=-4e200"], "`--max-wait`: -4e200 ("),
+    ],
+)
+def test_a_huge_or_tiny_number_is_named_in_exponent_form(binary: Path, args: list[str], shown: str):
+    """The error repeats the value as given, not its 300 digits (one short line)."""
+    run = subprocess.run([str(binary), "--sim-car", "flat", *args], capture_output=True, text=True, timeout=30)
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert shown in run.stderr and len(run.stderr) < 200, run.stderr
+
+
+@pytest.mark.parametrize(
     ("args", "named"),
     [
         (["--reference", "sine:theta=nan"], "reference.theta"),

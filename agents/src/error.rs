@@ -158,7 +158,7 @@ impl AgentError {
     ) -> Self {
         Self::InvalidParameter {
             field: field.into(),
-            value: value.to_string(),
+            value: taps_env_core::error::shown_value(&value.to_string()),
             allowed: allowed.into(),
         }
     }

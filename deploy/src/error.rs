@@ -51,7 +51,7 @@ impl DeployError {
     pub fn invalid(field: &str, value: impl std::fmt::Display, allowed: impl Into<String>) -> Self {
         Self::Invalid {
             field: field.into(),
-            value: value.to_string(),
+            value: taps_env_core::error::shown_value(&value.to_string()),
             allowed: allowed.into(),
         }
     }
@@ -59,3 +59,17 @@ impl DeployError {
 
 /// The crate's result type.
 pub type Result<T> = std::result::Result<T, DeployError>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_huge_number_is_shown_in_exponent_form() {
+        let e = DeployError::invalid("--duration", 1e300, "(0, 86400] s");
+        assert_eq!(
+            e.to_string(),
+            "invalid value for `--duration`: 1e300 (allowed: (0, 86400] s)"
+        );
+    }
+}

@@ -67,11 +67,29 @@ impl EnvError {
     ) -> Self {
         Self::InvalidParameter {
             field: field.into(),
-            value: value.to_string(),
+            value: shown_value(&value.to_string()),
             allowed: allowed.into(),
         }
     }
 }
+
+/// A value as an error message of any crate shows it: a long number in exponent form (`1e300`,
+/// not its 301 digits), any other text cut to [`SHOWN_CHARS`] characters with its length.
+pub fn shown_value(text: &str) -> String {
+    if text.len() <= 24 {
+        return text.to_string();
+    }
+    if let Ok(v) = text.parse::<f64>() {
+        return format!("{v:e}");
+    }
+    match text.char_indices().nth(SHOWN_CHARS) {
+        Some((at, _)) => format!("{}… ({} characters)", &text[..at], text.chars().count()),
+        None => text.to_string(),
+    }
+}
+
+/// The most characters of a value an error message repeats.
+pub const SHOWN_CHARS: usize = 80;
 
 /// Bytes as GiB for messages.
 fn gib(bytes: u64) -> String {
@@ -83,3 +101,32 @@ fn gib(bytes: u64) -> String {
 
 /// The result type of this crate.
 pub type Result<T> = std::result::Result<T, EnvError>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_values_are_shown_short_and_short_ones_unchanged() {
+        let e = EnvError::invalid("duration", 1e300, "(0, 3600] s");
+        assert_eq!(
+            e.to_string(),
+            "invalid value for `duration`: 1e300 (allowed: (0, 3600] s)"
+        );
+        assert_eq!(shown_value(&1.5e-310f64.to_string()), "1.5e-310");
+        assert_eq!(shown_value(&(-2.5e40f64).to_string()), "-2.5e40");
+        for short in ["86400", "0.001", "NaN", "inf", "-0", "lqr", "1e-9"] {
+            assert_eq!(shown_value(short), short);
+        }
+        let long = "é".repeat(500);
+        let shown = shown_value(&long);
+        assert_eq!(
+            shown.chars().count(),
+            SHOWN_CHARS + "… (500 characters)".len() - 2
+        );
+        assert!(shown.ends_with("… (500 characters)"), "{shown}");
+        // A long text that is not one number stays text.
+        let digits = "1,2,3,4,5,6,7,8,9,10,11,12,13";
+        assert_eq!(shown_value(digits), digits);
+    }
+}
