@@ -3,6 +3,7 @@ the cantools encoder frame by frame, and the edge-value defect the supervisor's 
 
 from __future__ import annotations
 
+import can
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -153,3 +154,15 @@ def test_python_loop_config_refuses_non_finite_and_out_of_range(field: str, valu
         return
     with pytest.raises(ConfigError, match=field):
         DeployConfig(**{field: value})
+
+
+@pytest.mark.parametrize("rate", [1e-3, 30.0, 39.9])
+def test_python_loop_names_a_rate_too_slow_for_the_actuator_model(rate: float):
+    """1/rate must resolve the actuator LPF (omega_c = 40 rad/s): the error names `rate`, not the model's `dt`."""
+    from taps_gym.deploy.loop import DeployConfig, DeployLoop
+
+    with can.Bus(interface="virtual", channel="too-slow") as bus:
+        with pytest.raises(ConfigError, match=r"invalid value for `rate`: .*1/omega_c") as caught:
+            DeployLoop(DeployConfig(rate=rate, interface="virtual"), bus=bus)
+        assert "`dt`" not in str(caught.value)
+        assert DeployLoop(DeployConfig(rate=40.0, interface="virtual"), bus=bus).host.dt == 1 / 40.0

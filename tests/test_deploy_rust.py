@@ -76,9 +76,32 @@ def test_bad_arguments_exit_2_with_one_line(binary: Path, args: list[str]):
 )
 def test_a_huge_or_tiny_number_is_named_in_exponent_form(binary: Path, args: list[str], shown: str):
     """The error repeats the value as given, not its 300 digits (one short line)."""
-    run = subprocess.run([str(binary), "--sim-car", "flat", *args], capture_output=True, text=True, timeout=30)
+    run = subprocess.run(
+        [str(binary), "--sim-car", "flat", *args], capture_output=True, text=True, timeout=30
+    )
     assert run.returncode == 2, run.stdout + run.stderr
     assert shown in run.stderr and len(run.stderr) < 200, run.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (
+            ["--sim-car", "flat", "--rate", "30"],
+            "invalid value for `--rate`: 30 (allowed: a rate whose period",
+        ),
+        (["--sim-car", "flat", "--rate", "0.001"], "invalid value for `--rate`: 0.001 ("),
+        (["--sim-car="], 'invalid value for `--sim-car`: "" ('),
+        (["--sim-car", "sine"], 'invalid value for `--sim-car`: "sine" ('),
+    ],
+)
+def test_a_flag_the_model_refuses_is_named_as_given(binary: Path, args: list[str], named: str):
+    """A rate too slow for the actuator model names `--rate` (not the model's `dt`); an empty
+    `--sim-car` is refused, not taken as "no car" (which waited --max-wait for a car)."""
+    run = subprocess.run([str(binary), *args], capture_output=True, text=True, timeout=30)
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert named in run.stderr and "`dt`" not in run.stderr, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1, run.stderr
 
 
 @pytest.mark.parametrize(

@@ -294,7 +294,28 @@ pub fn build_host(cfg: &RunConfig) -> Result<Host> {
     validate(cfg)?;
     let mut hc = cfg.host.clone();
     hc.dt = 1.0 / cfg.rate;
-    Host::new(&hc)
+    Host::new(&hc).map_err(|e| rate_error(e, cfg.rate))
+}
+
+/// A period the model refuses (`dt`, from 1/rate) named as the `--rate` the user gave.
+fn rate_error(e: DeployError, rate: f64) -> DeployError {
+    use taps_agents::AgentError;
+    use taps_env_core::EnvError;
+    let dt_allowed = match &e {
+        DeployError::Agent(AgentError::InvalidParameter { field, allowed, .. })
+        | DeployError::Agent(AgentError::Env(EnvError::InvalidParameter { field, allowed, .. }))
+        | DeployError::Env(EnvError::InvalidParameter { field, allowed, .. })
+            if field == "dt" =>
+        {
+            allowed.clone()
+        }
+        _ => return e,
+    };
+    DeployError::invalid(
+        "--rate",
+        rate,
+        format!("a rate whose period dt = 1/rate meets {dt_allowed}"),
+    )
 }
 
 /// [`run`] with a host built by [`build_host`].

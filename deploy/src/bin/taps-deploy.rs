@@ -134,8 +134,8 @@ struct Args {
     #[arg(long, default_value_t = 0.0002)]
     spin: f64,
     /// also run the built-in car (linear plant) on this road in this process: flat
-    #[arg(long, default_value = "")]
-    sim_car: String,
+    #[arg(long)]
+    sim_car: Option<String>,
     /// print the report as JSON on stdout instead of the table
     #[arg(long, default_value_t = false)]
     json: bool,
@@ -206,12 +206,14 @@ fn config(args: &Args) -> Result<RunConfig> {
         }
         None => (arm == ArmMode::Operator).then_some(0.5),
     };
-    if !args.sim_car.is_empty() && (args.sim_car != "flat" || args.interface != "virtual") {
-        return Err(DeployError::invalid(
-            "--sim-car",
-            &args.sim_car,
-            "flat, with --interface virtual",
-        ));
+    if let Some(road) = &args.sim_car {
+        if road != "flat" || args.interface != "virtual" {
+            return Err(DeployError::invalid(
+                "--sim-car",
+                format!("{road:?}"),
+                "flat, with --interface virtual",
+            ));
+        }
     }
     finite_in("--duration", args.duration, 1e-3, 86_400.0, "s")?;
     let v_max = finite_in("--v-max", args.v_max, 0.0, 0.5, "m/s")?;
@@ -412,7 +414,7 @@ fn main() -> ExitCode {
         }
     };
     let car_done = Arc::new(AtomicBool::new(false));
-    if args.sim_car == "flat" {
+    if args.sim_car.as_deref() == Some("flat") {
         // The in-process bus: the car shares the host's hub.
         let hub = InProcBus::new();
         if let Err(e) = spawn_car(&hub, &cfg, Arc::clone(&car_done), args.rt_priority) {
