@@ -303,7 +303,9 @@ fn rate_error(e: DeployError, rate: f64) -> DeployError {
     use taps_env_core::EnvError;
     let dt_allowed = match &e {
         DeployError::Agent(AgentError::InvalidParameter { field, allowed, .. })
-        | DeployError::Agent(AgentError::Env(EnvError::InvalidParameter { field, allowed, .. }))
+        | DeployError::Agent(AgentError::Env(EnvError::InvalidParameter {
+            field, allowed, ..
+        }))
         | DeployError::Env(EnvError::InvalidParameter { field, allowed, .. })
             if field == "dt" =>
         {
