@@ -74,7 +74,8 @@ impl EnvError {
 }
 
 /// A value as an error message of any crate shows it: a long number in exponent form (`1e300`,
-/// not its 301 digits), any other text cut to [`SHOWN_CHARS`] characters with its length.
+/// not its 301 digits), any other text cut to [`SHOWN_CHARS`] characters (a whole path fits)
+/// with its length.
 pub fn shown_value(text: &str) -> String {
     if text.len() <= 24 {
         return text.to_string();
@@ -89,7 +90,7 @@ pub fn shown_value(text: &str) -> String {
 }
 
 /// The most characters of a value an error message repeats.
-pub const SHOWN_CHARS: usize = 80;
+pub const SHOWN_CHARS: usize = 256;
 
 /// Bytes as GiB for messages.
 fn gib(bytes: u64) -> String {
