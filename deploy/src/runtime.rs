@@ -29,10 +29,11 @@ use serde_json::{json, Value};
 use crate::bus::Bus;
 use crate::codec::CanFrame;
 use crate::error::{DeployError, Result};
-use crate::host::{Host, HostConfig, TickResult};
+use crate::host::{preset_params, Host, HostConfig, TickResult};
 use crate::log::{attitude_quaternion, json_list, SessionLog};
 use crate::supervisor::{Event, EventKind, Fault, State};
 use taps_env_core::model::NX;
+use taps_env_core::{EnvError, VehicleParams};
 
 /// Exit codes (as `taps deploy`).
 pub mod exit {
@@ -294,30 +295,23 @@ pub fn build_host(cfg: &RunConfig) -> Result<Host> {
     validate(cfg)?;
     let mut hc = cfg.host.clone();
     hc.dt = 1.0 / cfg.rate;
-    Host::new(&hc).map_err(|e| rate_error(e, cfg.rate))
+    validate_rate(&preset_params(&hc.preset)?, cfg.rate, "--rate")?;
+    Host::new(&hc)
 }
 
-/// A period the model refuses (`dt`, from 1/rate) named as the `--rate` the user gave.
-fn rate_error(e: DeployError, rate: f64) -> DeployError {
-    use taps_agents::AgentError;
-    use taps_env_core::EnvError;
-    let dt_allowed = match &e {
-        DeployError::Agent(AgentError::InvalidParameter { field, allowed, .. })
-        | DeployError::Agent(AgentError::Env(EnvError::InvalidParameter {
-            field, allowed, ..
-        }))
-        | DeployError::Env(EnvError::InvalidParameter { field, allowed, .. })
-            if field == "dt" =>
-        {
-            allowed.clone()
-        }
-        _ => return e,
-    };
-    DeployError::invalid(
-        "--rate",
-        rate,
-        format!("a rate whose period dt = 1/rate meets {dt_allowed}"),
-    )
+/// Checks that the period dt = 1/`rate` resolves the model of `params`
+/// ([`taps_env_core::discretize::validate_dt`]), naming the rate as the user gave it: `field`
+/// (the binary's `--rate`, the Python loop's `rate`), not the model's `dt`.
+pub fn validate_rate(params: &VehicleParams, rate: f64, field: &str) -> Result<()> {
+    match taps_env_core::discretize::validate_dt(params, 1.0 / rate) {
+        Ok(()) => Ok(()),
+        Err(EnvError::InvalidParameter { allowed, .. }) => Err(DeployError::invalid(
+            field,
+            rate,
+            format!("a rate whose period dt = 1/rate meets {allowed}"),
+        )),
+        Err(e) => Err(e.into()),
+    }
 }
 
 /// [`run`] with a host built by [`build_host`].

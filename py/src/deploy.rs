@@ -47,6 +47,20 @@ pub fn deploy_stop_signals() -> Vec<i32> {
     taps_deploy::runtime::stop_signals()
 }
 
+/// Checks that the period 1/`rate` resolves the model of `preset` with `params` overridden,
+/// naming the rate as `field` (`taps_deploy::runtime::validate_rate`, as the binary does).
+#[pyfunction]
+#[pyo3(signature = (preset, params, rate, field="rate"))]
+pub fn deploy_check_rate(
+    preset: &str,
+    params: Option<&Bound<'_, PyDict>>,
+    rate: f64,
+    field: &str,
+) -> PyResult<()> {
+    let p = params_from(preset, params)?;
+    taps_deploy::runtime::validate_rate(&p, rate, field).map_err(deploy_err)
+}
+
 /// The shipped DBC's codec (raw integer units, strict encoding).
 #[pyclass(name = "DeployCodec", module = "taps_gym._core")]
 #[derive(Debug)]

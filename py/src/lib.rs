@@ -25,6 +25,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(deploy::deploy_sensor_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(deploy::deploy_crc8_autosar, m)?)?;
     m.add_function(wrap_pyfunction!(deploy::deploy_stop_signals, m)?)?;
+    m.add_function(wrap_pyfunction!(deploy::deploy_check_rate, m)?)?;
     m.add_function(wrap_pyfunction!(agents::solve_dare, m)?)?;
     m.add_function(wrap_pyfunction!(sim::linear_system, m)?)?;
     m.add_function(wrap_pyfunction!(sim::sim_options, m)?)?;

@@ -210,6 +210,10 @@ def deploy_crc8_autosar(data: bytes) -> int:
 def deploy_stop_signals() -> list[int]:
     """The signal numbers that stop a deploy session at a tick boundary (the Rust runtime's list)."""
 
+def deploy_check_rate(preset: str, params: dict[str, Any] | None, rate: float, field: str = "rate") -> None:
+    """Checks that the period 1/rate resolves the model of ``preset`` with ``params`` overridden
+    (a ``ConfigError`` naming ``field`` otherwise; the binary's own check)."""
+
 @final
 class DeployCodec:
     """The shipped DBC's codec in Rust: raw integer units, strict encoding."""

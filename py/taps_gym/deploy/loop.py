@@ -100,27 +100,9 @@ class DeployConfig(HostConfig):
                 raise ConfigError(
                     f"invalid value for `{name}`: {v!r} (allowed: a finite number in {low}{lo}, {hi}])"
                 )
+        # The period must resolve the actuator model: checked by the binary's own function.
+        _core.deploy_check_rate(self.preset, self.params, float(self.rate), "rate")
         self.dt = 1.0 / float(self.rate)
-
-
-def _host_at_rate(
-    cfg: DeployConfig, clock: Callable[[], float], on_event: Callable[[Event], None]
-) -> HostPipeline:
-    """The session's host at dt = 1/rate; a period the model refuses is reported as the `rate` given."""
-    from taps_gym.errors import ConfigError, TapsError
-
-    try:
-        return HostPipeline(cfg, clock, on_event=on_event)
-    except TapsError as e:
-        # The model names its own field, `dt`; the user set `rate` (the binary does the same).
-        prefix = "invalid value for `dt`: "
-        text = str(e)
-        if prefix not in text or "(allowed: " not in text:
-            raise
-        allowed = text.split("(allowed: ", 1)[1].removesuffix(")")
-        raise ConfigError(
-            f"invalid value for `rate`: {cfg.rate!r} (allowed: a rate whose period dt = 1/rate meets {allowed})"
-        ) from e
 
 
 def percentiles(x: list[float] | np.ndarray) -> dict[str, float]:
@@ -174,7 +156,7 @@ class DeployLoop:
         self.cfg = cfg
         self.clock = clock
         self._events: list[Event] = []
-        self.host = _host_at_rate(cfg, clock, self._events.append)
+        self.host = HostPipeline(cfg, clock, on_event=self._events.append)
         self._own_bus = bus is None
         self.bus = (
             bus if bus is not None else open_bus(cfg.interface, cfg.channel, cfg.bitrate, **cfg.bus_kwargs)
