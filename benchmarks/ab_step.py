@@ -47,15 +47,19 @@ def stepper(core: ModuleType, n: int, fields: bool):
     done = np.zeros(n, np.uint8)
     sim.reset(list(range(n)), obs)
     actions = np.zeros((n, 4), np.float32)
+    counts = np.zeros((n, 6), np.int64)
+    # Builds before the fields were made in Rust took them (and `done`) as arguments.
+    takes_masks = "reward" in (core.Sim.step_fields.__text_signature__ or "")
 
     def run(calls: int) -> float:
         t = time.perf_counter()
         for _ in range(calls):
-            if fields:
-                # As the vector env calls it: fresh field arrays every step.
+            if fields and takes_masks:
+                # As the vector env of such a build calls it: fresh field arrays every step.
                 reward, term, trunc = np.empty(n), np.empty(n, bool), np.empty(n, bool)
-                counts = np.empty((n, 6), np.int64)
                 sim.step_fields(actions, obs, stats, done, reward, term, trunc, counts)
+            elif fields:
+                sim.step_fields(actions, obs, stats, counts)
             else:
                 sim.step(actions, obs, stats, done)
         return (time.perf_counter() - t) / calls * 1e6

@@ -137,22 +137,16 @@ def test_vector_env_wrong_float64_batch_shape_raises(shape):
     np.testing.assert_array_equal(reward, twin_reward)
 
 
-@pytest.mark.parametrize("field", ["reward", "terminated", "truncated", "counts"])
-def test_step_fields_of_the_wrong_length_are_shape_errors_that_change_nothing(field):
-    """``Sim.step_fields`` checks its field arrays before any car moves, naming the one that is off."""
+@pytest.mark.parametrize("field", ["obs", "stats", "counts"])
+def test_step_fields_buffers_of_the_wrong_length_are_shape_errors_that_change_nothing(field):
+    """``Sim.step_fields`` checks the buffers it writes before any car moves, naming the one that is off."""
     venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
     venv.reset(seed=0)
     before = [venv.state(i).copy() for i in range(3)]
-    obs, stats, done, _ = venv._buffers
-    arrays = {
-        "reward": np.empty(3),
-        "terminated": np.empty(3, dtype=bool),
-        "truncated": np.empty(3, dtype=bool),
-        "counts": np.empty((3, 6), dtype=np.int64),
-    }
-    arrays[field] = arrays[field][:2]
+    buffers = dict(zip(("obs", "stats", "counts"), venv._buffers, strict=True))
+    buffers[field] = buffers[field][:2]
     with pytest.raises(ShapeError, match=field):
-        venv._sim.step_fields(np.zeros((3, 4), np.float32), obs, stats, done, *arrays.values())
+        venv._sim.step_fields(np.zeros((3, 4), np.float32), *buffers.values())
     for i in range(3):
         np.testing.assert_array_equal(venv.state(i), before[i])
 
@@ -163,14 +157,24 @@ def test_step_fields_counts_of_the_transposed_shape_are_a_shape_error():
     venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
     venv.reset(seed=0)
     before = [venv.state(i).copy() for i in range(3)]
-    obs, stats, done, _ = venv._buffers
-    fields = (np.empty(3), np.empty(3, dtype=bool), np.empty(3, dtype=bool))
+    obs, stats, _ = venv._buffers
     with pytest.raises(ShapeError, match=r"`counts` has shape \[6, 3\] \(allowed: \[3, 6\]"):
-        venv._sim.step_fields(
-            np.zeros((3, 4), np.float32), obs, stats, done, *fields, np.empty((6, 3), np.int64)
-        )
+        venv._sim.step_fields(np.zeros((3, 4), np.float32), obs, stats, np.empty((6, 3), np.int64))
     for i in range(3):
         np.testing.assert_array_equal(venv.state(i), before[i])
+
+
+def test_vector_env_action_shape_error_names_both_shapes():
+    """The kernel checks the batch's shape itself (the env no longer does): the message gives
+    the shape it wants and the one it got, as the single env's does."""
+    venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
+    venv.reset(seed=0)
+    with pytest.raises(ActionError, match=r"^`action` has the wrong shape: expected \(3, 4\), got \(12,\)$"):
+        venv.step(np.zeros(12, np.float32))
+    with pytest.raises(ActionError, match=r"expected \(3, 4\), got \(4, 3\)$"):
+        venv.step(np.zeros((4, 3)))
+    with pytest.raises(ActionError, match=r"expected \(3, 4\), got \(\)$"):
+        venv.step(np.float32(0.0))
 
 
 @pytest.mark.parametrize("field", ["obs", "stats"])
@@ -180,7 +184,7 @@ def test_step_buffers_of_the_transposed_shape_are_shape_errors(field):
     venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
     venv.reset(seed=0)
     before = [venv.state(i).copy() for i in range(3)]
-    buffers = dict(zip(("obs", "stats", "done"), venv._buffers[:3], strict=True))
+    buffers = {"obs": venv._buffers[0], "stats": venv._buffers[1], "done": np.zeros(3, np.uint8)}
     rows, width = buffers[field].shape
     buffers[field] = np.empty((width, rows), buffers[field].dtype)
     want = rf"`{field}` has shape \[{width}, 3\] \(allowed: \[3, {width}\], one row per car\)"
@@ -212,6 +216,37 @@ def test_agent_batches_of_the_wrong_shape_are_named_errors():
         actions = np.full((2, 4), np.nan, np.float32)
         agent.act(np.zeros((2, dim), np.float32), actions)
         assert np.isfinite(actions).all()
+
+
+def test_fortran_order_batches_are_refused_not_read_as_rows():
+    """A Fortran-order N × k array has the right shape and is contiguous, but its memory holds
+    the columns one after another: the bindings refuse it by name (read as rows, it would be
+    scrambled), before any car moves or any action is written."""
+    venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
+    venv.reset(seed=0)
+    before = [venv.state(i).copy() for i in range(3)]
+    obs, stats, counts = venv._buffers
+    actions = np.zeros((3, 4), np.float32)
+    done = np.zeros(3, np.uint8)
+    for name, args in {
+        "obs": (np.asfortranarray(obs), stats, done),
+        "stats": (obs, np.asfortranarray(stats), done),
+    }.items():
+        with pytest.raises(ShapeError, match=rf"`{name}` must be a C-contiguous array"):
+            venv._sim.step(actions, *args)
+    with pytest.raises(ShapeError, match=r"`counts` must be a C-contiguous array"):
+        venv._sim.step_fields(actions, obs, stats, np.asfortranarray(counts))
+    for i in range(3):
+        np.testing.assert_array_equal(venv.state(i), before[i])
+    sim = taps_gym._core.Sim({"scenario": "iso-c/zero", "num_envs": 1})
+    dim = sim.obs_dim
+    lqr = taps_gym._core.LqrAgent(sim)
+    with pytest.raises(ObservationError, match="C-contiguous"):
+        lqr.act(np.asfortranarray(np.zeros((2, dim), np.float32)), np.zeros((2, 4), np.float32))
+    out = np.full((2, 4), 7.0, np.float32, order="F")
+    with pytest.raises(ShapeError, match="C-contiguous"):
+        lqr.act(np.zeros((2, dim), np.float32), out)
+    assert (out == 7.0).all()
 
 
 @pytest.mark.filterwarnings("ignore:The `render_mode` attribute is not defined:UserWarning")

@@ -284,3 +284,27 @@ def test_copy_false_reuses_buffers_and_gives_the_same_results():
     assert not after[4]["_step"].flags.writeable
     # Rewards and masks are fresh arrays (callers keep them), as in SyncVectorEnv.
     assert b[1] is not after[1] and b[2] is not after[2] and b[3] is not after[3]
+
+
+@pytest.mark.parametrize("layout", ["transposed", "every_other_row", "fortran"])
+def test_strided_actions_step_like_their_contiguous_copy(layout):
+    """The kernel reads a non-contiguous batch in row-major order (the env passes it as it is):
+    a transposed view, a row-strided view and a Fortran-order array step exactly like their
+    contiguous copies, in float32 and float64."""
+    gen = np.random.default_rng(3)
+    for dtype in (np.float32, np.float64):
+        a = gen.uniform(-1.5, 1.5, size=(3, 4)).astype(dtype)
+        strided = {
+            "transposed": np.ascontiguousarray(a.T).T,
+            "every_other_row": np.repeat(a, 2, axis=0)[::2],
+            "fortran": np.asfortranarray(a),
+        }[layout]
+        assert not strided.flags.c_contiguous and np.array_equal(strided, a)
+        envs = [FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.3) for _ in range(2)]
+        for env in envs:
+            env.reset(seed=4)
+        for _ in range(3):
+            got, want = envs[0].step(strided), envs[1].step(a)
+            for g, w in zip(got[:4], want[:4], strict=True):
+                np.testing.assert_array_equal(g, w)
+            np.testing.assert_array_equal(got[4]["clipped"], np.sum(np.abs(a) > 1.0, axis=1))

@@ -15,6 +15,7 @@ use taps_env_core::model::NU;
 use taps_env_core::sim::Plant;
 use taps_env_core::{EnvError, RoadHold, SimConfig};
 
+use crate::arrays::{c_slice, c_slice_mut};
 use crate::errors::{agent_err, env_err, Class};
 use crate::sim::Sim;
 
@@ -50,12 +51,11 @@ fn slices<'a>(
             actions.shape()
         )));
     }
-    let o = obs
-        .as_slice()
-        .map_err(|_| Class::Observation.err("`obs` must be a C-contiguous float32 array".into()))?;
-    let a = actions
-        .as_slice_mut()
-        .map_err(|_| Class::Shape.err("`actions` must be a C-contiguous float32 array".into()))?;
+    let o = c_slice(obs).ok_or_else(|| {
+        Class::Observation.err("`obs` must be a C-contiguous float32 array".into())
+    })?;
+    let a = c_slice_mut(actions)
+        .ok_or_else(|| Class::Shape.err("`actions` must be a C-contiguous float32 array".into()))?;
     Ok((o, a))
 }
 

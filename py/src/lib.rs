@@ -4,6 +4,7 @@
 //! work; the user-facing API is the Python package `taps_gym`.
 
 mod agents;
+mod arrays;
 mod deploy;
 mod errors;
 mod mcap_log;

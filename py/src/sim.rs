@@ -17,6 +17,7 @@ use taps_env_core::{
     VehicleParams,
 };
 
+use crate::arrays::{c_slice, c_slice_mut};
 use crate::errors::{env_err, Class};
 
 /// A Python value as JSON data: the one conversion from Python options to a [`SimSpec`].
@@ -339,30 +340,54 @@ impl Sim {
         self.step_with(py, actions, out, None)
     }
 
-    /// `step`, and also the reward (N f64), the terminated and truncated masks (N bool) and the
-    /// count columns (N × 6 int64, in `stat` order from CLIPPED) in their own arrays.
-    #[allow(clippy::too_many_arguments)]
-    fn step_fields(
+    /// The vector env's step: `step` without the done bytes (the masks say it), also writing
+    /// the count columns into `counts` (N × 6 int64, in `stat` order from CLIPPED), and
+    /// returning the reward (N f64) and the terminated and truncated masks (N bool) as fresh
+    /// arrays. `actions` must have shape (N, 4); a non-contiguous one is copied. Its fixed
+    /// cost is in every vector step, so it takes three arrays and makes the others here.
+    fn step_fields<'py>(
         &mut self,
-        py: Python<'_>,
-        actions: &Bound<'_, PyAny>,
+        py: Python<'py>,
+        actions: &Bound<'py, PyAny>,
         mut obs: PyReadwriteArray2<'_, f32>,
         mut stats: PyReadwriteArray2<'_, f64>,
-        mut done: PyReadwriteArray1<'_, u8>,
-        mut reward: PyReadwriteArray1<'_, f64>,
-        mut terminated: PyReadwriteArray1<'_, bool>,
-        mut truncated: PyReadwriteArray1<'_, bool>,
         mut counts: PyReadwriteArray2<'_, i64>,
-    ) -> PyResult<()> {
-        check_rows(counts.shape(), "counts", [self.inner.num_cars(), N_COUNTS])?;
-        let out = self.step_out(&mut obs, &mut stats, &mut done)?;
+    ) -> PyResult<StepFieldArrays<'py>> {
+        let n = self.inner.num_cars();
+        check_rows(obs.shape(), "obs", [n, self.inner.layout().dim])?;
+        check_rows(stats.shape(), "stats", [n, stat::N])?;
+        check_rows(counts.shape(), "counts", [n, N_COUNTS])?;
+        let mut done = vec![0; n];
+        let out = StepOut {
+            obs: writable(&mut obs, "obs")?,
+            stats: writable(&mut stats, "stats")?,
+            done: &mut done,
+        };
+        let mut reward = vec![0.0; n];
+        let mut terminated = vec![false; n];
+        let mut truncated = vec![false; n];
         let fields = StepFields {
-            reward: writable(&mut reward, "reward")?,
-            terminated: writable(&mut terminated, "terminated")?,
-            truncated: writable(&mut truncated, "truncated")?,
+            reward: &mut reward,
+            terminated: &mut terminated,
+            truncated: &mut truncated,
             counts: writable(&mut counts, "counts")?,
         };
-        self.step_with(py, actions, out, Some(fields))
+        if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f32>>() {
+            check_action_shape(a.shape(), n)?;
+            step_typed(py, &mut self.inner, a, out, Some(fields))?;
+        } else if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f64>>() {
+            check_action_shape(a.shape(), n)?;
+            step_typed(py, &mut self.inner, a, out, Some(fields))?;
+        } else {
+            return Err(
+                Class::Action.err("`action` must be a float32 or float64 numpy array".into())
+            );
+        }
+        Ok((
+            PyArray1::from_slice(py, &reward),
+            PyArray1::from_slice(py, &terminated),
+            PyArray1::from_slice(py, &truncated),
+        ))
     }
 
     /// The final observations of the cars that ended in the last same-step step (N × obs_dim copy).
@@ -459,11 +484,39 @@ fn step_typed<T: numpy::Element + Copy + Into<f64> + Sync>(
     let a = actions
         .try_readonly()
         .map_err(|e| Class::Action.err(e.to_string()))?;
-    let a = a
-        .as_slice()
-        .map_err(|_| Class::Action.err("`action` must be a contiguous array".into()))?;
-    py.detach(|| inner.step_fields(a, out, fields))
-        .map_err(env_err)
+    match c_slice(&a) {
+        Some(a) => py.detach(|| inner.step_fields(a, out, fields)),
+        // A strided or Fortran-order batch: its entries copied in row-major order.
+        None => {
+            let a: Vec<T> = a.as_array().iter().copied().collect();
+            py.detach(|| inner.step_fields(&a, out, fields))
+        }
+    }
+    .map_err(env_err)
+}
+
+/// `(reward, terminated, truncated)` of [`Sim::step_fields`].
+type StepFieldArrays<'py> = (
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray1<bool>>,
+);
+
+/// The vector env's actions are one row of 4 per car; the message is the single env's, with
+/// the batch's shape.
+fn check_action_shape(shape: &[usize], n: usize) -> PyResult<()> {
+    if shape == [n, taps_env_core::model::NU] {
+        return Ok(());
+    }
+    let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
+    let got = match dims.as_slice() {
+        [one] => format!("({one},)"),
+        _ => format!("({})", dims.join(", ")),
+    };
+    Err(Class::Action.err(format!(
+        "`action` has the wrong shape: expected ({n}, {}), got {got}",
+        taps_env_core::model::NU
+    )))
 }
 
 /// A per-car array of the right length but another shape (a transposed one: its length alone
@@ -483,13 +536,11 @@ fn writable<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
     a: &'a mut numpy::PyReadwriteArray<'_, T, D>,
     field: &str,
 ) -> PyResult<&'a mut [T]> {
-    a.as_slice_mut().map_err(|e| shape_py(field, e.to_string()))
-}
-
-fn shape_py(field: &str, detail: String) -> PyErr {
-    Class::Shape.err(format!(
-        "`{field}` must be a contiguous, writable array: {detail}"
-    ))
+    c_slice_mut(a).ok_or_else(|| {
+        Class::Shape.err(format!(
+            "`{field}` must be a C-contiguous array (rows in memory order)"
+        ))
+    })
 }
 
 pub fn params_to_py<'py>(py: Python<'py>, p: &VehicleParams) -> PyResult<Bound<'py, PyDict>> {

@@ -22,7 +22,7 @@ from taps_gym.config import (
     reject_fixed,
     stat_views,
 )
-from taps_gym.errors import ActionError, ConfigError
+from taps_gym.errors import ConfigError
 
 
 def checked_seeds(seed: Any, num_envs: int) -> int | list[int | None] | None:
@@ -56,6 +56,10 @@ def draw_seeds(checked: int | list[int | None] | None, num_envs: int, rng: np.ra
     if checked is None:
         return drawn
     return [drawn[i] if s is None else s for i, s in enumerate(checked)]
+
+
+#: The action dtypes the kernel reads as they are.
+_KERNEL_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 class FullCarVectorEnv(VectorEnv):
@@ -103,12 +107,11 @@ class FullCarVectorEnv(VectorEnv):
         self._buffers = (
             np.zeros((self.num_envs, dim), dtype=np.float32),
             np.zeros((self.num_envs, STAT["N"]), dtype=np.float64),
-            np.zeros(self.num_envs, dtype=np.uint8),
             np.zeros((self.num_envs, COUNT_FIELDS), dtype=np.int64),
         )
         self._all_true = np.ones(self.num_envs, dtype=bool)
         self._all_true.flags.writeable = False
-        stats, counts = self._buffers[1], self._buffers[3]
+        stats, counts = self._buffers[1], self._buffers[2]
         # Gymnasium's `_key` masks: every car reports every key at every step (one read-only array).
         self._info_masks = {f"_{k}": self._all_true for k in (*stat_views(stats), *count_views(counts))}
         # copy=False: the info of the reused stats and counts buffers, made once.
@@ -144,27 +147,18 @@ class FullCarVectorEnv(VectorEnv):
         return obs, info
 
     def step(self, actions):
-        if not isinstance(actions, np.ndarray) or actions.dtype not in (np.float32, np.float64):
+        # The kernel reads float32 and float64 arrays of any layout and checks their shape;
+        # anything else is converted (identity checks: this is in every step's fixed cost).
+        if type(actions) is not np.ndarray or actions.dtype not in _KERNEL_DTYPES:
             actions = np.asarray(actions, dtype=np.float32)
-        if actions.shape != (self.num_envs, 4):
-            raise ActionError(
-                f"`action` has the wrong shape: expected ({self.num_envs}, 4), got {actions.shape}"
-            )
         if self.copy:
             obs = np.empty((self.num_envs, self._sim.obs_dim), dtype=np.float32)
             stats = np.empty((self.num_envs, STAT["N"]), dtype=np.float64)
-            done = np.empty(self.num_envs, dtype=np.uint8)
             counts = np.empty((self.num_envs, COUNT_FIELDS), dtype=np.int64)
         else:
-            obs, stats, done, counts = self._buffers
-        n = self.num_envs
-        # Fresh arrays every step (also with copy=False): callers keep rewards and masks.
-        rewards = np.empty(n, dtype=np.float64)
-        terminated = np.empty(n, dtype=bool)
-        truncated = np.empty(n, dtype=bool)
-        if not actions.flags.c_contiguous:
-            actions = np.ascontiguousarray(actions)
-        self._sim.step_fields(actions, obs, stats, done, rewards, terminated, truncated, counts)
+            obs, stats, counts = self._buffers
+        # The rewards and masks are fresh arrays every step (also with copy=False): callers keep them.
+        rewards, terminated, truncated = self._sim.step_fields(actions, obs, stats, counts)
         self._obs = obs
         # copy=False: the same arrays every step, overwritten by it; a fresh dict, so callers may
         # add keys.
