@@ -48,8 +48,9 @@ def stepper(core: ModuleType, n: int, fields: bool):
     sim.reset(list(range(n)), obs)
     actions = np.zeros((n, 4), np.float32)
     counts = np.zeros((n, 6), np.int64)
-    # Builds before the fields were made in Rust took them (and `done`) as arguments.
-    takes_masks = "reward" in (core.Sim.step_fields.__text_signature__ or "")
+    # Older builds took the fields (and `done`) or the counts as arguments.
+    signature = core.Sim.step_fields.__text_signature__ or ""
+    takes_masks, takes_counts = "reward" in signature, "counts" in signature
 
     def run(calls: int) -> float:
         t = time.perf_counter()
@@ -58,8 +59,10 @@ def stepper(core: ModuleType, n: int, fields: bool):
                 # As the vector env of such a build calls it: fresh field arrays every step.
                 reward, term, trunc = np.empty(n), np.empty(n, bool), np.empty(n, bool)
                 sim.step_fields(actions, obs, stats, done, reward, term, trunc, counts)
-            elif fields:
+            elif fields and takes_counts:
                 sim.step_fields(actions, obs, stats, counts)
+            elif fields:
+                sim.step_fields(actions, obs, stats)
             else:
                 sim.step(actions, obs, stats, done)
         return (time.perf_counter() - t) / calls * 1e6

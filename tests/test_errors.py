@@ -137,29 +137,21 @@ def test_vector_env_wrong_float64_batch_shape_raises(shape):
     np.testing.assert_array_equal(reward, twin_reward)
 
 
-@pytest.mark.parametrize("field", ["obs", "stats", "counts"])
-def test_step_fields_buffers_of_the_wrong_length_are_shape_errors_that_change_nothing(field):
-    """``Sim.step_fields`` checks the buffers it writes before any car moves, naming the one that is off."""
+@pytest.mark.parametrize("field", ["obs", "stats"])
+def test_step_fields_buffers_of_the_wrong_shape_are_shape_errors_that_change_nothing(field):
+    """``Sim.step_fields`` checks the buffers it writes before any car moves, naming the one
+    that is off: a short one, and a transposed one of the right length."""
     venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
     venv.reset(seed=0)
     before = [venv.state(i).copy() for i in range(3)]
-    buffers = dict(zip(("obs", "stats", "counts"), venv._buffers, strict=True))
-    buffers[field] = buffers[field][:2]
-    with pytest.raises(ShapeError, match=field):
-        venv._sim.step_fields(np.zeros((3, 4), np.float32), *buffers.values())
-    for i in range(3):
-        np.testing.assert_array_equal(venv.state(i), before[i])
-
-
-def test_step_fields_counts_of_the_transposed_shape_are_a_shape_error():
-    """``counts`` is one row of 6 counts per car: a 6 × N array has the right length but the
-    wrong order, and is refused by its shape, before any car moves."""
-    venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
-    venv.reset(seed=0)
-    before = [venv.state(i).copy() for i in range(3)]
-    obs, stats, _ = venv._buffers
-    with pytest.raises(ShapeError, match=r"`counts` has shape \[6, 3\] \(allowed: \[3, 6\]"):
-        venv._sim.step_fields(np.zeros((3, 4), np.float32), obs, stats, np.empty((6, 3), np.int64))
+    good = dict(zip(("obs", "stats"), venv._buffers, strict=True))
+    rows, width = good[field].shape
+    for bad, match in (
+        (good[field][:2], field),
+        (np.empty((width, rows), good[field].dtype), rf"`{field}` has shape \[{width}, 3\]"),
+    ):
+        with pytest.raises(ShapeError, match=match):
+            venv._sim.step_fields(np.zeros((3, 4), np.float32), **{**good, field: bad})
     for i in range(3):
         np.testing.assert_array_equal(venv.state(i), before[i])
 
@@ -225,7 +217,7 @@ def test_fortran_order_batches_are_refused_not_read_as_rows():
     venv = FullCarVectorEnv(num_envs=3, scenario="iso-c/zero", duration=0.5)
     venv.reset(seed=0)
     before = [venv.state(i).copy() for i in range(3)]
-    obs, stats, counts = venv._buffers
+    obs, stats = venv._buffers
     actions = np.zeros((3, 4), np.float32)
     done = np.zeros(3, np.uint8)
     for name, args in {
@@ -234,8 +226,8 @@ def test_fortran_order_batches_are_refused_not_read_as_rows():
     }.items():
         with pytest.raises(ShapeError, match=rf"`{name}` must be a C-contiguous array"):
             venv._sim.step(actions, *args)
-    with pytest.raises(ShapeError, match=r"`counts` must be a C-contiguous array"):
-        venv._sim.step_fields(actions, obs, stats, np.asfortranarray(counts))
+    with pytest.raises(ShapeError, match=r"`stats` must be a C-contiguous array"):
+        venv._sim.step_fields(actions, obs, np.asfortranarray(stats))
     for i in range(3):
         np.testing.assert_array_equal(venv.state(i), before[i])
     sim = taps_gym._core.Sim({"scenario": "iso-c/zero", "num_envs": 1})

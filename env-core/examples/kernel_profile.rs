@@ -21,7 +21,7 @@ fn cpu_seconds(wall: &Instant) -> f64 {
 }
 
 use taps_env_core::observation::ObsMode;
-use taps_env_core::sim::{stat, Plant, StepFields, N_COUNTS};
+use taps_env_core::sim::{stat, Plant, StepFields};
 use taps_env_core::{AutoReset, BatchSim, Scenario, SimConfig, StepOut};
 
 const N: usize = 1024;
@@ -39,7 +39,6 @@ fn rate(cfg: SimConfig, seconds: f64) -> f64 {
     let with_fields = std::env::var("KERNEL_PROFILE_FIELDS").is_ok_and(|v| v == "1");
     let (mut reward, mut terminated, mut truncated) =
         (vec![0.0; N], vec![false; N], vec![false; N]);
-    let mut counts = vec![0i64; N * N_COUNTS];
     let wall = Instant::now();
     let t0 = cpu_seconds(&wall);
     let mut steps = 0usize;
@@ -50,7 +49,6 @@ fn rate(cfg: SimConfig, seconds: f64) -> f64 {
                 reward: &mut reward,
                 terminated: &mut terminated,
                 truncated: &mut truncated,
-                counts: &mut counts,
             });
             sim.step_fields(
                 &actions,

@@ -82,10 +82,15 @@ pub const N_COUNTS: usize = stat::END_STOP + 1 - stat::CLIPPED;
 /// Columns of the per-car count fields, in order: `CLIPPED` to `END_STOP` (adjacent in the row).
 pub const COUNT_COLUMNS: std::ops::Range<usize> = stat::CLIPPED..stat::CLIPPED + N_COUNTS;
 
-/// A step's per-car fields in their own typed arrays (the vector env's reward, termination
-/// masks and info counts), written by [`BatchSim::step_fields`] beside the statistics rows
-/// they repeat: block by block while the rows are in cache (a pass over the rows after the
-/// step cost 8 µs of a 110 µs step at N = 1024; six strided NumPy conversions cost more).
+/// A step's per-car fields in their own typed arrays (the vector env's reward and termination
+/// masks), written by [`BatchSim::step_fields`] beside the statistics rows they repeat: block
+/// by block while the rows are in cache (a pass over the rows after the step cost 8 µs of a
+/// 110 µs step at N = 1024).
+///
+/// With fields, the rows' [`COUNT_COLUMNS`] hold the counts as `i64`, in their 8 bytes
+/// ([`count_in_row`] reads one; NumPy reads the columns through an int64 view), so the vector
+/// env's integer counts are views of its rows and no count is written twice (a separate
+/// N × 6 int64 array cost 1.5 % of the step at N = 1024).
 #[derive(Debug)]
 pub struct StepFields<'a> {
     /// The reward column, N.
@@ -94,8 +99,21 @@ pub struct StepFields<'a> {
     pub terminated: &'a mut [bool],
     /// [`done::TRUNCATED`] set, N.
     pub truncated: &'a mut [bool],
-    /// The [`COUNT_COLUMNS`] as integers, N × 6 (car-major, like the rows).
-    pub counts: &'a mut [i64],
+}
+
+/// A count of a row written by [`BatchSim::step_fields`] with fields (an `i64` in the f64's bytes).
+pub fn count_in_row(v: f64) -> i64 {
+    v.to_bits() as i64
+}
+
+/// A count as a row holds it: its value (`step`) or, with fields, its `i64` bytes.
+#[inline]
+fn count_cell(v: u64, as_int: bool) -> f64 {
+    if as_int {
+        f64::from_bits(v)
+    } else {
+        v as f64
+    }
 }
 
 /// One block's part of [`StepFields`]; empty slices when the caller asked for none.
@@ -103,22 +121,17 @@ struct BlockFields<'a> {
     reward: &'a mut [f64],
     terminated: &'a mut [bool],
     truncated: &'a mut [bool],
-    counts: &'a mut [i64],
 }
 
-/// One block's chunks of the four field arrays, as the step's zips yield them.
-type FieldChunks<'a> = (
-    ((&'a mut [f64], &'a mut [bool]), &'a mut [bool]),
-    &'a mut [i64],
-);
+/// One block's chunks of the three field arrays, as the step's zips yield them.
+type FieldChunks<'a> = ((&'a mut [f64], &'a mut [bool]), &'a mut [bool]);
 
 impl<'a> BlockFields<'a> {
-    fn from_chunks((((reward, terminated), truncated), counts): FieldChunks<'a>) -> Self {
+    fn from_chunks(((reward, terminated), truncated): FieldChunks<'a>) -> Self {
         Self {
             reward,
             terminated,
             truncated,
-            counts,
         }
     }
 
@@ -127,21 +140,23 @@ impl<'a> BlockFields<'a> {
             reward: &mut [],
             terminated: &mut [],
             truncated: &mut [],
-            counts: &mut [],
         }
     }
 
-    /// Lane `l`'s fields: the values its statistics row got (`counts` in [`COUNT_COLUMNS`]
-    /// order) and its done byte.
+    /// The caller asked for fields (and so for integer counts in the rows).
+    fn active(&self) -> bool {
+        !self.reward.is_empty()
+    }
+
+    /// Lane `l`'s fields: the reward its statistics row got and its done byte.
     #[inline]
-    fn write(&mut self, l: usize, reward: f64, flags: u8, counts: [i64; N_COUNTS]) {
-        if self.reward.is_empty() {
+    fn write(&mut self, l: usize, reward: f64, flags: u8) {
+        if !self.active() {
             return;
         }
         self.reward[l] = reward;
         self.terminated[l] = flags & done::TERMINATED != 0;
         self.truncated[l] = flags & done::TRUNCATED != 0;
-        self.counts[l * N_COUNTS..(l + 1) * N_COUNTS].copy_from_slice(&counts);
     }
 }
 
@@ -771,7 +786,6 @@ impl BatchSim {
                 ("reward", f.reward.len(), n),
                 ("terminated", f.terminated.len(), n),
                 ("truncated", f.truncated.len(), n),
-                ("counts", f.counts.len(), n * N_COUNTS),
             ] {
                 if len != want {
                     return Err(shape_err(field, want, len));
@@ -835,7 +849,6 @@ impl BatchSim {
                         .par_chunks_mut(LANES)
                         .zip(f.terminated.par_chunks_mut(LANES))
                         .zip(f.truncated.par_chunks_mut(LANES))
-                        .zip(f.counts.par_chunks_mut(LANES * N_COUNTS))
                         .map(BlockFields::from_chunks),
                 ),
                 None => rayon::iter::Either::Right(
@@ -869,7 +882,6 @@ impl BatchSim {
                         .chunks_mut(LANES)
                         .zip(f.terminated.chunks_mut(LANES))
                         .zip(f.truncated.chunks_mut(LANES))
-                        .zip(f.counts.chunks_mut(LANES * N_COUNTS))
                         .map(BlockFields::from_chunks),
                 ),
                 None => rayon::iter::Either::Right((0..blocks).map(|_| BlockFields::none())),
@@ -1238,7 +1250,7 @@ fn step_block<T: Copy + Into<f64>>(
             st.iter_mut().for_each(|v| *v = 0.0);
             fill_signals(st, &y, &ctx.k.reference.row(0), &car.road.contact(0));
             done[l] = done::RESET;
-            fields.write(l, 0.0, done[l], [0; N_COUNTS]);
+            fields.write(l, 0.0, done[l]);
             continue;
         }
         car.k += 1;
@@ -1257,31 +1269,20 @@ fn step_block<T: Copy + Into<f64>>(
         for j in 0..NU {
             st[stat::U + j] = ext[EX_U + j][l];
         }
-        st[stat::CLIPPED] = f64::from(clipped[l]);
-        st[stat::SAT_TRAVEL] = f64::from(report.sat_travel[l]);
-        st[stat::SAT_SPEED] = f64::from(report.sat_speed[l]);
-        st[stat::STEP] = car.k as f64;
-        st[stat::LIFT_OFF] = f64::from(report.lift_off[l]);
-        st[stat::END_STOP] = f64::from(report.end_stop[l]);
+        let ints = fields.active();
+        st[stat::CLIPPED] = count_cell(u64::from(clipped[l]), ints);
+        st[stat::SAT_TRAVEL] = count_cell(u64::from(report.sat_travel[l]), ints);
+        st[stat::SAT_SPEED] = count_cell(u64::from(report.sat_speed[l]), ints);
+        st[stat::STEP] = count_cell(car.k as u64, ints);
+        st[stat::LIFT_OFF] = count_cell(u64::from(report.lift_off[l]), ints);
+        st[stat::END_STOP] = count_cell(u64::from(report.end_stop[l]), ints);
         st[stat::LATERAL_ACC] = report.lateral_acc[l];
         write_obs(ctx, xb, l, &y, car, plant, obs_row, previews.as_ref());
         let truncated = car.k >= ctx.k.steps;
         let terminated = report.terminated[l];
         done[l] = if truncated { done::TRUNCATED } else { 0 }
             | if terminated { done::TERMINATED } else { 0 };
-        fields.write(
-            l,
-            reward[l],
-            done[l],
-            [
-                i64::from(clipped[l]),
-                i64::from(report.sat_travel[l]),
-                i64::from(report.sat_speed[l]),
-                car.k as i64,
-                i64::from(report.lift_off[l]),
-                i64::from(report.end_stop[l]),
-            ],
-        );
+        fields.write(l, reward[l], done[l]);
         if truncated || terminated {
             match ctx.cfg.autoreset {
                 AutoReset::Disabled => {}
@@ -1335,9 +1336,11 @@ fn fill_signals(row: &mut [f64], y: &[f64; NY], y_ref: &[f64; NY], w: &[f64; NW]
 mod tests {
     use super::*;
 
-    /// `step_fields` writes each car's reward, done bits and count columns of the rows it
-    /// writes, through episode ends and NEXT_STEP resets, serial and parallel alike (13 cars:
-    /// a padded block; 300 cars: threads), and rejects a field of the wrong length by name.
+    /// `step_fields` writes each car's reward and done bits, and its rows' counts as integers,
+    /// through episode ends and NEXT_STEP resets, serial and parallel alike (13 cars: a padded
+    /// block; 300 cars: threads): the same values, bit for bit, as a twin batch stepped by
+    /// `step`, whose rows hold the counts as floats. A field of the wrong length is refused by
+    /// name.
     #[test]
     fn step_fields_are_the_rows_columns_and_done_bits() {
         for (n, threads) in [(13, Some(1)), (300, Some(2))] {
@@ -1354,17 +1357,19 @@ mod tests {
                 },
                 ..cfg
             };
-            let mut sim = BatchSim::new(cfg, n).unwrap();
+            let mut sim = BatchSim::new(cfg.clone(), n).unwrap();
+            let mut twin = BatchSim::new(cfg, n).unwrap();
             let dim = sim.layout().dim;
             let (mut obs, mut stats, mut done) =
                 (vec![0.0f32; n * dim], vec![0.0; n * stat::N], vec![0u8; n]);
+            let (mut twin_obs, mut twin_stats, mut twin_done) =
+                (obs.clone(), stats.clone(), done.clone());
             let seeds: Vec<u64> = (0..n as u64).collect();
             sim.reset(&seeds, &mut obs).unwrap();
-            let nc = COUNT_COLUMNS.len();
+            twin.reset(&seeds, &mut twin_obs).unwrap();
             let (mut reward, mut terminated, mut truncated) =
                 (vec![0.0; n], vec![false; n], vec![false; n]);
-            let mut counts = vec![-1i64; n * nc];
-            let (mut ends, mut clipped) = (0, 0);
+            let (mut ends, mut clipped, mut steps) = (0, 0, 0);
             for k in 0..12 {
                 // Out-of-range demands on some cars, so the clip count is not zero.
                 let actions: Vec<f64> = (0..n * NU)
@@ -1381,12 +1386,23 @@ mod tests {
                         reward: &mut reward,
                         terminated: &mut terminated,
                         truncated: &mut truncated,
-                        counts: &mut counts,
                     }),
                 )
                 .unwrap();
+                twin.step(
+                    &actions,
+                    StepOut {
+                        obs: &mut twin_obs,
+                        stats: &mut twin_stats,
+                        done: &mut twin_done,
+                    },
+                )
+                .unwrap();
+                assert_eq!(obs, twin_obs);
+                assert_eq!(done, twin_done);
                 for i in 0..n {
                     let row = &stats[i * stat::N..(i + 1) * stat::N];
+                    let twin_row = &twin_stats[i * stat::N..(i + 1) * stat::N];
                     assert_eq!(
                         reward[i].to_bits(),
                         row[stat::REWARD].to_bits(),
@@ -1394,11 +1410,24 @@ mod tests {
                     );
                     assert_eq!(truncated[i], done[i] & done::TRUNCATED != 0);
                     assert_eq!(terminated[i], done[i] & done::TERMINATED != 0);
-                    for (c, col) in COUNT_COLUMNS.enumerate() {
-                        assert_eq!(counts[i * nc + c] as f64, row[col], "car {i} column {col}");
+                    for col in 0..stat::N {
+                        if COUNT_COLUMNS.contains(&col) {
+                            assert_eq!(
+                                count_in_row(row[col]) as f64,
+                                twin_row[col],
+                                "car {i} column {col}"
+                            );
+                        } else {
+                            assert_eq!(
+                                row[col].to_bits(),
+                                twin_row[col].to_bits(),
+                                "car {i} column {col}"
+                            );
+                        }
                     }
                     ends += usize::from(truncated[i]);
-                    clipped += counts[i * nc];
+                    clipped += count_in_row(row[stat::CLIPPED]);
+                    steps += count_in_row(row[stat::STEP]);
                 }
             }
             assert_eq!(
@@ -1407,7 +1436,9 @@ mod tests {
                 "every car ends twice in 12 steps of 5-step episodes"
             );
             assert!(clipped > 0, "some demands are clipped");
-            let mut short = vec![0i64; n * nc - 1];
+            // Steps 1..5, then the reset step (0), twice: 2 × 15 per car.
+            assert_eq!(steps, 30 * n as i64);
+            let mut short = vec![false; n - 1];
             let err = sim
                 .step_fields(
                     &vec![0.0f32; n * NU],
@@ -1419,12 +1450,11 @@ mod tests {
                     Some(StepFields {
                         reward: &mut reward,
                         terminated: &mut terminated,
-                        truncated: &mut truncated,
-                        counts: &mut short,
+                        truncated: &mut short,
                     }),
                 )
                 .unwrap_err();
-            assert!(err.to_string().contains("counts"), "{err}");
+            assert!(err.to_string().contains("truncated"), "{err}");
         }
     }
 

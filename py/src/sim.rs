@@ -10,7 +10,7 @@ use serde::Deserialize;
 use serde_json::{Map, Value};
 
 use taps_env_core::observation::ObsLayout;
-use taps_env_core::sim::{done, stat, StepFields, N_COUNTS};
+use taps_env_core::sim::{done, stat, StepFields};
 use taps_env_core::spec::OPTIONS;
 use taps_env_core::{
     BatchSim, ContinuousModel, DiscreteModel, EnvError, ObsMode, SimConfig, SimSpec, StepOut,
@@ -340,23 +340,22 @@ impl Sim {
         self.step_with(py, actions, out, None)
     }
 
-    /// The vector env's step: `step` without the done bytes (the masks say it), also writing
-    /// the count columns into `counts` (N × 6 int64, in `stat` order from CLIPPED), and
-    /// returning the reward (N f64) and the terminated and truncated masks (N bool) as fresh
-    /// arrays. `actions` must have shape (N, 4); a non-contiguous one is copied. Its fixed
-    /// cost is in every vector step, so it takes three arrays and makes the others here.
+    /// The vector env's step: `step` without the done bytes (the masks say them), whose
+    /// `stats` rows hold the count columns (from CLIPPED, `COUNT_FIELDS` of them) as int64
+    /// (read them through an int64 view), and which returns the reward (N f64) and the
+    /// terminated and truncated masks (N bool) as fresh arrays. `actions` must have shape
+    /// (N, 4); a non-contiguous one is copied. Its fixed cost is in every vector step, so it
+    /// takes two arrays and makes the others here.
     fn step_fields<'py>(
         &mut self,
         py: Python<'py>,
         actions: &Bound<'py, PyAny>,
         mut obs: PyReadwriteArray2<'_, f32>,
         mut stats: PyReadwriteArray2<'_, f64>,
-        mut counts: PyReadwriteArray2<'_, i64>,
     ) -> PyResult<StepFieldArrays<'py>> {
         let n = self.inner.num_cars();
         check_rows(obs.shape(), "obs", [n, self.inner.layout().dim])?;
         check_rows(stats.shape(), "stats", [n, stat::N])?;
-        check_rows(counts.shape(), "counts", [n, N_COUNTS])?;
         let mut done = vec![0; n];
         let out = StepOut {
             obs: writable(&mut obs, "obs")?,
@@ -370,7 +369,6 @@ impl Sim {
             reward: &mut reward,
             terminated: &mut terminated,
             truncated: &mut truncated,
-            counts: writable(&mut counts, "counts")?,
         };
         if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f32>>() {
             check_action_shape(a.shape(), n)?;

@@ -184,8 +184,8 @@ def info_from_stats(stats: np.ndarray) -> dict[str, Any]:
     """The info dict of one car (``stats`` is its row) or of a batch (``stats`` is N × stat_n).
 
     Values are views into ``stats``: pass a fresh array, never a reused buffer. A batch's counts
-    are converted from ``stats``; the vector env takes ``Sim.step_fields``'s own ``counts``
-    (``count_views``) instead.
+    are converted from ``stats``; the vector env's rows (``Sim.step_fields``) hold them as
+    integers already, and it views them (``count_views(step_field_counts(stats))``) instead.
     """
     s = STAT
     if stats.ndim == 1:
@@ -206,6 +206,13 @@ def info_from_stats(stats: np.ndarray) -> dict[str, Any]:
     # The count columns are adjacent: one strided pass converts them all.
     info.update(count_views(stats[:, _COUNT_COLS].astype(np.int64)))
     return info
+
+
+def step_field_counts(stats: np.ndarray) -> np.ndarray:
+    """The counts of rows written by ``Sim.step_fields`` (N × stat_n), as an N × ``COUNT_FIELDS``
+    int64 view: those rows hold them as int64 in the count columns' 8 bytes, so that the vector
+    env's integer counts are views of its rows and the kernel writes each count once."""
+    return stats[:, _COUNT_COLS].view(np.int64)
 
 
 def count_views(counts: np.ndarray) -> dict[str, np.ndarray]:
@@ -249,7 +256,7 @@ _COUNT_COLS = slice(_COUNTS[0][1], _COUNTS[-1][1] + 1)
 assert [c for _, c in _COUNTS] == list(range(_COUNT_COLS.start, _COUNT_COLS.stop)), (
     "count columns not adjacent"
 )
-#: The info keys of the count columns, in the order of the columns of ``Sim.step_fields``'s ``counts``.
+#: The info keys of the count columns, in the order of the columns of ``step_field_counts``.
 COUNT_KEYS = tuple(key for key, _ in _COUNTS)
-#: Columns of the ``counts`` array of ``Sim.step_fields``.
+#: Number of count columns (adjacent in the statistics row, from ``STAT["CLIPPED"]``).
 COUNT_FIELDS = len(_COUNTS)

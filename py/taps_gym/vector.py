@@ -11,7 +11,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from taps_gym.config import (
-    COUNT_FIELDS,
+    COUNT_KEYS,
     SEED_MASK,
     STAT,
     ObsLayout,
@@ -21,6 +21,7 @@ from taps_gym.config import (
     layout_of,
     reject_fixed,
     stat_views,
+    step_field_counts,
 )
 from taps_gym.errors import ConfigError
 
@@ -107,15 +108,14 @@ class FullCarVectorEnv(VectorEnv):
         self._buffers = (
             np.zeros((self.num_envs, dim), dtype=np.float32),
             np.zeros((self.num_envs, STAT["N"]), dtype=np.float64),
-            np.zeros((self.num_envs, COUNT_FIELDS), dtype=np.int64),
         )
         self._all_true = np.ones(self.num_envs, dtype=bool)
         self._all_true.flags.writeable = False
-        stats, counts = self._buffers[1], self._buffers[2]
+        stats = self._buffers[1]
         # Gymnasium's `_key` masks: every car reports every key at every step (one read-only array).
-        self._info_masks = {f"_{k}": self._all_true for k in (*stat_views(stats), *count_views(counts))}
+        self._info_masks = {f"_{k}": self._all_true for k in (*stat_views(stats), *COUNT_KEYS)}
         # copy=False: the info of the reused stats and counts buffers, made once.
-        self._reused_info = self._info(stats, counts)
+        self._reused_info = self._info(stats)
         self._was_reset = False
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
@@ -154,20 +154,19 @@ class FullCarVectorEnv(VectorEnv):
         if self.copy:
             obs = np.empty((self.num_envs, self._sim.obs_dim), dtype=np.float32)
             stats = np.empty((self.num_envs, STAT["N"]), dtype=np.float64)
-            counts = np.empty((self.num_envs, COUNT_FIELDS), dtype=np.int64)
         else:
-            obs, stats, counts = self._buffers
+            obs, stats = self._buffers
         # The rewards and masks are fresh arrays every step (also with copy=False): callers keep them.
-        rewards, terminated, truncated = self._sim.step_fields(actions, obs, stats, counts)
+        rewards, terminated, truncated = self._sim.step_fields(actions, obs, stats)
         self._obs = obs
         # copy=False: the same arrays every step, overwritten by it; a fresh dict, so callers may
         # add keys.
-        info = self._info(stats, counts) if self.copy else dict(self._reused_info)
+        info = self._info(stats) if self.copy else dict(self._reused_info)
         return obs, rewards, terminated, truncated, info
 
-    def _info(self, stats: np.ndarray, counts: np.ndarray) -> dict[str, np.ndarray]:
-        """The step's info: views of its stats and counts rows, and the masks."""
-        return {**stat_views(stats), **count_views(counts), **self._info_masks}
+    def _info(self, stats: np.ndarray) -> dict[str, np.ndarray]:
+        """The step's info: views of its stats rows (the counts through their int64 view), and the masks."""
+        return {**stat_views(stats), **count_views(step_field_counts(stats)), **self._info_masks}
 
     def state(self, i: int) -> np.ndarray:
         """The full state of car ``i`` (``NX`` = 22 entries, names in ``taps_gym.config.STATE_NAMES``)."""
