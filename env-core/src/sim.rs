@@ -116,31 +116,19 @@ fn count_cell(v: u64, as_int: bool) -> f64 {
     }
 }
 
-/// One block's part of [`StepFields`]; empty slices when the caller asked for none.
+/// One block's part of [`StepFields`]: its reward chunk (empty when the caller asked for no
+/// fields). The masks are the done bytes', set in one pass after the blocks.
 struct BlockFields<'a> {
     reward: &'a mut [f64],
-    terminated: &'a mut [bool],
-    truncated: &'a mut [bool],
 }
 
-/// One block's chunks of the three field arrays, as the step's zips yield them.
-type FieldChunks<'a> = ((&'a mut [f64], &'a mut [bool]), &'a mut [bool]);
-
 impl<'a> BlockFields<'a> {
-    fn from_chunks(((reward, terminated), truncated): FieldChunks<'a>) -> Self {
-        Self {
-            reward,
-            terminated,
-            truncated,
-        }
+    fn new(reward: &'a mut [f64]) -> Self {
+        Self { reward }
     }
 
     fn none() -> Self {
-        Self {
-            reward: &mut [],
-            terminated: &mut [],
-            truncated: &mut [],
-        }
+        Self { reward: &mut [] }
     }
 
     /// The caller asked for fields (and so for integer counts in the rows).
@@ -148,15 +136,20 @@ impl<'a> BlockFields<'a> {
         !self.reward.is_empty()
     }
 
-    /// Lane `l`'s fields: the reward its statistics row got and its done byte.
-    #[inline]
-    fn write(&mut self, l: usize, reward: f64, flags: u8) {
-        if !self.active() {
-            return;
-        }
-        self.reward[l] = reward;
-        self.terminated[l] = flags & done::TERMINATED != 0;
-        self.truncated[l] = flags & done::TRUNCATED != 0;
+    /// The block's rewards, as its statistics rows got them (0 for lanes being reset): one
+    /// copy per block (a write per car, with its checks, cost ~0.5 % of the step).
+    fn write(&mut self, reward: &Lane) {
+        let n = self.reward.len();
+        self.reward.copy_from_slice(&reward[..n]);
+    }
+}
+
+/// The termination masks of `done` bytes, in one pass (per car in the blocks, with their
+/// checks, they cost ~0.7 % of the step at N = 1024).
+fn write_masks(done: &[u8], terminated: &mut [bool], truncated: &mut [bool]) {
+    for ((term, trunc), flags) in terminated.iter_mut().zip(truncated.iter_mut()).zip(done) {
+        *term = flags & done::TERMINATED != 0;
+        *trunc = flags & done::TRUNCATED != 0;
     }
 }
 
@@ -842,15 +835,15 @@ impl BatchSim {
             >| { step_block(&ctx, xb, lm, cars, acts, obs, stats, done, term, fields) };
         let parallel = n >= PARALLEL_THRESHOLD && self.cfg.threads != Some(1);
         let blocks = self.state.len();
+        let (rewards, masks) = match fields {
+            Some(f) => (Some(f.reward), Some((f.terminated, f.truncated))),
+            None => (None, None),
+        };
         let results: Result<()> = if parallel {
-            let fields = match fields {
-                Some(f) => rayon::iter::Either::Left(
-                    f.reward
-                        .par_chunks_mut(LANES)
-                        .zip(f.terminated.par_chunks_mut(LANES))
-                        .zip(f.truncated.par_chunks_mut(LANES))
-                        .map(BlockFields::from_chunks),
-                ),
+            let fields = match rewards {
+                Some(reward) => {
+                    rayon::iter::Either::Left(reward.par_chunks_mut(LANES).map(BlockFields::new))
+                }
                 None => rayon::iter::Either::Right(
                     (0..blocks).into_par_iter().map(|_| BlockFields::none()),
                 ),
@@ -876,14 +869,10 @@ impl BatchSim {
                 None => run(),
             }
         } else {
-            let fields = match fields {
-                Some(f) => rayon::iter::Either::Left(
-                    f.reward
-                        .chunks_mut(LANES)
-                        .zip(f.terminated.chunks_mut(LANES))
-                        .zip(f.truncated.chunks_mut(LANES))
-                        .map(BlockFields::from_chunks),
-                ),
+            let fields = match rewards {
+                Some(reward) => {
+                    rayon::iter::Either::Left(reward.chunks_mut(LANES).map(BlockFields::new))
+                }
                 None => rayon::iter::Either::Right((0..blocks).map(|_| BlockFields::none())),
             };
             self.state
@@ -901,7 +890,11 @@ impl BatchSim {
                 )
                 .try_for_each(work)
         };
-        results
+        results?;
+        if let Some((terminated, truncated)) = masks {
+            write_masks(out.done, terminated, truncated);
+        }
+        Ok(())
     }
 }
 
@@ -1250,7 +1243,6 @@ fn step_block<T: Copy + Into<f64>>(
             st.iter_mut().for_each(|v| *v = 0.0);
             fill_signals(st, &y, &ctx.k.reference.row(0), &car.road.contact(0));
             done[l] = done::RESET;
-            fields.write(l, 0.0, done[l]);
             continue;
         }
         car.k += 1;
@@ -1282,7 +1274,6 @@ fn step_block<T: Copy + Into<f64>>(
         let terminated = report.terminated[l];
         done[l] = if truncated { done::TRUNCATED } else { 0 }
             | if terminated { done::TERMINATED } else { 0 };
-        fields.write(l, reward[l], done[l]);
         if truncated || terminated {
             match ctx.cfg.autoreset {
                 AutoReset::Disabled => {}
@@ -1296,6 +1287,9 @@ fn step_block<T: Copy + Into<f64>>(
                 }
             }
         }
+    }
+    if fields.active() {
+        fields.write(&reward);
     }
     Ok(())
 }
