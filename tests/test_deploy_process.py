@@ -156,6 +156,27 @@ def test_an_unwritable_stdout_loses_the_output_not_the_session(tmp_path, stdout)
     assert json.loads(report.read_text())["active_ticks"] == 50
 
 
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+@pytest.mark.parametrize("runtime", ["python", "rust"])
+def test_a_report_that_cannot_be_written_fails_the_run_in_one_line(request, runtime):
+    """The report goes to a full device: it opens (so the start check passes) and its write
+    fails after the session. The run ends normally (SAFE frames sent), says so in one line
+    naming the report, and exits 1: the report is lost, so the session did not succeed."""
+    args = _cli(
+        "deploy", "--agent", "passive", "--sim-car", "flat", "--duration", "0.3", "--runtime", runtime,
+        "--report", "/dev/full",
+    )  # fmt: skip
+    if runtime == "rust":
+        args = [str(request.getfixturevalue("binary")), *args[4:]]
+        args.remove("--runtime")
+        args.remove("rust")
+    run = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert "Traceback" not in run.stderr, run.stderr
+    errors = [line for line in run.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith("error: report /dev/full: "), run.stderr
+
+
 def test_sighup_stops_the_python_loop_with_safe_frames(tmp_path):
     """A dropped ssh session (SIGHUP) ends `taps deploy` like Ctrl-C: exit 130, report written."""
     report = tmp_path / "report.json"

@@ -61,6 +61,36 @@ def test_resolve_agent_names_and_errors(tmp_path):
     assert {"ppo", "sac"} <= set(registry.available_agents())
 
 
+@pytest.mark.parametrize(
+    ("spelling", "on"),
+    [
+        ("true", True),
+        ("False", False),
+        ("1", True),
+        ("0", False),
+        ("yes", True),
+        ("NO", False),
+        ("on", True),
+        ("off", False),
+    ],
+)
+def test_mpc_flag_spellings_are_read_as_the_deploy_binary_reads_them(spelling, on):
+    """``mpc:travel_state_constraints=no`` is off (``bool("no")`` would be on); the spellings are
+    ``taps-deploy``'s (deploy/tests/controller.rs checks the same list)."""
+    env = load_suite("smoke")["flat/step"].make_vec(1)
+    mpc = registry.resolve_agent(f"mpc:horizon=5,travel_state_constraints={spelling}", threads=1).build(env)
+    assert mpc.travel_state_constraints is on
+
+
+@pytest.mark.parametrize("spelling", ["maybe", "2", "onn", "-1"])
+def test_mpc_flag_typos_are_named_errors(spelling):
+    env = load_suite("smoke")["flat/step"].make_vec(1)
+    with pytest.raises(
+        ConfigError, match=r"agent option `speed_constraints`: .* \(allowed: a bool or true, false"
+    ):
+        registry.resolve_agent(f"mpc:speed_constraints={spelling}", threads=1).build(env)
+
+
 def test_portable_paths_round_trip(tmp_path, monkeypatch):
     paper = registry.suite_file("paper")
     assert registry.portable_path(paper) == "suites/paper.toml"

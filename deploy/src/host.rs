@@ -141,6 +141,23 @@ fn agent_spec(spec: &str) -> Result<(&str, Vec<(String, String)>)> {
     Ok((name, kv))
 }
 
+/// The spellings of an on/off agent option (as the Python registry's `agents.flag`).
+const FLAG_SPELLINGS: &str = "true, false, 1, 0, yes, no, on, off";
+
+/// An on/off agent option `key=v`: a spelling of [`FLAG_SPELLINGS`] (any case), or an error
+/// that names the option. A typo never switches a constraint off.
+fn parse_flag(key: &str, v: &str) -> Result<bool> {
+    match v.to_ascii_lowercase().as_str() {
+        "true" | "1" | "yes" | "on" => Ok(true),
+        "false" | "0" | "no" | "off" => Ok(false),
+        _ => Err(DeployError::invalid(
+            &format!("agent option {key}"),
+            v,
+            FLAG_SPELLINGS,
+        )),
+    }
+}
+
 fn parse_horizon(v: &str) -> Result<usize> {
     let max = taps_env_core::observation::MAX_PREVIEW_STEPS;
     v.parse()
@@ -201,11 +218,12 @@ pub fn build_agent(spec: &str, cm: &ControlModel, layout: &ObsLayout) -> Result<
                 ..MpcOptions::default()
             };
             for (k, v) in &kv {
-                let flag = || matches!(v.as_str(), "1" | "true" | "True" | "yes");
                 match k.as_str() {
                     "horizon" => horizon = parse_horizon(v)?,
-                    "speed_constraints" => options.speed_constraints = flag(),
-                    "travel_state_constraints" => options.travel_state_constraints = flag(),
+                    "speed_constraints" => options.speed_constraints = parse_flag(k, v)?,
+                    "travel_state_constraints" => {
+                        options.travel_state_constraints = parse_flag(k, v)?
+                    }
                     "road_model" => {}
                     other => {
                         return Err(bad_key(

@@ -155,3 +155,42 @@ fn foh_and_zoh_agents_agree_on_a_held_road_and_differ_on_a_varying_one() {
         "{err}"
     );
 }
+
+/// An MPC's on/off options take the registry's spellings, in any case; anything else (`on`
+/// misspelt, `maybe`) is refused by name instead of switching the constraint off.
+#[test]
+fn mpc_flags_are_strict_and_name_the_option() {
+    let cm = taps_agents::ControlModel::new(
+        &preset_params("default").unwrap(),
+        DT,
+        &taps_env_core::CostWeights::default(),
+    )
+    .unwrap();
+    let layout = ObsLayout::new(ObsMode::Full, 20).unwrap();
+    for ok in ["true", "FALSE", "1", "0", "yes", "No", "on", "off"] {
+        let spec = format!("mpc:horizon=5,travel_state_constraints={ok}");
+        let built = taps_deploy::host::build_agent(&spec, &cm, &layout);
+        assert!(built.is_ok(), "{spec}: {:?}", built.err());
+        // The default car declares no speed limit: speed constraints switched on are refused
+        // for that, which shows how the spelling was read.
+        let spec = format!("mpc:horizon=5,speed_constraints={ok}");
+        let on = ["true", "1", "yes", "on"].contains(&ok.to_ascii_lowercase().as_str());
+        match taps_deploy::host::build_agent(&spec, &cm, &layout) {
+            Ok(_) => assert!(!on, "{spec} was read as off"),
+            Err(e) => assert!(on && e.to_string().contains("speed_limit"), "{spec}: {e}"),
+        }
+    }
+    for bad in ["maybe", "onn", "", "2", "truee"] {
+        for key in ["speed_constraints", "travel_state_constraints"] {
+            let spec = format!("mpc:horizon=5,{key}={bad}");
+            let err = taps_deploy::host::build_agent(&spec, &cm, &layout)
+                .err()
+                .unwrap()
+                .to_string();
+            assert!(
+                err.contains(&format!("agent option {key}")) && err.contains("yes, no, on, off"),
+                "{spec}: {err}"
+            );
+        }
+    }
+}

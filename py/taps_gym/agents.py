@@ -46,6 +46,25 @@ def _sim_of(env: Any) -> tuple[_core.Sim, bool]:
     raise ConfigError(f"cannot build an agent from {type(env).__name__}: it is not a taps_gym environment")
 
 
+#: The spellings of an on/off agent option, any case (as ``taps-deploy``'s agent specs).
+FLAG_TRUE = ("true", "1", "yes", "on")
+FLAG_FALSE = ("false", "0", "no", "off")
+
+
+def flag(name: str, value: Any) -> bool:
+    """An on/off agent option: a bool, 0 or 1, or a spelling of ``FLAG_TRUE``/``FLAG_FALSE``
+    (``"mpc:speed_constraints=no"`` from the registry). Anything else is a ``ConfigError`` that
+    names the option: a typo never switches a constraint off (or, as ``bool("no")``, on)."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)) and int(value) in (0, 1):
+        return bool(value)
+    if isinstance(value, str) and value.strip().lower() in FLAG_TRUE + FLAG_FALSE:
+        return value.strip().lower() in FLAG_TRUE
+    allowed = ", ".join(FLAG_TRUE[i // 2] if i % 2 == 0 else FLAG_FALSE[i // 2] for i in range(8))
+    raise ConfigError(f"invalid value for agent option `{name}`: {value!r} (allowed: a bool or {allowed})")
+
+
 class _Agent:
     """Common ``predict`` of the reference agents: one observation or a batch."""
 
@@ -216,16 +235,16 @@ class MPC(_Agent):
         warm_start: bool = True,
     ):
         super().__init__(layout)
-        opt = lambda v: None if v is None else bool(v)  # noqa: E731
+        opt = lambda name, v: None if v is None else flag(name, v)  # noqa: E731
         self._inner = _core.MpcAgent(
             sim,
             horizon=int(horizon),
-            speed_constraints=opt(speed_constraints),
-            travel_state_constraints=opt(travel_state_constraints),
+            speed_constraints=opt("speed_constraints", speed_constraints),
+            travel_state_constraints=opt("travel_state_constraints", travel_state_constraints),
             threads=threads,
             road_model=None if road_model is None else str(road_model),
             solver=str(solver),
-            warm_start=bool(warm_start),
+            warm_start=flag("warm_start", warm_start),
         )
         self.horizon = int(horizon)
         self.road_model = self._inner.road_model

@@ -472,10 +472,16 @@ fn main() -> ExitCode {
         }
         obj.insert("events".into(), ev.into());
     }
+    let mut exit_code = rep.exit_code;
     if !args.report.is_empty() {
         let text = serde_json::to_string_pretty(&j).unwrap_or_default();
         if let Err(e) = std::fs::write(&args.report, text) {
+            // The session is over and its SAFE frames sent; what is lost is the report, so a
+            // session that was otherwise fine fails (a full disk, a path gone since the start).
             err!("error: report {}: {e}", args.report);
+            if exit_code == exit::OK {
+                exit_code = exit::FATAL;
+            }
         }
     }
     if args.json {
@@ -523,5 +529,5 @@ fn main() -> ExitCode {
             rep.bus_errors
         );
     }
-    ExitCode::from(rep.exit_code.clamp(0, 255) as u8)
+    ExitCode::from(exit_code.clamp(0, 255) as u8)
 }

@@ -27,6 +27,7 @@ import json
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -428,7 +429,15 @@ class DeployLoop:
         if self._own_bus:
             self.bus.shutdown()
         if self.cfg.report:
-            Path(self.cfg.report).write_text(json.dumps(rep.to_dict(), indent=2, default=str))
+            try:
+                Path(self.cfg.report).write_text(json.dumps(rep.to_dict(), indent=2, default=str))
+            except OSError as e:
+                # The session is over and its frames are sent; what is lost is the report, so
+                # the run fails (exit 1) with one line instead of a traceback.
+                print(f"error: report {self.cfg.report}: {e}", file=sys.stderr)
+                rep.reason += f"; report not written: {e}"
+                if rep.exit_code == 0:
+                    rep.exit_code = 1
 
 
 def realtime(priority: int, notes: list[str] | None = None) -> bool:
