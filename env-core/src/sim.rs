@@ -1229,6 +1229,8 @@ fn step_block<T: Copy + Into<f64>>(
     let previews = shared
         .as_ref()
         .and_then(|_| SharedPreviews::find(ctx, cars.first()?.k + 1));
+    // With fields, the rows hold the counts as integers (see `StepFields`).
+    let ints = fields.active();
     for (((l, car), st), obs_row) in cars
         .iter_mut()
         .enumerate()
@@ -1261,7 +1263,6 @@ fn step_block<T: Copy + Into<f64>>(
         for j in 0..NU {
             st[stat::U + j] = ext[EX_U + j][l];
         }
-        let ints = fields.active();
         st[stat::CLIPPED] = count_cell(u64::from(clipped[l]), ints);
         st[stat::SAT_TRAVEL] = count_cell(u64::from(report.sat_travel[l]), ints);
         st[stat::SAT_SPEED] = count_cell(u64::from(report.sat_speed[l]), ints);

@@ -1,7 +1,7 @@
 //! Binding of the batched simulator and the linear model.
 
 use numpy::{
-    PyArray1, PyArray2, PyArrayMethods, PyReadwriteArray1, PyReadwriteArray2,
+    PyArray1, PyArray2, PyArrayMethods, PyReadwriteArray1, PyReadwriteArray2, PyUntypedArray,
     PyUntypedArrayMethods, ToPyArray,
 };
 use pyo3::prelude::*;
@@ -336,7 +336,7 @@ impl Sim {
         mut stats: PyReadwriteArray2<'_, f64>,
         mut done: PyReadwriteArray1<'_, u8>,
     ) -> PyResult<()> {
-        let out = self.step_out(&mut obs, &mut stats, &mut done)?;
+        let out = self.step_out(&mut obs, &mut stats, writable(&mut done, "done")?)?;
         self.step_with(py, actions, out, None)
     }
 
@@ -354,14 +354,11 @@ impl Sim {
         mut stats: PyReadwriteArray2<'_, f64>,
     ) -> PyResult<StepFieldArrays<'py>> {
         let n = self.inner.num_cars();
-        check_rows(obs.shape(), "obs", [n, self.inner.layout().dim])?;
-        check_rows(stats.shape(), "stats", [n, stat::N])?;
+        if let Ok(a) = actions.cast::<PyUntypedArray>() {
+            check_action_shape(a.shape(), n)?;
+        }
         let mut done = vec![0; n];
-        let out = StepOut {
-            obs: writable(&mut obs, "obs")?,
-            stats: writable(&mut stats, "stats")?,
-            done: &mut done,
-        };
+        let out = self.step_out(&mut obs, &mut stats, &mut done)?;
         let mut reward = vec![0.0; n];
         let mut terminated = vec![false; n];
         let mut truncated = vec![false; n];
@@ -370,17 +367,7 @@ impl Sim {
             terminated: &mut terminated,
             truncated: &mut truncated,
         };
-        if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f32>>() {
-            check_action_shape(a.shape(), n)?;
-            step_typed(py, &mut self.inner, a, out, Some(fields))?;
-        } else if let Ok(a) = actions.cast::<numpy::PyArrayDyn<f64>>() {
-            check_action_shape(a.shape(), n)?;
-            step_typed(py, &mut self.inner, a, out, Some(fields))?;
-        } else {
-            return Err(
-                Class::Action.err("`action` must be a float32 or float64 numpy array".into())
-            );
-        }
+        self.step_with(py, actions, out, Some(fields))?;
         Ok((
             PyArray1::from_slice(py, &reward),
             PyArray1::from_slice(py, &terminated),
@@ -440,7 +427,7 @@ impl Sim {
         &self,
         obs: &'a mut PyReadwriteArray2<'_, f32>,
         stats: &'a mut PyReadwriteArray2<'_, f64>,
-        done: &'a mut PyReadwriteArray1<'_, u8>,
+        done: &'a mut [u8],
     ) -> PyResult<StepOut<'a>> {
         let n = self.inner.num_cars();
         check_rows(obs.shape(), "obs", [n, self.inner.layout().dim])?;
@@ -448,7 +435,7 @@ impl Sim {
         Ok(StepOut {
             obs: writable(obs, "obs")?,
             stats: writable(stats, "stats")?,
-            done: writable(done, "done")?,
+            done,
         })
     }
 

@@ -61,7 +61,7 @@ def flag(name: str, value: Any) -> bool:
         return bool(value)
     if isinstance(value, str) and value.strip().lower() in FLAG_TRUE + FLAG_FALSE:
         return value.strip().lower() in FLAG_TRUE
-    allowed = ", ".join(FLAG_TRUE[i // 2] if i % 2 == 0 else FLAG_FALSE[i // 2] for i in range(8))
+    allowed = ", ".join(f"{on}, {off}" for on, off in zip(FLAG_TRUE, FLAG_FALSE, strict=True))
     raise ConfigError(f"invalid value for agent option `{name}`: {value!r} (allowed: a bool or {allowed})")
 
 
