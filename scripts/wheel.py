@@ -6,10 +6,10 @@
    ``target/wheel``): this is the wheel, it runs on any x86-64 CPU.
 2. The same build with ``-C target-cpu=x86-64-v3``; its
    ``_core.abi3.so`` goes into the wheel as ``taps_gym/_v3/_core.abi3.so`` and ``RECORD`` is
-   rewritten. At import, ``taps_gym._native`` takes it on a CPU with AVX2/FMA (about 5x faster
-   batches); elsewhere the baseline build runs. Both give bit-identical results. On a CPU
-   with AVX2 this build shares ``target/`` with ``make setup``'s editable build, which uses the
-   same flags, so after ``make setup`` it costs nothing; elsewhere it uses ``target/wheel-v3``.
+   rewritten. At import, ``taps_gym._native`` takes it on a CPU with AVX2/FMA (5–20x faster
+   batches, depending on the host); elsewhere the baseline build runs. Both give bit-identical
+   results. On a CPU with AVX2 this build shares ``target/`` with ``make setup``'s editable
+   build, which uses the same flags, so after ``make setup`` it costs nothing; elsewhere it uses ``target/wheel-v3``.
 
 On a non-x86-64 machine (e.g. aarch64) step 2 is skipped. Prints the wheel's path.
 """

@@ -4,7 +4,8 @@ A wheel built by ``scripts/wheel.py`` carries two builds of the same extension: 
 x86-64 one (``taps_gym/_core.abi3.so``, runs anywhere) and one for x86-64-v3 (AVX2, FMA, ...)
 in ``taps_gym/_v3/``. The simulator's kernels use ``mul_add``, which the baseline build turns
 into a call to libm's ``fma`` and the v3 build into one vectorized instruction: the v3 build
-steps batches about 5x faster. Both round ``a*b + c`` once, so they give bit-identical results.
+steps batches 5-20x faster, depending on the host. Both round ``a*b + c`` once, so they give
+bit-identical results.
 
 Importing this module calls :func:`load` (``taps_gym/__init__`` imports it before ``_core``).
 :func:`load` imports the v3 build as ``taps_gym._core`` when the CPU has every x86-64-v3 feature
