@@ -190,3 +190,106 @@ def test_sighup_stops_the_python_loop_with_safe_frames(tmp_path):
     assert "Traceback" not in out
     rep = json.loads(report.read_text())
     assert rep["reason"] == "interrupted" and rep["exit_code"] == 130, rep
+
+
+def _one_error_line(out: str) -> str:
+    """The one ``error:`` line of a command's output, with no traceback anywhere."""
+    assert "Traceback" not in out, out
+    errors = [line for line in out.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1, out
+    return errors[0]
+
+
+@pytest.mark.parametrize("command", ["deploy", "sim-car"])
+@pytest.mark.parametrize(
+    ("bus", "code", "named"),
+    [
+        (["--interface", "socketcand", "--bus-arg", "port=0"], 2, "`--bus-arg port`: 0"),
+        (["--interface", "socketcand", "--bus-arg", "port=99999"], 2, "`--bus-arg port`: 99999"),
+        (["--interface", "socketcand", "--bus-arg", "port=abc"], 2, "`--bus-arg port`: 'abc'"),
+        (["--interface", "nosuch"], 2, "bus nosuch:car0: Unknown interface"),
+        # No such device (or no SocketCAN in this kernel): the arguments are good, the bus is not there.
+        (["--interface", "socketcan", "--channel", "nocan0"], 1, "bus socketcan:nocan0: cannot open the bus"),
+    ],
+)
+def test_a_bus_that_cannot_be_opened_is_one_line_not_a_traceback(command, bus, code, named):
+    """Before, each of these ended `taps deploy --runtime python` and `taps sim-car` with a
+    traceback from python-can (a TypeError for socketcand without host and port)."""
+    extra = ["--runtime", "python", "--duration", "0.2", "--max-wait", "0.5"] if command == "deploy" else []
+    run = subprocess.run(
+        _cli(command, *bus, *extra, *(["--max-time", "0.5"] if command == "sim-car" else [])),
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    out = run.stdout + run.stderr
+    assert run.returncode == code, out
+    assert named in _one_error_line(out)
+
+
+def test_socketcand_takes_the_binarys_default_host_and_port():
+    """No --bus-arg: 127.0.0.1:29536, as taps-deploy (python-can itself has no defaults)."""
+    from taps_gym.deploy.loop import SOCKETCAND_HOST, SOCKETCAND_PORT, open_bus
+
+    assert (SOCKETCAND_HOST, SOCKETCAND_PORT) == ("127.0.0.1", 29536)
+    with SocketcandHub(port=0, max_lifetime=30, idle_exit=5) as hub:
+        bus = open_bus("socketcand", "can0", port=str(hub.port))  # the host is the default one
+        try:
+            bus.send(Codec().encode("SUSP_CMD", {"MODE": 0, **{f"V_CMD_{i}": 0.0 for i in range(1, 5)}}))
+        finally:
+            bus.shutdown()
+        time.sleep(0.3)
+        assert hub.clients_seen == 1 and hub.frames == 1
+
+
+def test_a_hub_that_goes_away_ends_the_session_with_safe_frames_tried_and_one_line(tmp_path):
+    """The bus failing mid-session: exit 1, the report says why, the output says it in one line.
+    Before, an EPIPE from the socket reached click, which took it for a closed stdout and exited
+    1 silently (no table, no error); a reset connection gave a traceback."""
+    hub = SocketcandHub(max_lifetime=90, idle_exit=5).start()
+    car, dep, log = _start(hub, tmp_path)
+    try:
+        _wait_active(log)
+        hub.stop()
+        out, _ = dep.communicate(timeout=30)
+        car_out, _ = car.communicate(timeout=30)
+    finally:
+        hub.stop()
+        for p in (dep, car):
+            if p.poll() is None:
+                p.kill()
+    assert dep.returncode == 1, out
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["exit_code"] == 1 and report["reason"].startswith("fatal: "), report
+    assert _one_error_line(out).startswith("error: fatal: "), out
+    assert "ticks " in out  # the table and the counts are printed after the error
+    # The car saw the same bus go: one line and exit 1 (or its host fell silent first: exit 0).
+    assert "Traceback" not in car_out, car_out
+    assert car.returncode in (0, 1), car_out
+    if car.returncode == 1:
+        assert _one_error_line(car_out).startswith("error: sim-car: fatal: "), car_out
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "named"),
+    [
+        (["--port", "99999"], 2, "`--port`: 99999"),
+        (["--port", "-5"], 2, "`--port`: -5"),
+        (["--max-lifetime", "nan"], 2, "`--max-lifetime`: nan"),
+        (["--idle-exit", "-1"], 2, "`--idle-exit`: -1.0"),
+    ],
+)
+def test_can_hub_bad_arguments_are_one_line(args, code, named):
+    run = subprocess.run(_cli("can-hub", *args), capture_output=True, text=True, timeout=60)
+    out = run.stdout + run.stderr
+    assert run.returncode == code, out
+    assert named in _one_error_line(out)
+
+
+def test_can_hub_on_a_taken_port_is_one_line_exit_1():
+    with SocketcandHub(port=0, max_lifetime=30, idle_exit=30) as hub:
+        run = subprocess.run(
+            _cli("can-hub", "--port", str(hub.port), "--max-lifetime", "1"),
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    out = run.stdout + run.stderr
+    assert run.returncode == 1, out
+    assert f"cannot listen on 127.0.0.1:{hub.port}" in _one_error_line(out)

@@ -47,6 +47,10 @@ ROOT = Path(__file__).resolve().parents[1]
         ["--interface", "socketcan", "--arm", "auto"],
         ["--agent", "nonsense"],
         ["--bus-arg", "port=abc"],
+        ["--bus-arg", "port=0"],
+        ["--bus-arg", "port=65536"],
+        # The test build lacks the `socketcan` feature: a bad argument, not a bus that failed.
+        ["--interface", "socketcan", "--no-arm"],
         ["--bus-arg", "nokey"],
         ["--rate", "abc"],
         ["--cpu", "4096"],

@@ -15,6 +15,7 @@ from taps_gym import FullCarEnv, FullCarVectorEnv
 from taps_gym.errors import (
     ActionError,
     AgentError,
+    BusError,
     ConfigError,
     NumericalError,
     ObservationError,
@@ -30,6 +31,7 @@ from test_env import numpy_model, numpy_step
 ALL_ERRORS = [
     ActionError,
     AgentError,
+    BusError,
     ConfigError,
     NumericalError,
     ObservationError,
@@ -57,6 +59,7 @@ def test_error_hierarchy():
     assert issubclass(ProfileError, ConfigError)
     assert issubclass(ResetNeeded, RuntimeError)
     assert issubclass(NumericalError, ArithmeticError)
+    assert issubclass(BusError, OSError) and not issubclass(BusError, ValueError)
 
 
 # --------------------------------------------------------------------------- actions

@@ -299,6 +299,31 @@ def test_silence_in_init_only_delays_standby():
     assert sup.state == State.STANDBY
 
 
+def test_an_input_that_comes_and_goes_in_init_keeps_a_bounded_history():
+    """One input flaps while another never came: INIT for ever, an event a loss. The history
+    stops at 4096 (one note says so) and counts the rest; a fault afterwards is still kept."""
+    sup, clock, events = make(timeout_periods=5)
+    car = Car(sup, clock)
+    never, flapping = SENSOR_MESSAGES[0], SENSOR_MESSAGES[-1]
+    cycles = 0
+    while sup.events_dropped == 0 and cycles < 10_000:
+        for _ in range(8):
+            car.tick(skip=(never,))
+        for _ in range(8):
+            car.tick(skip=(never, flapping))
+        cycles += 1
+    assert sup.state == State.INIT and sup.events_dropped > 0, (cycles, len(sup.events))
+    assert len(sup.events) == len(events) == 4097
+    assert "history full" in sup.events[-1].reason
+    car.tick()
+    to_active(sup, car)
+    assert len(sup.events) == 4097 and sup.events_dropped > 1  # STANDBY and ACTIVE not kept
+    for _ in range(10):
+        car.tick(skip=(flapping,))
+    assert sup.state == State.FAULT
+    assert (sup.events[-1].new, sup.events[-1].fault) == (State.FAULT, Fault.TIMEOUT)
+
+
 def test_frozen_value_faults():
     sup, clock, _ = make(frozen_frames=5)
     car = Car(sup, clock)

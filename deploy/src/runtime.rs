@@ -187,6 +187,8 @@ pub struct Report {
     pub fault: String,
     /// The event lines.
     pub events: Vec<String>,
+    /// Supervisor events not kept (after its first `EVENTS_KEPT`).
+    pub events_dropped: u64,
     /// |period − dt| of consecutive controller sends, s.
     pub jitter: Vec<f64>,
     /// Last sensor frame → command, s.
@@ -233,6 +235,7 @@ impl Report {
             "final_state": self.final_state,
             "fault": self.fault,
             "events": self.events,
+            "events_dropped": self.events_dropped,
             "jitter_s": percentiles(&self.jitter),
             "latency_s": percentiles(&self.latency),
             "exec_s": percentiles(&self.exec),
@@ -876,6 +879,7 @@ pub fn run_host_logged(
     rep.active_ticks = host.active_ticks;
     rep.late_ticks = host.late_ticks;
     rep.limited = host.sup.limited_count();
+    rep.events_dropped = host.sup.events_dropped();
     rep.bus_errors = bus.errors();
     rep.max_rss_kib = max_rss_kib();
     if let Some(path) = trace_path {

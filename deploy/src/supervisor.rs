@@ -481,6 +481,12 @@ pub enum OperatorAction {
     Estop,
 }
 
+/// The events a supervisor keeps. An input that flaps while the car waits in INIT or STANDBY
+/// logs two events a loss for as long as it waits, so the history is bounded: later events are
+/// counted ([`Supervisor::events_dropped`]), except the first one that latches a fault, which
+/// the report names. One note says where the history stops.
+pub const EVENTS_KEPT: usize = 4096;
+
 /// The deploy path's safety state machine.
 #[derive(Debug, Clone)]
 pub struct Supervisor {
@@ -488,6 +494,10 @@ pub struct Supervisor {
     state: State,
     fault: Fault,
     events: Vec<Event>,
+    /// Events kept so far, drained or not (the bound is on the history, not on the buffer).
+    events_kept: usize,
+    events_dropped: u64,
+    latch_kept: bool,
     inputs: Vec<InputState>,
     operator: InputState,
     prev: [f64; N_OUT],
@@ -513,6 +523,9 @@ impl Supervisor {
             state: State::Init,
             fault: Fault::None,
             events: Vec::with_capacity(256),
+            events_kept: 0,
+            events_dropped: 0,
+            latch_kept: false,
             prev: [0.0; N_OUT],
             deadline,
             limited_count: 0,
@@ -539,6 +552,11 @@ impl Supervisor {
     /// Every event so far.
     pub fn events(&self) -> &[Event] {
         &self.events
+    }
+
+    /// Events not kept: logged after the first [`EVENTS_KEPT`] (the state changed all the same).
+    pub fn events_dropped(&self) -> u64 {
+        self.events_dropped
     }
 
     /// Takes the events logged since the last call (the log drains them).
@@ -637,7 +655,29 @@ impl Supervisor {
             reason,
         };
         self.state = new;
+        let latches = kind == EventKind::Transition
+            && new.latched()
+            && !matches!(fault, Fault::None | Fault::Interrupted);
+        if self.events_kept >= EVENTS_KEPT && !(latches && !self.latch_kept) {
+            self.events_dropped += 1;
+            return;
+        }
+        self.latch_kept |= latches;
+        self.events_kept += 1;
         self.events.push(ev);
+        if self.events_kept == EVENTS_KEPT {
+            self.events.push(Event {
+                t: now,
+                kind: EventKind::Note,
+                old: new,
+                new,
+                fault: Fault::None,
+                reason: format!(
+                    "event history full ({EVENTS_KEPT} kept): later events are counted in \
+                     events_dropped"
+                ),
+            });
+        }
     }
 
     fn trip(&mut self, now: f64, fault: Fault, reason: String) {

@@ -480,3 +480,48 @@ proptest! {
         prop_assert!(problems.is_empty(), "{:?}", problems);
     }
 }
+
+#[test]
+fn a_flapping_input_keeps_a_bounded_history_and_the_first_latch() {
+    use taps_deploy::supervisor::EVENTS_KEPT;
+    let mut r = Rig::new(None);
+    // While the car waits in INIT for its first input, another comes and goes: each gap times it
+    // out, and each burst makes it valid again. Before, every one of those events was kept.
+    let cmd = [0.0; 4];
+    let mut cycles = 0;
+    while r.sup.events_dropped() == 0 && cycles < 20_000 {
+        for on in [true, false] {
+            for _ in 0..8 {
+                let frames = r.good_frames();
+                let n = if on { 7 } else { 6 };
+                r.period_with(&frames[1..n], Some(&cmd));
+            }
+        }
+        cycles += 1;
+    }
+    assert_eq!(r.sup.state(), State::Init);
+    assert!(
+        r.sup.events_dropped() > 0,
+        "{} events in {cycles} cycles",
+        r.sup.events().len()
+    );
+    for _ in 0..100 {
+        let frames = r.good_frames();
+        r.period_with(&frames[1..], Some(&cmd));
+    }
+    let kept = r.sup.events().len();
+    assert_eq!(kept, EVENTS_KEPT + 1);
+    assert!(r.sup.events()[EVENTS_KEPT].reason.contains("history full"));
+    // The state machine is the same without the history: it still arms, and a fault latches.
+    r.go_active();
+    let dropped = r.sup.events_dropped();
+    assert!(dropped > 0);
+    r.periods_to_safe(50, |r| r.period_with(&[], Some(&cmd)));
+    let last = r.sup.events().last().unwrap();
+    assert_eq!(
+        (last.new, last.fault),
+        (State::Fault, Fault::Timeout),
+        "{last:?}"
+    );
+    assert_eq!(r.sup.events().len(), kept + 1); // the latch, and nothing else
+}

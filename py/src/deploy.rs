@@ -369,6 +369,12 @@ impl DeploySupervisor {
         self.sup.foreign_frames()
     }
 
+    /// Events not kept: logged after the supervisor's bounded history was full.
+    #[getter]
+    fn events_dropped(&self) -> u64 {
+        self.sup.events_dropped()
+    }
+
     /// The largest speed change between consecutive ACTIVE commands, a_max·dt.
     #[getter]
     fn max_step(&self) -> f64 {

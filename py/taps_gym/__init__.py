@@ -21,6 +21,7 @@ from taps_gym.envs import FullCarEnv
 from taps_gym.errors import (
     ActionError,
     AgentError,
+    BusError,
     ConfigError,
     NumericalError,
     ObservationError,
@@ -56,6 +57,7 @@ __all__ = [
     "ROAD_NAMES",
     "ActionError",
     "AgentError",
+    "BusError",
     "ConfigError",
     "FullCarEnv",
     "FullCarVectorEnv",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from typing import Any
@@ -14,7 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from taps_gym import extras, metrics
-from taps_gym.errors import MissingExtraError, TapsError
+from taps_gym.errors import BusError, MissingExtraError, TapsError
 from taps_gym.registry import BUILTIN_AGENTS
 from taps_gym.rollout import rollout
 from taps_gym.scenarios import load_suite
@@ -34,8 +35,27 @@ def _root() -> None:
 
 
 def _print_error(e: Exception | str) -> None:
-    """``error: MESSAGE`` in one line (the message is not read as rich markup: `taps-gym[rl]` stays)."""
-    console.print(f"[red]error:[/red] {escape(str(e))}", highlight=False)
+    """``error: MESSAGE`` in one line (the message is not read as rich markup or emoji codes:
+    `taps-gym[rl]` and a channel ``pcan:x:`` stay as they are)."""
+    console.print(f"[red]error:[/red] {escape(str(e))}", highlight=False, emoji=False)
+
+
+def _first_line(text: str) -> str:
+    """The first line of ``text``, cut before any traceback in it (python-can puts the one of a
+    socket error into its message)."""
+    head = text.split("Traceback (most recent call last)")[0].strip()
+    return head.splitlines()[0].strip() if head else text.strip()[:200]
+
+
+class _OneLineLog(logging.Handler):
+    """python-can's log records as one line each on stderr, without the traceback text it puts
+    in them: a bus that fails says so once, it does not print a traceback at the operator."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            sys.stderr.write(f"{record.name}: {_first_line(record.getMessage())}\n")
+        except Exception:  # a log line must never be what ends the command
+            pass
 
 
 def _need(extra: str, what: str) -> None:
@@ -688,11 +708,18 @@ def sim_car(
             **car_opts,
         )  # fmt: skip
         car = SimCar(cfg)
+    except BusError as e:  # the arguments are good, the bus is not there (as taps-deploy: exit 1)
+        _print_error(e)
+        raise typer.Exit(1) from None
     except TapsError as e:
         _print_error(e)
         raise typer.Exit(2) from None
     console.print(f"sim-car on {interface}:{channel}, road {road}; Ctrl-C to stop", highlight=False)
-    rep = car.run()
+    try:
+        rep = car.run()
+    except Exception as e:  # the bus failed mid-run (the car wrote its report first): one line, exit 1
+        _print_error(f"sim-car: fatal: {type(e).__name__}: {_first_line(str(e))}")
+        raise typer.Exit(1) from None
     console.print(f"sim-car: {rep.reason}; {rep.to_dict()}", markup=False, highlight=False)
 
 
@@ -793,6 +820,9 @@ def deploy(
             rt_priority=rt_priority,
         )  # fmt: skip
         loop = DeployLoop(cfg)
+    except BusError as e:  # the arguments are good, the bus is not there (as taps-deploy: exit 1)
+        _print_error(e)
+        raise typer.Exit(1) from None
     except TapsError as e:
         _print_error(e)
         raise typer.Exit(2) from None
@@ -814,13 +844,21 @@ def deploy(
         )  # fmt: skip
         car_thread = threading.Thread(target=car.run, name="sim-car", daemon=True)
         car_thread.start()
-    rep = loop.run()
+    try:
+        rep = loop.run()
+    except Exception:
+        # A fatal error, most often the bus failing: the loop has sent its SAFE frames and written
+        # its report before re-raising. The operator gets that report, not a traceback (and not
+        # click's silent exit 1 on EPIPE, which it takes for a closed stdout).
+        rep = loop.report
+        _print_error(_first_line(rep.reason))
     if car_thread is not None:
         car_thread.join(timeout=5.0)
     for line in rep.events:
         console.print(line, markup=False, highlight=False)
     table = Table(
-        title=f"deploy: {rep.reason} (final {rep.final_state}, fault {rep.fault})", title_justify="left"
+        title=f"deploy: {_first_line(rep.reason)} (final {rep.final_state}, fault {rep.fault})",
+        title_justify="left",
     )
     for col in ("", "n", "p50 [ms]", "p99 [ms]", "max [ms]"):
         table.add_column(col, justify="right")
@@ -897,14 +935,26 @@ def record(
 
 @app.command("can-hub")
 def can_hub(
-    port: int = typer.Option(29536, help="TCP port on 127.0.0.1"),
+    port: int = typer.Option(29536, help="TCP port on 127.0.0.1 (0: a free one, printed)"),
     max_lifetime: float = typer.Option(3600.0, help="stop after this many seconds"),
     idle_exit: float = typer.Option(60.0, help="stop this long after the last client left"),
 ) -> None:
     """A socketcand-protocol CAN hub on 127.0.0.1: a shared bus for separate processes, no vcan needed."""
     from taps_gym.deploy.hub import SocketcandHub
+    from taps_gym.errors import checked_number
 
-    hub = SocketcandHub(port=port, max_lifetime=max_lifetime, idle_exit=idle_exit)
+    try:
+        checked_number("can-hub", "--port", port, int, 0, 65535)
+        checked_number("can-hub", "--max-lifetime", max_lifetime, float, 0.0, 1e9)
+        checked_number("can-hub", "--idle-exit", idle_exit, float, 0.0, 1e9)
+    except TapsError as e:
+        _print_error(e)
+        raise typer.Exit(2) from None
+    try:
+        hub = SocketcandHub(port=port, max_lifetime=max_lifetime, idle_exit=idle_exit)
+    except OSError as e:  # the port is taken or needs a privilege
+        _print_error(f"can-hub: cannot listen on 127.0.0.1:{port}: {e}")
+        raise typer.Exit(1) from None
     console.print(
         f"socketcand hub on 127.0.0.1:{hub.port}: use --interface socketcand --bus-arg host=127.0.0.1 "
         f"--bus-arg port={hub.port}",
@@ -993,6 +1043,9 @@ def main() -> None:
     # Output that cannot be written is dropped, not raised (a closed pipe, a full device).
     sys.stdout = _LossyStream(sys.stdout)  # type: ignore[assignment]
     sys.stderr = _LossyStream(sys.stderr)  # type: ignore[assignment]
+    can_log = logging.getLogger("can")
+    can_log.addHandler(_OneLineLog(logging.WARNING))
+    can_log.propagate = False
     try:
         app()
     except MissingExtraError as e:

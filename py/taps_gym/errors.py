@@ -12,6 +12,7 @@ from typing import Any
 __all__ = [
     "ActionError",
     "AgentError",
+    "BusError",
     "ConfigError",
     "MissingExtraError",
     "NumericalError",
@@ -55,6 +56,10 @@ class ObservationError(TapsError, ValueError):
 
 class AgentError(TapsError):
     """A controller failed to build or to act."""
+
+
+class BusError(TapsError, OSError):
+    """The CAN bus could not be opened or failed (the message names the interface and channel)."""
 
 
 class ResetNeeded(TapsError, RuntimeError):

@@ -153,6 +153,27 @@ fn bus_arg(args: &Args, key: &str) -> Result<Option<String>> {
     Ok(None)
 }
 
+#[cfg(not(feature = "socketcan"))]
+fn no_socketcan() -> DeployError {
+    DeployError::invalid(
+        "--interface",
+        "socketcan",
+        "virtual, socketcand (this build lacks the `socketcan` feature)",
+    )
+}
+
+/// A socketcand TCP port: 1..=65535 (0 would mean "any port" to a listener, nothing to a client).
+fn socketcand_port(v: &str) -> Result<u16> {
+    match v.trim().parse::<u16>() {
+        Ok(p) if p > 0 => Ok(p),
+        _ => Err(DeployError::invalid(
+            "--bus-arg port",
+            v,
+            "an integer 1..=65535",
+        )),
+    }
+}
+
 fn finite_in(name: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64> {
     if v.is_finite() && v >= lo && v <= hi {
         Ok(v)
@@ -191,6 +212,12 @@ fn config(args: &Args) -> Result<RunConfig> {
         (None, _) => ArmMode::Operator,
         (Some(other), _) => return Err(DeployError::invalid("--arm", other, "auto, operator")),
     };
+    // A build without SocketCAN refuses it here, with the other bad arguments (exit 2), not as
+    // a bus that failed to open (exit 1).
+    #[cfg(not(feature = "socketcan"))]
+    if args.interface == "socketcan" {
+        return Err(no_socketcan());
+    }
     if arm == ArmMode::Auto && !virtual_like && !args.allow_auto_arm {
         return Err(DeployError::invalid(
             "--arm",
@@ -271,9 +298,7 @@ fn config(args: &Args) -> Result<RunConfig> {
         match k.trim() {
             "host" => {}
             "port" => {
-                v.trim().parse::<u16>().map_err(|_| {
-                    DeployError::invalid("--bus-arg port", v, "an integer 1..=65535")
-                })?;
+                socketcand_port(v)?;
             }
             other => {
                 return Err(DeployError::invalid(
@@ -316,9 +341,7 @@ fn open_bus(args: &Args) -> Result<Box<dyn Bus>> {
         "socketcand" => {
             let host = bus_arg(args, "host")?.unwrap_or_else(|| "127.0.0.1".into());
             let port_s = bus_arg(args, "port")?.unwrap_or_else(|| "29536".into());
-            let port: u16 = port_s
-                .parse()
-                .map_err(|_| DeployError::invalid("--bus-arg port", &port_s, "1..=65535"))?;
+            let port = socketcand_port(&port_s)?;
             Ok(Box::new(SocketcandBus::connect(
                 &host,
                 port,
@@ -331,11 +354,7 @@ fn open_bus(args: &Args) -> Result<Box<dyn Bus>> {
             &args.channel,
         )?)),
         #[cfg(not(feature = "socketcan"))]
-        "socketcan" => Err(DeployError::invalid(
-            "--interface",
-            "socketcan",
-            "virtual, socketcand (this build lacks the `socketcan` feature)",
-        )),
+        "socketcan" => Err(no_socketcan()),
         _ => Ok(Box::new(InProcBus::new())),
     }
 }

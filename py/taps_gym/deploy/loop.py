@@ -42,12 +42,24 @@ from taps_gym import _core
 from taps_gym.deploy.host import HostConfig, HostPipeline, TickResult
 from taps_gym.deploy.mcaplog import SessionLog
 from taps_gym.deploy.supervisor import Event, Fault, State
+from taps_gym.errors import BusError, ConfigError, checked_number
 
 __all__ = ["DeployConfig", "DeployLoop", "DeployReport", "open_bus", "percentiles"]
 
 
+SOCKETCAND_HOST = "127.0.0.1"
+SOCKETCAND_PORT = 29536
+"""socketcand's host and port when ``--bus-arg`` names none (``taps-deploy`` has the same defaults)."""
+
+
 def open_bus(interface: str, channel: str, bitrate: int | None = None, **kwargs: Any) -> can.BusABC:
-    """A python-can bus (virtual, socketcan, kvaser, pcan, socketcand, ...)."""
+    """A python-can bus (virtual, socketcan, kvaser, pcan, socketcand, ...).
+
+    A bad interface name or bus argument raises :class:`~taps_gym.errors.ConfigError`; a bus
+    that the arguments name but that cannot be opened (no such device, connection refused)
+    raises :class:`~taps_gym.errors.BusError`. Both name the interface and channel.
+    """
+    where = f"bus {interface}:{channel}"
     chan: Any = (
         int(channel)
         if interface in ("kvaser", "ixxat", "vector", "neovi") and str(channel).isdigit()
@@ -55,11 +67,20 @@ def open_bus(interface: str, channel: str, bitrate: int | None = None, **kwargs:
     )
     if interface == "socketcand":
         kwargs.setdefault("tcp_tune", True)
-        if "port" in kwargs:
-            kwargs["port"] = int(kwargs["port"])
+        kwargs.setdefault("host", SOCKETCAND_HOST)
+        port = kwargs.setdefault("port", SOCKETCAND_PORT)
+        if isinstance(port, str) and port.strip().isdigit():
+            port = int(port)
+        kwargs["port"] = checked_number(where, "--bus-arg port", port, int, 1, 65535)
     if bitrate is not None and interface not in ("virtual", "socketcand", "socketcan"):
         kwargs["bitrate"] = int(bitrate)
-    return can.Bus(interface=interface, channel=chan, **kwargs)
+    try:
+        return can.Bus(interface=interface, channel=chan, **kwargs)
+    except (can.CanInterfaceNotImplementedError, TypeError, ValueError) as e:
+        # python-can's words for an unknown interface, a missing driver or a bad argument
+        raise ConfigError(f"{where}: {e}") from e
+    except (can.CanError, OSError) as e:
+        raise BusError(f"{where}: cannot open the bus: {e}") from e
 
 
 @dataclass
@@ -132,6 +153,8 @@ class DeployReport:
     final_state: str = "INIT"
     fault: str = "NONE"
     events: list[str] = field(default_factory=list)
+    #: Supervisor events not kept (its history is bounded, ``Supervisor.events_dropped``).
+    events_dropped: int = 0
     jitter_s: dict[str, float] = field(default_factory=dict)
     latency_s: dict[str, float] = field(default_factory=dict)
     exec_s: dict[str, float] = field(default_factory=dict)
@@ -389,6 +412,7 @@ class DeployLoop:
 
     def _shutdown(self, rep: DeployReport) -> None:
         host = self.host
+        state_before = host.sup.state  # the report's state: the shutdown's ESTOP is not informative
         reason = rep.reason or "stopped"
         try:
             for i in range(3):
@@ -401,9 +425,8 @@ class DeployLoop:
         rep.ticks = len(self._send_times)
         rep.active_ticks = host.active_ticks
         rep.late_ticks = host.late_ticks
-        # The state before the shutdown's ESTOP is the informative one.
+        rep.final_state = state_before.name
         final = [e for e in sup.events if e.fault != Fault.INTERRUPTED]
-        rep.final_state = final[-1].new.name if final else sup.state.name
         # The fault that latched first (later ones are consequences or notes).
         rep.fault = next(
             (e.fault.name for e in final if e.fault and e.new in (State.FAULT, State.ESTOP)), "NONE"
@@ -416,6 +439,7 @@ class DeployLoop:
         rep.exec_s = percentiles(self._execs)
         rep.wake_s = percentiles(self._wakes)
         rep.limited = sup.limited_count
+        rep.events_dropped = sup.events_dropped
         rep.inputs = sup.input_stats()
         if self.log is not None:
             try:

@@ -379,6 +379,9 @@ class SimCar:
                     self._wait(t_next)
         except KeyboardInterrupt:
             rep.reason = "interrupted"
+        except Exception as e:  # the bus failed, most often: the report says so, then it re-raises
+            rep.reason = f"fatal: {type(e).__name__}: {e}"
+            raise
         finally:
             rep.ticks = tick
             rep.plant_steps = m.k

@@ -201,7 +201,8 @@ _BAD_SHAPE: list[float] = []
 class Supervisor:
     """The deploy path's safety state machine on the TAPS message set; ``clock`` returns the time in s.
 
-    ``on_event`` is called with every :class:`Event` as it happens; ``events`` keeps them all.
+    ``on_event`` is called with every kept :class:`Event` as it happens, and ``events`` keeps
+    them: a bounded history (see :attr:`events_dropped`).
     """
 
     N_OUTPUTS = 4
@@ -236,6 +237,12 @@ class Supervisor:
     def foreign_frames(self) -> int:
         """Frames that carried one of this host's own ids."""
         return int(self._rs.foreign_frames)
+
+    @property
+    def events_dropped(self) -> int:
+        """Events not kept: the history holds the first ``EVENTS_KEPT`` (4096) and the first
+        that latched a fault; the state machine is the same without them."""
+        return int(self._rs.events_dropped)
 
     def inputs_valid(self) -> bool:
         """Whether every receive check passes now."""
