@@ -658,7 +658,8 @@ impl Supervisor {
         let latches = kind == EventKind::Transition
             && new.latched()
             && !matches!(fault, Fault::None | Fault::Interrupted);
-        if self.events_kept >= EVENTS_KEPT && !(latches && !self.latch_kept) {
+        let first_latch = latches && !self.latch_kept;
+        if self.events_kept >= EVENTS_KEPT && !first_latch {
             self.events_dropped += 1;
             return;
         }
