@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -293,3 +294,32 @@ def test_can_hub_on_a_taken_port_is_one_line_exit_1():
     out = run.stdout + run.stderr
     assert run.returncode == 1, out
     assert f"cannot listen on 127.0.0.1:{hub.port}" in _one_error_line(out)
+
+
+def test_protocol_garbage_on_the_hub_is_counted_not_fatal_in_the_python_loop(tmp_path):
+    """A peer on the hub sends frames with ids that are not hex. python-can's socketcand client
+    raised on the first and on every receive after it (the session ended, exit 1); the deploy
+    path's own client skips them and counts them in the report's `bus_errors`, as taps-deploy."""
+    with SocketcandHub(max_lifetime=90, idle_exit=5, check_ids=False) as hub:
+        car, dep, log = _start(hub, tmp_path)
+        try:
+            _wait_active(log)
+            with socket.create_connection(("127.0.0.1", hub.port), timeout=5) as s:
+                for command in (b"< open can0 >", b"< rawmode >"):
+                    s.recv(64)
+                    s.sendall(command)
+                s.recv(64)
+                time.sleep(0.3)  # the hub's grace period for a new client
+                for _ in range(5):
+                    s.sendall(b"< send 1G0 2 01 02 >< send XYZ 1 01 >")
+                    time.sleep(0.05)
+                time.sleep(0.5)
+            dep.send_signal(signal.SIGINT)
+            out, _ = dep.communicate(timeout=20)
+        finally:
+            if dep.poll() is None:
+                dep.kill()
+            car.communicate(timeout=20)
+    assert dep.returncode == 130, out  # the session ran until it was stopped
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rep["bus_errors"] >= 10 and rep["fault"] == "NONE", rep

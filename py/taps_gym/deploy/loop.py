@@ -41,15 +41,19 @@ import numpy as np
 from taps_gym import _core
 from taps_gym.deploy.host import HostConfig, HostPipeline, TickResult
 from taps_gym.deploy.mcaplog import SessionLog
+from taps_gym.deploy.socketcand import SOCKETCAND_HOST, SOCKETCAND_PORT, SocketcandBus
 from taps_gym.deploy.supervisor import Event, Fault, State
 from taps_gym.errors import BusError, ConfigError, checked_number
 
-__all__ = ["DeployConfig", "DeployLoop", "DeployReport", "open_bus", "percentiles"]
-
-
-SOCKETCAND_HOST = "127.0.0.1"
-SOCKETCAND_PORT = 29536
-"""socketcand's host and port when ``--bus-arg`` names none (``taps-deploy`` has the same defaults)."""
+__all__ = [
+    "SOCKETCAND_HOST",
+    "SOCKETCAND_PORT",
+    "DeployConfig",
+    "DeployLoop",
+    "DeployReport",
+    "open_bus",
+    "percentiles",
+]
 
 
 def open_bus(interface: str, channel: str, bitrate: int | None = None, **kwargs: Any) -> can.BusABC:
@@ -66,15 +70,15 @@ def open_bus(interface: str, channel: str, bitrate: int | None = None, **kwargs:
         else channel
     )
     if interface == "socketcand":
-        kwargs.setdefault("tcp_tune", True)
-        kwargs.setdefault("host", SOCKETCAND_HOST)
-        port = kwargs.setdefault("port", SOCKETCAND_PORT)
+        port = kwargs.get("port", SOCKETCAND_PORT)
         if isinstance(port, str) and port.strip().isdigit():
             port = int(port)
         kwargs["port"] = checked_number(where, "--bus-arg port", port, int, 1, 65535)
     if bitrate is not None and interface not in ("virtual", "socketcand", "socketcan"):
         kwargs["bitrate"] = int(bitrate)
     try:
+        if interface == "socketcand":  # our client: a bad line on the bus is counted, not fatal
+            return SocketcandBus(channel=chan, **kwargs)
         return can.Bus(interface=interface, channel=chan, **kwargs)
     except (can.CanInterfaceNotImplementedError, TypeError, ValueError) as e:
         # python-can's words for an unknown interface, a missing driver or a bad argument
@@ -155,6 +159,8 @@ class DeployReport:
     events: list[str] = field(default_factory=list)
     #: Supervisor events not kept (its history is bounded, ``Supervisor.events_dropped``).
     events_dropped: int = 0
+    #: Lines the bus client could not read and skipped (socketcand; as taps-deploy's report).
+    bus_errors: int = 0
     jitter_s: dict[str, float] = field(default_factory=dict)
     latency_s: dict[str, float] = field(default_factory=dict)
     exec_s: dict[str, float] = field(default_factory=dict)
@@ -440,6 +446,7 @@ class DeployLoop:
         rep.wake_s = percentiles(self._wakes)
         rep.limited = sup.limited_count
         rep.events_dropped = sup.events_dropped
+        rep.bus_errors = int(getattr(self.bus, "errors", 0))
         rep.inputs = sup.input_stats()
         if self.log is not None:
             try:
