@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -9,6 +10,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -72,6 +74,26 @@ def _start(
     return car, dep, log
 
 
+@contextlib.contextmanager
+def _session(
+    hub: SocketcandHub, tmp: Path, car_log: bool = False
+) -> Iterator[tuple[subprocess.Popen, subprocess.Popen, Path]]:
+    """The car and the deploy process of :func:`_start`; neither outlives the block."""
+    car, dep, log = _start(hub, tmp, car_log)
+    try:
+        yield car, dep, log
+    finally:
+        if dep.poll() is None:
+            dep.kill()
+        car.communicate(timeout=20)
+
+
+def _sigint(dep: subprocess.Popen) -> str:
+    """Ctrl-C to the deploy process; its output once it has ended."""
+    dep.send_signal(signal.SIGINT)
+    return dep.communicate(timeout=20)[0]
+
+
 def test_sigkill_of_the_deploy_process_leaves_a_readable_log_losing_at_most_one_second(tmp_path):
     with SocketcandHub(max_lifetime=90, idle_exit=5) as hub:
         car, dep, log = _start(hub, tmp_path)
@@ -103,15 +125,9 @@ def test_sigkill_of_the_deploy_process_leaves_a_readable_log_losing_at_most_one_
 
 def test_sigint_sends_safe_frames_and_closes_bus_and_log(tmp_path):
     with SocketcandHub(max_lifetime=90, idle_exit=5) as hub:
-        car, dep, log = _start(hub, tmp_path, car_log=True)
-        try:
+        with _session(hub, tmp_path, car_log=True) as (_car, dep, log):
             _wait_active(log)
-            dep.send_signal(signal.SIGINT)
-            out, _ = dep.communicate(timeout=20)
-        finally:
-            if dep.poll() is None:
-                dep.kill()
-            car.communicate(timeout=20)
+            out = _sigint(dep)
     assert dep.returncode == 130, out
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["reason"] == "interrupted" and report["exit_code"] == 130
@@ -301,8 +317,7 @@ def test_protocol_garbage_on_the_hub_is_counted_not_fatal_in_the_python_loop(tmp
     raised on the first and on every receive after it (the session ended, exit 1); the deploy
     path's own client skips them and counts them in the report's `bus_errors`, as taps-deploy."""
     with SocketcandHub(max_lifetime=90, idle_exit=5, check_ids=False) as hub:
-        car, dep, log = _start(hub, tmp_path)
-        try:
+        with _session(hub, tmp_path) as (_car, dep, log):
             _wait_active(log)
             with socket.create_connection(("127.0.0.1", hub.port), timeout=5) as s:
                 for command in (b"< open can0 >", b"< rawmode >"):
@@ -314,12 +329,7 @@ def test_protocol_garbage_on_the_hub_is_counted_not_fatal_in_the_python_loop(tmp
                     s.sendall(b"< send 1G0 2 01 02 >< send XYZ 1 01 >")
                     time.sleep(0.05)
                 time.sleep(0.5)
-            dep.send_signal(signal.SIGINT)
-            out, _ = dep.communicate(timeout=20)
-        finally:
-            if dep.poll() is None:
-                dep.kill()
-            car.communicate(timeout=20)
+            out = _sigint(dep)
     assert dep.returncode == 130, out  # the session ran until it was stopped
     rep = json.loads((tmp_path / "report.json").read_text())
     assert rep["bus_errors"] >= 10 and rep["fault"] == "NONE", rep
