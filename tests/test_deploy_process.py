@@ -244,7 +244,8 @@ def test_a_bus_that_cannot_be_opened_is_one_line_not_a_traceback(command, bus, c
 
 def test_socketcand_takes_the_binarys_default_host_and_port():
     """No --bus-arg: 127.0.0.1:29536, as taps-deploy (python-can itself has no defaults)."""
-    from taps_gym.deploy.loop import SOCKETCAND_HOST, SOCKETCAND_PORT, open_bus
+    from taps_gym.deploy.loop import open_bus
+    from taps_gym.deploy.socketcand import SOCKETCAND_HOST, SOCKETCAND_PORT
 
     assert (SOCKETCAND_HOST, SOCKETCAND_PORT) == ("127.0.0.1", 29536)
     with SocketcandHub(port=0, max_lifetime=30, idle_exit=5) as hub:

@@ -717,8 +717,8 @@ def sim_car(
     console.print(f"sim-car on {interface}:{channel}, road {road}; Ctrl-C to stop", highlight=False)
     try:
         rep = car.run()
-    except Exception as e:  # the bus failed mid-run (the car wrote its report first): one line, exit 1
-        _print_error(f"sim-car: fatal: {type(e).__name__}: {_first_line(str(e))}")
+    except Exception:  # the bus failed mid-run; the car's report says why: one line, exit 1
+        _print_error(f"sim-car: {_first_line(car.report.reason)}")
         raise typer.Exit(1) from None
     console.print(f"sim-car: {rep.reason}; {rep.to_dict()}", markup=False, highlight=False)
 

@@ -41,19 +41,11 @@ import numpy as np
 from taps_gym import _core
 from taps_gym.deploy.host import HostConfig, HostPipeline, TickResult
 from taps_gym.deploy.mcaplog import SessionLog
-from taps_gym.deploy.socketcand import SOCKETCAND_HOST, SOCKETCAND_PORT, SocketcandBus
+from taps_gym.deploy.socketcand import SOCKETCAND_PORT, SocketcandBus
 from taps_gym.deploy.supervisor import Event, Fault, State
 from taps_gym.errors import BusError, ConfigError, checked_number
 
-__all__ = [
-    "SOCKETCAND_HOST",
-    "SOCKETCAND_PORT",
-    "DeployConfig",
-    "DeployLoop",
-    "DeployReport",
-    "open_bus",
-    "percentiles",
-]
+__all__ = ["DeployConfig", "DeployLoop", "DeployReport", "open_bus", "percentiles"]
 
 
 def open_bus(interface: str, channel: str, bitrate: int | None = None, **kwargs: Any) -> can.BusABC:

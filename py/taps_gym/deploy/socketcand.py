@@ -95,31 +95,38 @@ class SocketcandBus(can.BusABC):
 
     def _expect(self, word: str, timeout: float, after: str = "connect") -> None:
         end = time.monotonic() + timeout
-        while True:
-            line = self._next_line()
-            if line is not None:
-                if line[:1] != [word]:
-                    raise can.CanInitializationError(
-                        f"socketcand: after `{after}` the server said `< {' '.join(line)} >`, not `< {word} >`"
-                    )
-                return
+        while (line := self._next_line()) is None:
             left = end - time.monotonic()
             if left <= 0:
                 raise can.CanInitializationError(
                     f"socketcand: no `< {word} >` within {timeout} s after `{after}`"
                 )
-            self._sock.settimeout(left)
+            self._read(left, can.CanInitializationError, f" after `{after}`")
+        if line[:1] != [word]:
+            raise can.CanInitializationError(
+                f"socketcand: after `{after}` the server said `< {' '.join(line)} >`, not `< {word} >`"
+            )
+
+    def _read(self, timeout: float | None, error: type[can.CanError], when: str = "") -> None:
+        """Waits up to ``timeout`` s for data and adds it to the buffer (none: the time ran out);
+        a socket that fails or closes raises ``error``."""
+        try:
+            ready, _, _ = select.select([self._sock], [], [], timeout)
+            if not ready:
+                return
+            data = self._sock.recv(65536)
+        except (TimeoutError, BlockingIOError, InterruptedError):
+            return
+        except OSError as e:
+            raise error(f"socketcand: receive failed{when}: {e}") from e
+        if not data:
+            raise error(f"socketcand: the server closed the connection{when}")
+        if self._tcp_tune and hasattr(socket, "TCP_QUICKACK"):  # Linux clears it after each ack
             try:
-                data = self._sock.recv(65536)
-            except TimeoutError:
-                data = None
-            if data is None:
-                continue  # the deadline check above says so
-            if not data:
-                raise can.CanInitializationError(
-                    f"socketcand: the server closed the connection after `{after}`"
-                )
-            self._buf += data
+                self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK, 1)
+            except OSError:
+                pass
+        self._buf += data
 
     # -- lines ---------------------------------------------------------------------------------------
     def _next_line(self) -> list[str] | None:
@@ -167,29 +174,11 @@ class SocketcandBus(can.BusABC):
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         end = None if timeout is None else time.monotonic() + max(0.0, timeout)
         while not self._frames:
-            left = None if end is None else max(0.0, end - time.monotonic())
-            try:
-                ready, _, _ = select.select([self._sock], [], [], left)
-                if not ready:
-                    return None, False
-                data = self._sock.recv(65536)
-            except (TimeoutError, BlockingIOError, InterruptedError):
-                data = None
-            except OSError as e:
-                raise can.CanOperationError(f"socketcand: receive failed: {e}") from e
-            if data is not None:
-                if not data:
-                    raise can.CanOperationError("socketcand: the server closed the connection")
-                if self._tcp_tune and hasattr(socket, "TCP_QUICKACK"):
-                    try:
-                        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK, 1)
-                    except OSError:
-                        pass
-                self._buf += data
-                self._take_lines()
-            if end is not None and time.monotonic() >= end and not self._frames:
-                return None, False
-        return self._frames.popleft(), False
+            self._read(None if end is None else max(0.0, end - time.monotonic()), can.CanOperationError)
+            self._take_lines()
+            if end is not None and time.monotonic() >= end:
+                break
+        return (self._frames.popleft() if self._frames else None), False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.is_extended_id:
