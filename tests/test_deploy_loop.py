@@ -273,3 +273,155 @@ def test_a_stop_signal_in_the_middle_of_a_tick_is_honoured_at_the_tick_boundary(
     # Then SAFE frames, three of them.
     last = [f for f in frames if f.name == "SUSP_CMD"][-3:]
     assert all(f.signals["MODE"] == 0 and not any(f.signals[f"V_CMD_{i}"] for i in range(1, 5)) for f in last)
+
+
+# --------------------------------------------------------------------------- arming
+
+#: A TEST-NET-3 address (RFC 5737): a socketcand daemon on another host, i.e. a real bus. No test
+#: connects to it: every use below is refused before a bus opens, under `no_connections`.
+REMOTE = "203.0.113.7"
+
+
+def _refuse_connections(mp: pytest.MonkeyPatch) -> None:
+    """From here on any connection or subprocess of this process fails the test before it is made."""
+    import socket
+    import subprocess
+
+    def refuse(*args, **kwargs):
+        raise AssertionError(f"a connection or process was attempted: {args!r}")
+
+    mp.setattr(socket.socket, "connect", refuse)
+    mp.setattr(socket.socket, "connect_ex", refuse)
+    mp.setattr(socket, "create_connection", refuse)
+    mp.setattr(subprocess, "Popen", refuse)
+
+
+@pytest.fixture
+def no_connections(monkeypatch):
+    _refuse_connections(monkeypatch)
+
+
+@pytest.mark.parametrize(
+    ("interface", "bus_kwargs", "allowed"),
+    [
+        ("virtual", {}, True),
+        ("socketcand", {}, True),  # the default host, 127.0.0.1
+        ("socketcand", {"host": "127.0.0.1", "port": 29536}, True),
+        ("socketcand", {"host": "127.5.5.5"}, True),
+        ("socketcand", {"host": "::1"}, True),
+        ("socketcand", {"host": "localhost"}, True),
+        ("socketcand", {"host": REMOTE}, False),
+        ("socketcand", {"host": "128.0.0.1"}, False),
+        ("socketcand", {"host": "::ffff:127.0.0.1"}, False),
+        ("socketcand", {"host": "car.example"}, False),
+        ("socketcand", {"host": 2130706433}, False),  # an int is not a host name (127.0.0.1 as a number)
+        ("socketcan", {}, False),
+        ("kvaser", {}, False),
+        ("pcan", {}, False),
+    ],
+)
+def test_auto_arm_is_allowed_only_where_no_car_can_be_reached(interface, bus_kwargs, allowed):
+    from taps_gym.deploy.arming import auto_arm_allowed
+    from taps_gym.deploy.loop import DeployConfig
+
+    assert auto_arm_allowed(interface, bus_kwargs) is allowed
+    # DeployConfig's default (arm=None) is the rule's decision; --no-arm is always allowed.
+    assert DeployConfig(interface=interface, bus_kwargs=dict(bus_kwargs)).arm is allowed
+    assert DeployConfig(interface=interface, bus_kwargs=dict(bus_kwargs), arm=False).arm is False
+
+
+@pytest.mark.parametrize(("interface", "bus_kwargs"), [("socketcan", {}), ("socketcand", {"host": REMOTE})])
+def test_explicit_automatic_arming_on_a_real_bus_is_a_config_error(interface, bus_kwargs, no_connections):
+    from taps_gym.deploy.loop import DeployConfig, DeployLoop
+    from taps_gym.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"invalid value for `arm`: True on .*\(allowed: .*loopback"):
+        DeployConfig(interface=interface, bus_kwargs=bus_kwargs, arm=True)
+    cfg = DeployConfig(interface=interface, bus_kwargs=bus_kwargs)
+    cfg.arm = True  # changed after validation: the loop refuses it too, before it opens a bus
+    with pytest.raises(ConfigError, match="`arm`"):
+        DeployLoop(cfg)
+
+
+def test_the_python_loop_does_not_arm_itself_on_a_remote_socketcand(no_connections):
+    """The session's config says socketcand at another host (its bus is handed in: a virtual one
+    with the HIL car, so nothing connects). It waits for an operator in STANDBY and gives up
+    after --max-wait (exit 4); it used to arm after --arm-delay and drive the car."""
+    import threading
+    import uuid
+
+    import can
+    from taps_gym.deploy.loop import DeployConfig, DeployLoop
+    from taps_gym.deploy.simcar import SimCar, SimCarConfig
+
+    channel = f"remote-{uuid.uuid4().hex[:6]}"
+    car = SimCar(
+        SimCarConfig(interface="virtual", channel=channel, idle_exit=0.3, max_time=20, precise_timing=False)
+    )
+    cfg = DeployConfig(
+        agent="lqr", reference="zero", duration=0.3, max_wait=0.6, interface="socketcand",
+        bus_kwargs={"host": REMOTE}, channel=channel, timeout_periods=10, deadline=0.1,
+    )  # fmt: skip
+    assert cfg.arm is False
+    bus = can.Bus(interface="virtual", channel=channel)
+    th = threading.Thread(target=car.run, daemon=True)
+    th.start()
+    try:
+        rep = DeployLoop(cfg, bus=bus).run()
+    finally:
+        th.join(timeout=10)
+        bus.shutdown()
+    assert rep.exit_code == 4 and rep.active_ticks == 0, rep.to_dict()
+    assert rep.final_state == "STANDBY", rep.to_dict()
+
+
+def test_taps_deploy_refuses_arm_on_a_remote_socketcand_before_any_connection(monkeypatch):
+    """In this process first, where any connection or process fails the test: `--arm` on socketcand
+    at another host exits 2 in one line naming `arm` (each runtime); without `--arm` the session is
+    configured to wait for the operator (the binary gets --no-arm). Only then the default command
+    (`--runtime auto`) with `--arm` as a process: it exits during validation, before any bus."""
+    import subprocess
+    import sys
+
+    from taps_gym import cli
+    from taps_gym.errors import BusError
+    from typer.testing import CliRunner
+
+    real_popen = subprocess.Popen
+    base = ["deploy", "--interface", "socketcand", "--bus-arg", f"host={REMOTE}", "--agent", "lqr",
+            "--duration", "0.2", "--max-wait", "0.2"]  # fmt: skip
+    seen: dict = {}
+
+    def fake_rust_run(options, bus_args=(), timeout=None):
+        seen["options"] = options
+        return 4
+
+    class FakeLoop:
+        def __init__(self, cfg, *args, **kwargs):
+            seen["cfg"] = cfg
+            raise BusError("a stand-in: no bus opened")
+
+    runner = CliRunner()
+    with monkeypatch.context() as m:
+        _refuse_connections(m)
+        for runtime in ("auto", "python", "rust"):
+            res = runner.invoke(cli.app, [*base, "--runtime", runtime, "--arm"])
+            assert res.exit_code == 2, (runtime, res.output, res.exception)
+            errors = [line for line in res.output.splitlines() if line.startswith("error:")]
+            assert len(errors) == 1 and "`arm`" in errors[0] and REMOTE in errors[0], res.output
+        # Without --arm: operator arming, decided before the bus (the stand-ins stop there).
+        m.setattr("taps_gym.deploy.rust.run", fake_rust_run)
+        m.setattr("taps_gym.deploy.loop.DeployLoop", FakeLoop)
+        res = runner.invoke(cli.app, [*base, "--runtime", "rust"])
+        assert res.exit_code == 4 and seen["options"]["no_arm"] is True, (res.output, seen)
+        res = runner.invoke(cli.app, [*base, "--runtime", "python"])
+        assert res.exit_code == 1 and seen["cfg"].arm is False, (res.output, seen)
+    assert subprocess.Popen is real_popen
+    run = subprocess.run(
+        [sys.executable, "-m", "taps_gym.cli", *base, "--runtime", "auto", "--arm"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    out = run.stdout + run.stderr
+    assert run.returncode == 2, out
+    errors = [line for line in out.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "`arm`" in errors[0] and "Traceback" not in out, out

@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,6 +20,7 @@ from taps_gym.deploy.codec import Codec
 from taps_gym.deploy.hub import SocketcandHub
 from taps_gym.deploy.mcaplog import read_log
 from taps_gym.deploy.replay import replay
+from taps_gym.deploy.socketcand import SocketcandBus
 
 #: These loops run in real time against a real-time car (threads or processes). On a loaded
 #: machine a run can miss periods and trip a timeout the test did not inject, so a failing run is
@@ -58,8 +60,10 @@ def _wait_active(log: Path, timeout: float = 20.0) -> None:
 
 
 def _start(
-    hub: SocketcandHub, tmp: Path, car_log: bool = False
+    hub: SocketcandHub, tmp: Path, car_log: bool = False, runtime: str = "python"
 ) -> tuple[subprocess.Popen, subprocess.Popen, Path]:
+    """`taps sim-car` and `taps deploy` (``runtime``: python, or rust with the `binary` fixture's
+    build) on the hub, each a process."""
     car = subprocess.Popen(
         _cli("sim-car", *_bus(hub), "--idle-exit", "0.5", "--max-time", "60",
              *(["--log", str(tmp / "car.mcap")] if car_log else [])),
@@ -67,7 +71,7 @@ def _start(
     )  # fmt: skip
     log = tmp / "session.mcap"
     dep = subprocess.Popen(
-        _cli("deploy", "--runtime", "python", *_bus(hub), "--agent", "lqr", "--reference", "zero", "--duration", "30",
+        _cli("deploy", "--runtime", runtime, *_bus(hub), "--agent", "lqr", "--reference", "zero", "--duration", "30",
              "--timeout-periods", "10", "--deadline", "0.1", "--log", str(log), "--report", str(tmp / "report.json")),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
@@ -334,3 +338,158 @@ def test_protocol_garbage_on_the_hub_is_counted_not_fatal_in_the_python_loop(tmp
     assert dep.returncode == 130, out  # the session ran until it was stopped
     rep = json.loads((tmp_path / "report.json").read_text())
     assert rep["bus_errors"] >= 10 and rep["fault"] == "NONE", rep
+
+
+# --------------------------------------------------------------------------- taps deploy --runtime rust
+
+
+PERIOD = 0.01  # the sessions' control period, s
+#: After a SIGKILL of `taps deploy`, how long the binary may still send ACTIVE commands, s.
+GRACE = 0.1
+
+
+class _CommandRecorder:
+    """Every SUSP_CMD on the hub, as (the hub's time.time() when it forwarded it, MODE): what the
+    car sees. A listener only (it sends nothing)."""
+
+    def __init__(self, hub: SocketcandHub):
+        self.codec = Codec()
+        self.commands: list[tuple[float, int]] = []
+        self._bus = SocketcandBus(channel="can0", host="127.0.0.1", port=hub.port)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        cmd = self.codec.frame_id("SUSP_CMD")
+        while not self._stop.is_set():
+            msg = self._bus.recv(timeout=0.05)
+            if msg is not None and msg.arbitration_id == cmd:
+                frame = self.codec.decode(msg, 0.0)
+                if frame is not None and frame.crc_ok:
+                    self.commands.append((msg.timestamp, int(frame.signals["MODE"])))
+
+    def wait_active(self, proc: subprocess.Popen, n: int = 50, timeout: float = 30.0) -> None:
+        """Until ``n`` ACTIVE commands went by (``proc``, the deploy process, must not end first)."""
+        end = time.monotonic() + timeout
+        while sum(mode == 1 for _, mode in self.commands) < n:
+            assert proc.poll() is None, f"deploy ended (exit {proc.returncode}) before ACTIVE"
+            assert time.monotonic() < end, "no ACTIVE commands on the bus"
+            time.sleep(0.05)
+
+    def after(self, t: float) -> list[tuple[float, int]]:
+        return [c for c in self.commands if c[0] > t]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self._bus.shutdown()
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` is a live process (a zombie is not: it sends nothing)."""
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] not in "ZX"
+    except OSError:
+        return False
+
+
+def _is_process_of(pid: int, exe: Path) -> bool:
+    """Whether ``pid`` runs ``exe`` (and is alive): never signal a pid that was reused."""
+    try:
+        return _running(pid) and Path(os.readlink(f"/proc/{pid}/exe")) == exe.resolve()
+    except OSError:
+        return False
+
+
+@contextlib.contextmanager
+def _rust_session(
+    hub: SocketcandHub, tmp: Path, binary: Path
+) -> Iterator[tuple[subprocess.Popen, int, _CommandRecorder]]:
+    """`taps deploy --runtime rust` (the wrapper), the taps-deploy process it runs, and the
+    commands on the hub, once the car is ACTIVE. No process outlives the block (an orphaned
+    binary is killed, so that a failing test does not leave one driving the hub)."""
+    recorder = _CommandRecorder(hub)
+    car, dep, _log = _start(hub, tmp, runtime="rust")
+    child = None
+    try:
+        recorder.wait_active(dep)
+        [child] = _children(dep.pid)
+        assert _is_process_of(child, binary)
+        yield dep, child, recorder
+    finally:
+        if dep.poll() is None:
+            dep.kill()
+        if child is not None and _is_process_of(child, binary):
+            os.kill(child, signal.SIGKILL)
+        dep.communicate(timeout=20)
+        car.communicate(timeout=20)
+        recorder.close()
+
+
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGINT"])
+def test_a_signal_to_taps_deploy_reaches_the_binary_which_sends_safe_frames(binary, tmp_path, signame):
+    """SIGTERM or SIGINT to the `taps deploy --runtime rust` process only (not its group, as
+    `kill PID` or a service manager sends it): the wrapper forwards it, the binary finishes its tick
+    and sends SAFE, within 2 control periods at the bus, and the wrapper exits 130 once the binary
+    has ended. Before, SIGTERM killed the wrapper alone (the binary went on driving the car until
+    its scenario's end) and SIGINT made it SIGKILL the binary (no SAFE frame)."""
+    with SocketcandHub(max_lifetime=90, idle_exit=5) as hub:
+        with _rust_session(hub, tmp_path, binary) as (dep, child, recorder):
+            t_signal = time.time()
+            os.kill(dep.pid, getattr(signal, signame))
+            out = dep.communicate(timeout=20)[0]
+            assert not _running(child)
+            time.sleep(0.1)
+            after = recorder.after(t_signal)
+    assert dep.returncode == 130, out
+    safe = [t for t, mode in after if mode == 0]
+    assert safe, f"no SAFE command after {signame}: {after[:5]}"
+    latency = (safe[0] - t_signal) / PERIOD
+    print(f"\n{signame} to taps deploy: first SAFE command {latency:.2f} periods later, {len(safe)} SAFE")
+    assert latency <= 2.0
+    assert all(mode == 0 for t, mode in after if t >= safe[0]), after  # no ACTIVE after the first SAFE
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rep["reason"] == "interrupted (signal)" and rep["last_status"]["state"] == "ESTOP", rep
+
+
+def test_sigkill_of_taps_deploy_stops_the_binary_through_its_parent_death_signal(binary, tmp_path):
+    """SIGKILL to the wrapper, which cannot forward it: the kernel sends the binary SIGTERM
+    (PR_SET_PDEATHSIG), so no ACTIVE command follows the kill by more than a tick, SAFE frames do,
+    and the binary is gone within a second. Before, the orphan went on for its whole scenario."""
+    with SocketcandHub(max_lifetime=90, idle_exit=5) as hub:
+        with _rust_session(hub, tmp_path, binary) as (dep, child, recorder):
+            t_kill = time.time()
+            os.kill(dep.pid, signal.SIGKILL)
+            dep.wait(timeout=10)
+            end = time.monotonic() + 1.0
+            while _running(child) and time.monotonic() < end:
+                time.sleep(0.01)
+            gone = not _running(child)
+            time.sleep(0.2)
+            after = recorder.after(t_kill)
+    assert gone, "taps-deploy outlived taps deploy by more than 1 s"
+    active = [t - t_kill for t, mode in after if mode != 0]
+    safe = [t - t_kill for t, mode in after if mode == 0]
+    print(
+        f"\nSIGKILL of taps deploy: {len(active)} ACTIVE commands after it (last "
+        f"{max(active, default=0) / PERIOD:.2f} periods), first SAFE {safe[0] / PERIOD if safe else -1:.2f} periods"
+    )
+    # The tick in progress may still send ACTIVE (and the kernel tears the wrapper down before it
+    # sends the signal: milliseconds, more on a loaded machine); the orphan went on for 30 s.
+    assert max(active, default=0) <= GRACE, f"ACTIVE commands {max(active):.3f} s after the kill"
+    assert safe and all(mode == 0 for t, mode in after if t - t_kill >= safe[0]), after

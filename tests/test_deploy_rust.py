@@ -198,6 +198,55 @@ def test_no_hub_is_a_fatal_bus_error_exit_1(binary: Path):
     assert run.stderr.strip().splitlines()[-1].startswith("error: ") and "panicked" not in run.stderr
 
 
+def test_the_binary_arms_by_itself_only_on_socketcand_at_a_loopback_host(binary: Path):
+    """`--arm auto` on socketcand: at 127.5.5.5 (loopback) it passes validation and finds no hub
+    there (exit 1); at a TEST-NET address, a daemon on another host, it is refused in one line
+    naming `--arm` (exit 2). The refused case also has port 0, which the binary refuses before it
+    opens any bus, so that even a binary without the arming check connects nowhere."""
+    with socket.socket() as s:  # a free port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    args = [str(binary), "--interface", "socketcand", "--arm", "auto", "--max-wait", "0.2"]
+    run = subprocess.run(
+        [*args, "--bus-arg", "host=127.5.5.5", "--bus-arg", f"port={port}"], capture_output=True, text=True,
+        timeout=30,
+    )  # fmt: skip
+    assert run.returncode == 1 and "--arm" not in run.stderr, run.stderr
+    # Port 0 ends the run in validation (shown at a loopback host first), so the TEST-NET host
+    # below is never connected to, whatever the arming rule says.
+    run = subprocess.run(
+        [str(binary), "--interface", "socketcand", "--bus-arg", "host=127.0.0.1", "--bus-arg", "port=0"],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    assert run.returncode == 2 and "invalid value for `--bus-arg port`: 0" in run.stderr, run.stderr
+    remote = ["--bus-arg", "host=203.0.113.7", "--bus-arg", "port=0"]
+    run = subprocess.run([*args, *remote], capture_output=True, text=True, timeout=30)
+    assert run.returncode == 2, run.stderr
+    [line] = run.stderr.strip().splitlines()
+    assert line.startswith("error: invalid value for `--arm`: auto on socketcand"), line
+    assert "loopback" in line, line
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_the_binarys_process_gets_sigterm_when_taps_deploy_dies():
+    """The hook `taps deploy` runs in its child before the exec: the child (here a probe in place
+    of the binary) has SIGTERM as its parent-death signal; and a child whose parent is already
+    gone when the hook runs exits at once (130) instead of running the binary."""
+    from taps_gym.deploy.rust import _die_with_parent
+
+    probe = "import ctypes; s = ctypes.c_int(); ctypes.CDLL(None).prctl(2, ctypes.byref(s), 0, 0, 0); print(s.value)"
+    run = subprocess.run(
+        [sys.executable, "-c", probe], preexec_fn=_die_with_parent(os.getpid()), capture_output=True, text=True,
+        timeout=30,
+    )  # fmt: skip
+    assert run.stdout.strip() == str(int(signal.SIGTERM)), run.stdout + run.stderr
+    orphan = subprocess.run(
+        [sys.executable, "-c", "print('ran')"], preexec_fn=_die_with_parent(-1), capture_output=True, text=True,
+        timeout=30,
+    )  # fmt: skip
+    assert orphan.returncode == 130 and "ran" not in orphan.stdout
+
+
 def test_deploy_command_line():
     cmd = deploy_command(
         "taps-deploy", {"agent": "lqr", "rate": 100.0, "no_arm": True, "log": None}, ["port=1"]

@@ -35,9 +35,10 @@ def _root() -> None:
 
 
 def _print_error(e: Exception | str) -> None:
-    """``error: MESSAGE`` in one line (the message is not read as rich markup or emoji codes:
-    `taps-gym[rl]` and a channel ``pcan:x:`` stay as they are)."""
-    console.print(f"[red]error:[/red] {escape(str(e))}", highlight=False, emoji=False)
+    """``error: MESSAGE`` in one line, however long (not wrapped at the console's width; the
+    message is not read as rich markup or emoji codes: `taps-gym[rl]` and a channel ``pcan:x:``
+    stay as they are)."""
+    console.print(f"[red]error:[/red] {escape(str(e))}", highlight=False, emoji=False, soft_wrap=True)
 
 
 def _first_line(text: str) -> str:
@@ -752,8 +753,13 @@ def deploy(
     ),
     road_profile: str = typer.Option("", help="CSV road profile x,left,right for the road preview"),
     road_preview: str = typer.Option("hold", help="without a profile: hold the estimated road, or zero"),
-    arm: bool = typer.Option(
-        True, "--arm/--no-arm", help="arm automatically once STANDBY (else OPERATOR_CMD frames)"
+    arm: bool | None = typer.Option(
+        None,
+        "--arm/--no-arm",
+        help="arm automatically once STANDBY has held --arm-delay (--arm), or only on an operator's "
+        "OPERATOR_CMD ARM (--no-arm). Default: automatic on the virtual bus and on socketcand at a "
+        "loopback host (127.0.0.0/8, ::1, localhost), operator elsewhere; --arm anywhere else exits 2",
+        show_default=False,
     ),
     arm_delay: float = typer.Option(0.1, help="seconds in STANDBY before the automatic arm"),
     max_wait: float = typer.Option(10.0, help="give up if not ACTIVE after this many seconds"),
@@ -776,6 +782,7 @@ def deploy(
     """Run an agent on the car over CAN: estimate, predict, supervise, send, at a fixed rate."""
     _need("deploy", "`taps deploy`")
     from taps_gym.deploy import rust as rust_rt
+    from taps_gym.deploy.arming import resolve_arm
     from taps_gym.deploy.loop import DeployConfig, DeployLoop
 
     if runtime not in ("auto", "rust", "python"):
@@ -783,6 +790,13 @@ def deploy(
             f"[red]error:[/red] invalid value for `--runtime`: {runtime!r} (allowed: auto, rust, python)"
         )
         raise typer.Exit(2)
+    # Automatic arming only where nothing can reach a car: decided here, before either runtime
+    # opens a bus, and passed to the binary as --no-arm (DeployConfig applies the same rule).
+    try:
+        arm = resolve_arm(arm, interface, _bus_args(bus_arg))
+    except TapsError as e:
+        _print_error(e)
+        raise typer.Exit(2) from None
     needs_python = bool(sim_car or agent.endswith(".zip"))
     if runtime == "auto":
         try:

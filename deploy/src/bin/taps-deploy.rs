@@ -91,9 +91,9 @@ struct Args {
     /// without a profile: hold the estimated road, or zero
     #[arg(long, default_value = "hold")]
     road_preview: String,
-    /// arming: auto (once STANDBY for --arm-delay; virtual/socketcand only unless
-    /// --allow-auto-arm) or operator (OPERATOR_CMD ARM). Default: auto on virtual and
-    /// socketcand, operator elsewhere.
+    /// arming: auto (once STANDBY for --arm-delay; only on virtual and on socketcand at a
+    /// loopback host unless --allow-auto-arm) or operator (OPERATOR_CMD ARM). Default: auto on
+    /// virtual and on socketcand at 127.0.0.0/8, ::1 or localhost, operator elsewhere.
     #[arg(long)]
     arm: Option<String>,
     /// the same as --arm operator
@@ -139,6 +139,10 @@ struct Args {
     /// print the report as JSON on stdout instead of the table
     #[arg(long, default_value_t = false)]
     json: bool,
+    /// the process that started this one (`taps deploy` sets it): on Linux the session stops
+    /// (SAFE frames, exit 130) when that process dies, and does not start if it already has
+    #[arg(long)]
+    parent_pid: Option<u32>,
 }
 
 fn bus_arg(args: &Args, key: &str) -> Result<Option<String>> {
@@ -186,8 +190,46 @@ fn finite_in(name: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64> {
     }
 }
 
+/// Whether `host` is this machine's loopback: 127.0.0.0/8, ::1 or `localhost`.
+fn loopback_host(host: &str) -> bool {
+    let host = host.trim();
+    host.eq_ignore_ascii_case("localhost")
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+/// Whether the session may arm by itself: on the in-process bus, and on a socketcand hub at a
+/// loopback host (a socketcand daemon elsewhere bridges a real bus). The Python side's
+/// `taps_gym.deploy.arming.auto_arm_allowed` is the same rule.
+fn auto_arm_allowed(args: &Args) -> Result<bool> {
+    Ok(match args.interface.as_str() {
+        "virtual" => true,
+        "socketcand" => {
+            loopback_host(&bus_arg(args, "host")?.unwrap_or_else(|| "127.0.0.1".into()))
+        }
+        _ => false,
+    })
+}
+
+/// `--parent-pid`: on Linux the kernel sends SIGTERM (a stop signal: SAFE frames, exit 130)
+/// when the parent dies (`PR_SET_PDEATHSIG`). Then the parent is checked: one that died
+/// before the request was made has left this process to another parent, and it must not start.
+fn watch_parent(pid: u32) -> std::result::Result<(), String> {
+    #[cfg(target_os = "linux")]
+    nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM)
+        .map_err(|e| format!("PR_SET_PDEATHSIG: {e}"))?;
+    let ppid = nix::unistd::getppid().as_raw();
+    if u32::try_from(ppid).ok() != Some(pid) {
+        return Err(format!(
+            "--parent-pid {pid}: that process is gone (the parent is now {ppid})"
+        ));
+    }
+    Ok(())
+}
+
 fn config(args: &Args) -> Result<RunConfig> {
-    let virtual_like = matches!(args.interface.as_str(), "virtual" | "socketcand");
+    let auto_allowed = auto_arm_allowed(args)?;
     if !matches!(
         args.interface.as_str(),
         "virtual" | "socketcand" | "socketcan"
@@ -208,7 +250,7 @@ fn config(args: &Args) -> Result<RunConfig> {
         }
         (_, true) | (Some("operator"), _) => ArmMode::Operator,
         (Some("auto"), _) => ArmMode::Auto,
-        (None, _) if virtual_like => ArmMode::Auto,
+        (None, _) if auto_allowed => ArmMode::Auto,
         (None, _) => ArmMode::Operator,
         (Some(other), _) => return Err(DeployError::invalid("--arm", other, "auto, operator")),
     };
@@ -218,12 +260,12 @@ fn config(args: &Args) -> Result<RunConfig> {
     if args.interface == "socketcan" {
         return Err(no_socketcan());
     }
-    if arm == ArmMode::Auto && !virtual_like && !args.allow_auto_arm {
+    if arm == ArmMode::Auto && !auto_allowed && !args.allow_auto_arm {
         return Err(DeployError::invalid(
             "--arm",
             format!("auto on {}", args.interface),
-            "auto only on virtual/socketcand, or with --allow-auto-arm (the car then arms \
-             without an operator)",
+            "auto only on virtual and on socketcand at a loopback host (127.0.0.0/8, ::1, \
+             localhost), or with --allow-auto-arm (the car then arms without an operator)",
         ));
     }
     let operator_timeout = match args.operator_timeout {
@@ -404,6 +446,22 @@ fn ms(v: &serde_json::Value, key: &str) -> String {
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    // First: a stop signal from here on (the parent's death included) ends the session with
+    // SAFE frames, or before the bus opens, never with the default action (a Ctrl-Z during the
+    // start-up would suspend the process).
+    let stop = match runtime::install_signal_flag() {
+        Ok(s) => s,
+        Err(e) => {
+            err!("error: signal handlers: {e}");
+            return ExitCode::from(exit::FATAL as u8);
+        }
+    };
+    if let Some(pid) = args.parent_pid {
+        if let Err(e) = watch_parent(pid) {
+            err!("error: {e}");
+            return ExitCode::from(exit::INTERRUPTED as u8);
+        }
+    }
     let cfg = match config(&args) {
         Ok(c) => c,
         Err(e) => {
@@ -418,13 +476,10 @@ fn main() -> ExitCode {
             return ExitCode::from(exit::BAD_ARGS as u8);
         }
     };
-    let stop = match runtime::install_signal_flag() {
-        Ok(s) => s,
-        Err(e) => {
-            err!("error: signal handlers: {e}");
-            return ExitCode::from(exit::FATAL as u8);
-        }
-    };
+    if stop.load(Ordering::SeqCst) {
+        err!("taps-deploy: stopped by a signal before the bus was opened");
+        return ExitCode::from(exit::INTERRUPTED as u8);
+    }
     let mut bus = match open_bus(&args) {
         Ok(b) => b,
         Err(e) => {

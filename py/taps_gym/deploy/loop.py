@@ -39,6 +39,7 @@ import can
 import numpy as np
 
 from taps_gym import _core
+from taps_gym.deploy.arming import resolve_arm
 from taps_gym.deploy.host import HostConfig, HostPipeline, TickResult
 from taps_gym.deploy.mcaplog import SessionLog
 from taps_gym.deploy.socketcand import SOCKETCAND_PORT, SocketcandBus
@@ -90,7 +91,11 @@ class DeployConfig(HostConfig):
     rate: float = 100.0
     log: str | None = None
     report: str | None = None
-    arm: bool = True
+    #: Automatic arming once STANDBY has held ``arm_delay``: None (the default) where
+    #: :func:`~taps_gym.deploy.arming.auto_arm_allowed` (the virtual bus, socketcand at a loopback
+    #: host), else only on an operator's OPERATOR_CMD ARM; False never; True only where allowed
+    #: (elsewhere a :class:`~taps_gym.errors.ConfigError`). Resolved to a bool by validation.
+    arm: bool | None = None
     arm_delay: float = 0.1
     max_wait: float = 10.0
     fault_exit: float = 0.5
@@ -121,6 +126,8 @@ class DeployConfig(HostConfig):
         # The period must resolve the actuator model: checked by the binary's own function.
         _core.deploy_check_rate(self.preset, self.params, float(self.rate), "rate")
         self.dt = 1.0 / float(self.rate)
+        # No automatic arming on a bus that can reach a car (before any bus is opened).
+        self.arm = resolve_arm(self.arm, self.interface, self.bus_kwargs)
 
 
 def percentiles(x: list[float] | np.ndarray) -> dict[str, float]:
@@ -175,6 +182,8 @@ class DeployLoop:
     def __init__(
         self, cfg: DeployConfig, bus: can.BusABC | None = None, clock: Callable[[], float] = time.perf_counter
     ):
+        if cfg.arm:  # the config may have been changed since it was validated
+            resolve_arm(True, cfg.interface, cfg.bus_kwargs)
         self.cfg = cfg
         self.clock = clock
         self._events: list[Event] = []
@@ -352,7 +361,8 @@ class DeployLoop:
                         queue=taken - arrival if complete else None,
                     )
                 tick += 1
-                # Operator: auto-arm once after arm_delay in STANDBY.
+                # Automatic arming (only where allowed, see DeployConfig.arm): once after
+                # arm_delay in STANDBY. Otherwise only an operator's OPERATOR_CMD ARM arms.
                 state = res.output.state
                 now = self.clock()
                 if state == State.STANDBY:
