@@ -36,7 +36,8 @@ def test_files_are_written_and_parse(board):
     md = (out / "leaderboard.md").read_text()
     assert "| rank | agent |" in md
     html = (out / "index.html").read_text()
-    assert html.count("data:image/png;base64,") == 3 + 1  # one plot per scenario and the summary
+    # one plot per scenario, the regret profile, the probability of improvement and the summary
+    assert html.count("data:image/png;base64,") == 3 + 3
     assert len(list((out / "plots").glob("*.png"))) == 3
 
 

@@ -42,7 +42,12 @@ def test_page_embeds_every_plot_with_a_relative_out(tmp_path, monkeypatch):
     page = (tmp_path / "results" / "index.html").read_text()
     parser = _Images()
     parser.feed(page)
-    assert set(parser.images) == {*(s.key for s in suite), "summary"}
+    assert set(parser.images) == {
+        *(s.key for s in suite),
+        "summary",
+        "regret profile",
+        "probability of improvement",
+    }
     for alt, src in parser.images.items():
         head, _, data = src.partition(",")
         assert head == "data:image/png;base64", alt
@@ -51,8 +56,8 @@ def test_page_embeds_every_plot_with_a_relative_out(tmp_path, monkeypatch):
         img = matplotlib.image.imread(io.BytesIO(raw), format="png")
         assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100, alt
         assert np.ptp(img[..., :3]) > 0.1, f"{alt}: a blank image"  # something is drawn
-    # The summary comes first, before the tables.
-    assert page.index('alt="summary"') < page.index("<table>")
+    # The suite's figures come first, before the tables.
+    assert page.index('alt="regret profile"') < page.index('alt="summary"') < page.index("<table>")
     assert board.figures and all(not p.is_absolute() for p in board.figures.values())
 
 
@@ -67,8 +72,10 @@ def test_render_html_takes_paths_relative_to_cwd_or_out(tmp_path, monkeypatch):
         assert base64.b64encode(png).decode() in page, path
 
 
-def test_round_off_spreads_print_as_zero():
+def test_round_off_spreads_print_as_no_spread():
     assert lb.format_spread(2e-12, 1.3e4) == "0"
+    # batched float32 inference gives seeds of a deterministic road ~1e-8 apart: not a spread
+    assert lb.format_spread(8.6e-5, 1.4e4) == "0"
     assert lb.format_spread(0.0, 0.0) == "0"
     assert lb.format_spread(12.0, 1.3e4) == "12"
     assert lb.format_spread(0.031, 0.5) == "0.031"
@@ -83,4 +90,6 @@ def test_round_off_spreads_print_as_zero():
     )
     board = lb.Leaderboard(suite=load_suite("smoke"), agents=["lqr"], seeds=[0, 1], out=None, rows=[row])
     md = board.markdown()
-    assert "± 0 " in md and "e-12" not in md
+    assert "| 13000 (" in md and "± " not in md.split("J / J_passive)")[1] and "e-12" not in md
+    row.J_std = 12.0
+    assert "| 13000 ± 12 (" in board.markdown()

@@ -6,6 +6,8 @@
 //!   (a dual active-set method on the factored Hessian) with clarabel as the
 //!   reference and fallback.
 //! * [`passive`]: u = 0.
+//! * [`bound`]: the clairvoyant bound J*, the least episode cost any agent can reach
+//!   with the whole road and reference known (a backward sweep, or one sparse QP).
 //! * [`onnx`]: an exported RL policy (`taps export --onnx`) on `tract-onnx`, with a
 //!   direct evaluator for MLP graphs one observation at a time.
 //! * [`agent`]: the common [`Agent`] trait and the batched [`act_batch`].
@@ -21,6 +23,7 @@
 //! [`ControlModel::with_road_hold`]: model::ControlModel::with_road_hold
 
 pub mod agent;
+pub mod bound;
 pub mod error;
 pub mod lqr;
 pub mod model;
@@ -33,6 +36,7 @@ pub mod qp;
 pub mod riccati;
 
 pub use agent::{act_batch, act_batch_serial, Agent};
+pub use bound::{clairvoyant_bound, Bound, BoundMethod, BoundOptions, BoundSolver};
 pub use error::{AgentError, Result};
 pub use lqr::{Lqr, LqrMode};
 pub use model::ControlModel;

@@ -30,5 +30,5 @@ pub use reference::Reference;
 pub use reward::CostWeights;
 pub use road::Road;
 pub use scenario::Scenario;
-pub use sim::{AutoReset, BatchSim, SimConfig, StepOut};
+pub use sim::{AutoReset, BatchSim, EpisodeSignals, SimConfig, StepOut};
 pub use spec::SimSpec;

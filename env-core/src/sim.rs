@@ -439,6 +439,19 @@ pub struct BatchSim {
     pool: Option<rayon::ThreadPool>,
 }
 
+/// The action-independent signals of one car's episode ([`BatchSim::episode_signals`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeSignals {
+    /// The car's parameters this episode (drawn at its reset when randomized).
+    pub params: VehicleParams,
+    /// The state after the reset, x(0).
+    pub x0: [f64; NX],
+    /// Road heights under the four wheels, w(0)..w(T): T + 1 rows for T steps.
+    pub road: Vec<[f64; NW]>,
+    /// The reference of each step's reward, y_d(1)..y_d(T): T rows.
+    pub reference: Vec<[f64; NY]>,
+}
+
 /// Output buffers of one step, row-major per car.
 #[derive(Debug)]
 pub struct StepOut<'a> {
@@ -688,6 +701,53 @@ impl BatchSim {
             *xj = self.state[b].x()[j][l];
         }
         Ok(x)
+    }
+
+    /// Everything of car `i`'s episode that does not depend on its actions, in f64, as the
+    /// plant and the reward read it: the state after the reset, the road under the wheels
+    /// at every step and the reference the reward compares with. The clairvoyant bound
+    /// (`taps_agents::bound`) is computed from it.
+    ///
+    /// The car must have been reset and not stepped since (its episode is read from a copy of
+    /// its road stream, from step 0 on); otherwise an [`EnvError::InvalidParameter`] names `car`.
+    pub fn episode_signals(&self, i: usize) -> Result<EpisodeSignals> {
+        let car = self
+            .cars
+            .get(i)
+            .ok_or_else(|| EnvError::invalid("car", i, format!("0..{}", self.n)))?;
+        if !car.ready || car.pending_reset || car.k != 0 {
+            return Err(EnvError::invalid(
+                "car",
+                i,
+                "a car reset and not stepped since (episode_signals reads the episode from step 0)",
+            ));
+        }
+        let steps = self.kernel.steps;
+        let mut road_rows = Vec::new();
+        let mut reference = Vec::new();
+        road_rows
+            .try_reserve_exact(steps + 1)
+            .and_then(|()| reference.try_reserve_exact(steps))
+            .map_err(|e| EnvError::MemoryLimit {
+                what: format!("the episode signals ({steps} steps): {e}"),
+                estimate: (steps as u64).saturating_mul(((NW + NY) * 8) as u64),
+                limit: 0,
+            })?;
+        // A copy of the stream, advanced as the steps would advance it: the same samples in
+        // the same order, so the rows are the plant's own.
+        let mut road = car.road.clone();
+        for k in 0..=steps {
+            road.advance_to(k);
+            road_rows.push(road.contact(k));
+        }
+        // The reward of step k compares y(k+1) with y_d(k+1).
+        reference.extend((1..=steps).map(|k| self.kernel.reference.row(k)));
+        Ok(EpisodeSignals {
+            params: car.model.params,
+            x0: self.state(i)?,
+            road: road_rows,
+            reference,
+        })
     }
 
     /// The parameters car `i` runs with this episode (drawn at its last reset when randomized).

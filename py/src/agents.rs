@@ -406,3 +406,133 @@ impl OnnxAgent {
         self.inner.tract_reason().map(str::to_string)
     }
 }
+
+/// The clairvoyant bound J* (`taps_agents::bound`) of the episodes that `sim`'s scenario gives
+/// with `seeds` (one car each, as a batch of that size would reset them), GIL released,
+/// seeds in parallel. Returns per-seed arrays (`j_star`, `tracking`, `control`, `lower`,
+/// `iterations`, `max_violation`, `seconds`), the `method` names, with `plans` the optimal
+/// commands (T × 4, m) of each seed, and with `signals` each seed's episode as the bound read it
+/// (`x0`, `road` (T + 1) × 4, `reference` T × 6, `params`), for independent checks.
+#[pyfunction]
+#[pyo3(signature = (sim, seeds, limits=true, tol=1e-10, max_iter=200, threads=None, plans=false, signals=false))]
+#[allow(clippy::too_many_arguments)]
+pub fn clairvoyant_bound<'py>(
+    py: Python<'py>,
+    sim: &Sim,
+    seeds: Vec<u64>,
+    limits: bool,
+    tol: f64,
+    max_iter: u32,
+    threads: Option<usize>,
+    plans: bool,
+    signals: bool,
+) -> PyResult<Bound<'py, PyDict>> {
+    use rayon::prelude::*;
+    use taps_agents::{BoundMethod, BoundOptions};
+    use taps_env_core::BatchSim;
+
+    if seeds.is_empty() {
+        return Err(Class::Config.err("`seeds` is empty (allowed: one seed or more)".into()));
+    }
+    let options = BoundOptions {
+        limits,
+        tol,
+        max_iter,
+        ..BoundOptions::default()
+    };
+    let mut cfg = sim.config().clone();
+    // One car per seed, stepped by nobody: its own threads are not needed.
+    cfg.threads = Some(1);
+    let pool = pool(threads)?;
+    let episode = |seed: u64| -> Result<taps_env_core::EpisodeSignals, PyErr> {
+        let mut car = BatchSim::new(cfg.clone(), 1).map_err(env_err)?;
+        let mut obs = vec![0.0f32; car.layout().dim];
+        car.reset(&[seed], &mut obs).map_err(env_err)?;
+        car.episode_signals(0).map_err(env_err)
+    };
+    let solve = |s: &taps_env_core::EpisodeSignals| -> Result<(taps_agents::Bound, f64), PyErr> {
+        let t0 = std::time::Instant::now();
+        let bound = taps_agents::clairvoyant_bound(&cfg, s, options).map_err(agent_err)?;
+        Ok((bound, t0.elapsed().as_secs_f64()))
+    };
+    let results = py.detach(|| {
+        type Solved = Vec<(taps_agents::Bound, f64)>;
+        let run = || -> Result<(Solved, Vec<taps_env_core::EpisodeSignals>), PyErr> {
+            let signals: Vec<_> = seeds
+                .par_iter()
+                .map(|&s| episode(s))
+                .collect::<Result<_, _>>()?;
+            // Seeds of a deterministic scenario give the same episode: solve it once.
+            let first: Vec<usize> = (0..signals.len())
+                .map(|i| (0..i).find(|&j| signals[j] == signals[i]).unwrap_or(i))
+                .collect();
+            let unique: Vec<usize> = (0..signals.len()).filter(|&i| first[i] == i).collect();
+            let solved: Vec<(taps_agents::Bound, f64)> = unique
+                .par_iter()
+                .map(|&i| solve(&signals[i]))
+                .collect::<Result<_, _>>()?;
+            let bounds = first
+                .iter()
+                .enumerate()
+                .map(|(i, &f)| {
+                    let (b, secs) = &solved[unique.partition_point(|&u| u < f)];
+                    (b.clone(), if i == f { *secs } else { 0.0 })
+                })
+                .collect();
+            Ok((bounds, signals))
+        };
+        match &pool {
+            Some(p) => p.install(run),
+            None => run(),
+        }
+    });
+    let (bounds, episodes) = results?;
+    let d = PyDict::new(py);
+    let col = |f: &dyn Fn(&taps_agents::Bound, f64) -> f64| -> Vec<f64> {
+        bounds.iter().map(|(b, s)| f(b, *s)).collect()
+    };
+    d.set_item("j_star", col(&|b, _| b.j_star).to_pyarray(py))?;
+    d.set_item("tracking", col(&|b, _| b.tracking).to_pyarray(py))?;
+    d.set_item("control", col(&|b, _| b.control).to_pyarray(py))?;
+    d.set_item("lower", col(&|b, _| b.lower).to_pyarray(py))?;
+    d.set_item("max_violation", col(&|b, _| b.max_violation).to_pyarray(py))?;
+    d.set_item("seconds", col(&|_, s| s).to_pyarray(py))?;
+    let iterations: Vec<u32> = bounds.iter().map(|(b, _)| b.iterations).collect();
+    d.set_item("iterations", iterations.to_pyarray(py))?;
+    let methods: Vec<&'static str> = bounds
+        .iter()
+        .map(|(b, _)| BoundMethod::name(b.method))
+        .collect();
+    d.set_item("method", methods)?;
+    if plans {
+        let list = pyo3::types::PyList::empty(py);
+        for (b, _) in &bounds {
+            let flat: Vec<f64> = b.u.iter().flatten().copied().collect();
+            list.append(flat.to_pyarray(py).reshape([b.u.len(), NU])?)?;
+        }
+        d.set_item("plans", list)?;
+    }
+    if signals {
+        let list = pyo3::types::PyList::empty(py);
+        for e in &episodes {
+            let s = PyDict::new(py);
+            s.set_item("x0", e.x0.to_vec().to_pyarray(py))?;
+            let road: Vec<f64> = e.road.iter().flatten().copied().collect();
+            s.set_item(
+                "road",
+                road.to_pyarray(py)
+                    .reshape([e.road.len(), taps_env_core::model::NW])?,
+            )?;
+            let refs: Vec<f64> = e.reference.iter().flatten().copied().collect();
+            s.set_item(
+                "reference",
+                refs.to_pyarray(py)
+                    .reshape([e.reference.len(), taps_env_core::model::NY])?,
+            )?;
+            s.set_item("params", crate::sim::params_to_py(py, &e.params)?)?;
+            list.append(s)?;
+        }
+        d.set_item("signals", list)?;
+    }
+    Ok(d)
+}

@@ -28,6 +28,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(deploy::deploy_stop_signals, m)?)?;
     m.add_function(wrap_pyfunction!(deploy::deploy_check_rate, m)?)?;
     m.add_function(wrap_pyfunction!(agents::solve_dare, m)?)?;
+    m.add_function(wrap_pyfunction!(agents::clairvoyant_bound, m)?)?;
     m.add_function(wrap_pyfunction!(sim::linear_system, m)?)?;
     m.add_function(wrap_pyfunction!(sim::sim_options, m)?)?;
     m.add_function(wrap_pyfunction!(sim::obs_layout, m)?)?;

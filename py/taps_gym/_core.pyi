@@ -178,6 +178,18 @@ def solve_dare(
     q: npt.NDArray[np.float64],
     r: npt.NDArray[np.float64],
 ) -> dict[str, Any]: ...
+def clairvoyant_bound(
+    sim: Sim,
+    seeds: list[int],
+    limits: bool = True,
+    tol: float = 1e-10,
+    max_iter: int = 200,
+    threads: int | None = None,
+    plans: bool = False,
+    signals: bool = False,
+) -> dict[str, Any]:
+    """The clairvoyant bound J* of ``sim``'s scenario for each seed (``taps_gym.bound``)."""
+    ...
 
 @final
 class OnnxAgent:

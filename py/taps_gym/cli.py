@@ -126,12 +126,36 @@ def leaderboard(
     out: str = typer.Option("results", help="output folder"),
     plots: bool = typer.Option(True, help="write PNG plots per scenario"),
     ray: str = typer.Option(None, "--ray", help="Ray address: fan the scenarios out as Ray tasks"),
+    bounds: bool = typer.Option(
+        True, "--bounds/--no-bounds", help="compute the clairvoyant bound J* and rank by regret J/J*"
+    ),
+    merge: list[str] = typer.Option(  # noqa: B008
+        [],
+        "--merge",
+        help="merge these results (leaderboard.json or their folders) of the same suite into one page in --out; "
+        "runs nothing",
+    ),
 ) -> None:
-    """Run every agent on every scenario of a suite over the same seeds and write the leaderboard."""
+    """Run every agent on every scenario of a suite over the same seeds and write the leaderboard.
+
+    The first table ranks the agents by their regret J/J* (J* is the clairvoyant bound: the
+    exact optimum of the episode cost with the whole road and reference known), with 95 %
+    stratified-bootstrap intervals; agents whose intervals overlap share a rank band.
+    """
     from pathlib import Path
 
-    from taps_gym.leaderboard import run_leaderboard
+    from taps_gym.bound import BoundViolation
+    from taps_gym.leaderboard import merge_results, run_leaderboard
 
+    if merge:
+        try:
+            board = merge_results(merge, Path(out))
+        except TapsError as e:
+            _print_error(e)
+            raise typer.Exit(2) from None
+        console.print(board.markdown())
+        console.print(f"wrote the merged page of {len(merge)} runs to {out}/")
+        return
     try:
         s = load_suite(suite)
         from taps_gym.registry import available_agents, split_agents
@@ -151,11 +175,14 @@ def leaderboard(
 
                 executor = RayExecutor(ray)
             board = run_leaderboard(
-                s, names, seeds, Path(out), plots=plots, on_progress=step, executor=executor
+                s, names, seeds, Path(out), plots=plots, on_progress=step, executor=executor, bounds=bounds
             )
     except KeyboardInterrupt:
         console.print(f"[yellow]interrupted:[/yellow] finished scenarios are in {out}/")
         raise typer.Exit(130) from None
+    except BoundViolation as e:  # not a bad argument: a bug, and the finished scenarios are on disk
+        _print_error(e)
+        raise typer.Exit(1) from None
     except TapsError as e:
         _print_error(e)
         raise typer.Exit(2) from None

@@ -1,23 +1,33 @@
-"""The benchmark leaderboard: every agent on the same seeded scenarios.
+"""The benchmark leaderboard: every agent on the same seeded scenarios, scored by its distance
+to the best possible.
 
 Agents are named by a registry entry (``passive``, ``lqr``, ``lqr:mode=preview``,
 ``mpc``, ``mpc:horizon=50``, the shipped ``ppo`` and ``sac``), by a path to an
-SB3 ``.zip``, or by ``onnx:PATH`` (an exported policy, run without torch). A
-shipped policy runs through its ``policy.onnx`` when torch is not installed, and
-declares the suites it was made for (``config.json`` ``suites``): ``--agents all``
-takes only the agents that fit the suite, and naming one on another suite warns. Each scenario's seeds run as one batch of the native vector env.
-The score of a scenario is the mean episode cost J (the unscaled eq. 12 cost
-with the env's Q and R) with its spread over seeds; the overall rank is the mean
-over scenarios of J normalized by passive's J on the same scenario.
+SB3 ``.zip``, or by ``onnx:PATH`` (an exported policy, run without torch, with an optional
+manifest beside it: :func:`taps_gym.registry.onnx_manifest`). A shipped policy runs through
+its ``policy.onnx`` when torch is not installed, and declares the suites it was made for
+(``config.json`` ``suites``): ``--agents all`` takes only the agents that fit the suite, and
+naming one on another suite warns. Each scenario's seeds run as one batch of the native vector env.
 
-Results are written after every scenario, so an interrupted run keeps every
-finished scenario on disk.
+The score of a run is its episode cost J (the unscaled eq. 12 cost with the env's Q and R).
+Each scenario and seed also gets the clairvoyant bound J* (:mod:`taps_gym.bound`): the exact
+optimum of the same cost with the whole road and reference known. The headline is the regret
+J/J* (>= 1): the rank is the geometric mean over scenarios of each agent's mean regret, with a
+95 % stratified-bootstrap interval (:mod:`taps_gym.stats`, rliable's method), and agents whose
+intervals overlap share a rank band. J/J_passive stays as a column (the paper reports
+reductions), with the interquartile mean of the regret, a performance profile of the regret
+and the probability of improvement of every pair of agents.
+
+Results are written after every scenario, so an interrupted run keeps every finished
+scenario on disk. Every result carries the suite hash (:mod:`taps_gym.provenance`); runs of
+the same suite merge into one page (:func:`merge_results`, ``taps leaderboard --merge``).
 """
 
 from __future__ import annotations
 
 import base64
 import csv
+import dataclasses
 import json
 import math
 import platform
@@ -31,8 +41,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from taps_gym import metrics
+from taps_gym import metrics, stats
+from taps_gym.bound import BoundResult, cached_bounds, check_against_bound
 from taps_gym.errors import ConfigError
+from taps_gym.provenance import scenario_hash, scenario_record, suite_hash
 from taps_gym.registry import (  # the registry owns the agent names
     AgentFactory,
     available_agents,
@@ -60,6 +72,21 @@ class Row:
     J_per_seed: list[float]
     metrics: dict[str, float]
     J_norm: float = float("nan")
+    #: The clairvoyant bound of each seed (empty when the run computed none).
+    J_star_per_seed: list[float] = field(default_factory=list)
+    #: Actuator-limit events (travel and speed) of each seed's run: J* bounds the runs with none.
+    saturated_per_seed: list[int] = field(default_factory=list)
+
+    @property
+    def regret_per_seed(self) -> list[float]:
+        """J/J* of each seed (empty without a bound)."""
+        return [j / js for j, js in zip(self.J_per_seed, self.J_star_per_seed, strict=False) if js > 0]
+
+    @property
+    def regret(self) -> float:
+        """The mean over seeds of J/J* (NaN without a bound)."""
+        r = self.regret_per_seed
+        return float(np.mean(r)) if r else float("nan")
 
     def flat(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -68,10 +95,40 @@ class Row:
             "J_mean": self.J_mean,
             "J_std": self.J_std,
             "J_norm": self.J_norm,
+            "J_star_mean": float(np.mean(self.J_star_per_seed)) if self.J_star_per_seed else float("nan"),
+            "regret": self.regret,
             "seeds": " ".join(map(str, self.seeds)),
         }
         out.update(self.metrics)
         return out
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON form: :meth:`flat` plus the per-seed lists."""
+        return {
+            **self.flat(),
+            "J_per_seed": self.J_per_seed,
+            "J_star_per_seed": self.J_star_per_seed,
+            "saturated_per_seed": self.saturated_per_seed,
+        }
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Row:
+        """A row read back from :meth:`to_json` (a result file)."""
+        known = {"agent", "scenario", "J_mean", "J_std", "J_norm", "J_star_mean", "regret", "seeds"}
+        lists = {"J_per_seed", "J_star_per_seed", "saturated_per_seed"}
+        seeds = d.get("seeds", "")
+        return cls(
+            agent=str(d["agent"]),
+            scenario=str(d["scenario"]),
+            seeds=[int(s) for s in (seeds.split() if isinstance(seeds, str) else seeds)],
+            J_mean=float(d["J_mean"]),
+            J_std=float(d["J_std"]),
+            J_per_seed=[float(v) for v in d.get("J_per_seed", [])],
+            metrics={k: v for k, v in d.items() if k not in known | lists},
+            J_norm=float(d.get("J_norm", float("nan"))),
+            J_star_per_seed=[float(v) for v in d.get("J_star_per_seed", [])],
+            saturated_per_seed=[int(v) for v in d.get("saturated_per_seed", [])],
+        )
 
 
 #: The leaderboard's column of each per-signal metric of :func:`taps_gym.metrics.run_metrics`
@@ -126,7 +183,29 @@ def evaluate(spec: ScenarioSpec, factory: AgentFactory, seeds: Sequence[int]) ->
     # Seeds whose car left its validity envelope (the nonlinear plant's termination): their J
     # runs on into the autoreset episode, so the row says how many there were.
     row.metrics["terminated"] = int((traj.terminated_step >= 0).sum())
+    row.saturated_per_seed = [
+        int(v) for v in (traj.saturated_travel.sum(axis=0) + traj.saturated_speed.sum(axis=0))
+    ]
     return row, traj
+
+
+def attach_bound(row: Row, bound: BoundResult, traj: Trajectory | None = None) -> None:
+    """Give ``row`` its seeds' J* and check the runs J* bounds (:func:`taps_gym.bound.check_against_bound`).
+
+    J* bounds a run on the linear plant whose actuator limits never acted and that did not
+    terminate; the others are scored against it but not checked.
+    """
+    if list(bound.seeds) != list(row.seeds):
+        raise ConfigError(
+            f"the bound of {row.scenario!r} is for seeds {bound.seeds}, the row for {row.seeds}"
+        )
+    row.J_star_per_seed = [float(v) for v in bound.j_star]
+    terminated = (
+        np.asarray(traj.terminated_step) >= 0 if traj is not None else np.zeros(len(row.seeds), dtype=bool)
+    )
+    saturated = np.asarray(row.saturated_per_seed or [0] * len(row.seeds)) > 0
+    checked = ~terminated & ~saturated & (bound.kind == "exact")
+    check_against_bound(row.agent, row.scenario, row.seeds, np.asarray(row.J_per_seed), bound, checked)
 
 
 def provenance(suite: Suite, agents: Sequence[str], seeds: Sequence[int]) -> dict[str, Any]:
@@ -168,6 +247,9 @@ def provenance(suite: Suite, agents: Sequence[str], seeds: Sequence[int]) -> dic
     return {
         "suite": suite.name,
         "suite_path": portable_path(suite.path),
+        "suite_hash": suite_hash(suite),
+        "scenarios": {s.key: scenario_record(s) for s in suite},
+        "plants": sorted({s.plant for s in suite}),
         "agents": list(agents),
         "seeds": list(seeds),
         "git_commit": commit,
@@ -178,9 +260,50 @@ def provenance(suite: Suite, agents: Sequence[str], seeds: Sequence[int]) -> dic
     }
 
 
+#: Bootstrap resamples of every interval on the page, and its confidence.
+BOOTSTRAP_REPS = 2000
+CONFIDENCE = 0.95
+
+
+@dataclass(frozen=True)
+class AgentSummary:
+    """One agent over the suite: the page's first table."""
+
+    agent: str
+    #: The geometric mean over scenarios of the mean regret J/J*, with its interval (None without bounds).
+    regret: stats.Interval | None
+    #: The interquartile mean of the regret over every (scenario, seed), with its interval.
+    regret_iqm: stats.Interval | None
+    #: The mean over scenarios of J/J_passive (the previous headline; the paper reports reductions).
+    mean_J_over_passive: float
+    scenarios: int
+    #: The best and worst rank the agent can hold given the intervals (shared when they overlap).
+    band: tuple[int, int] = (0, 0)
+
+    def to_json(self) -> dict[str, Any]:
+        def iv(i: stats.Interval | None) -> dict[str, float] | None:
+            return None if i is None else {"point": i.point, "lo": i.lo, "hi": i.hi}
+
+        return {
+            "agent": self.agent,
+            "band": list(self.band),
+            "regret_geomean": iv(self.regret),
+            "regret_iqm": iv(self.regret_iqm),
+            "mean_J_over_passive": self.mean_J_over_passive,
+            "scenarios": self.scenarios,
+        }
+
+
+def format_regret(v: float) -> str:
+    """A regret J/J* for the tables: 4 decimals near 1 (where agents differ), 3 digits above 10."""
+    if not math.isfinite(v):
+        return "–"
+    return f"{v:.4f}" if v < 10 else f"{v:.3g}"
+
+
 @dataclass
 class Leaderboard:
-    """Rows of a run, the per-agent ranking, and where they are written."""
+    """Rows of a run, the bounds, the per-agent ranking, and where they are written."""
 
     suite: Suite
     agents: list[str]
@@ -190,26 +313,91 @@ class Leaderboard:
     figures: dict[str, Path] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
     complete: bool = False
+    #: The clairvoyant bound of each scenario (by key), when the run computed them.
+    bounds: dict[str, BoundResult] = field(default_factory=dict)
+    #: Where each agent comes from (:func:`taps_gym.registry.AgentFactory.origin`).
+    origins: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def normalize(self) -> None:
-        passive = {r.scenario: r.J_mean for r in self.rows if r.agent == "passive"}
+        passive = {r.scenario: r for r in self.rows if r.agent == "passive"}
         for r in self.rows:
-            base = passive.get(r.scenario)
-            r.J_norm = r.J_mean / base if base else float("nan")
+            p = passive.get(r.scenario)
+            r.J_norm = r.J_mean / p.J_mean if p is not None and p.J_mean else float("nan")
             for name, _, _ in AXES:
-                p = next((x for x in self.rows if x.agent == "passive" and x.scenario == r.scenario), None)
                 if p is not None and f"{name}_rms" in r.metrics:
                     r.metrics[f"{name}_rms_reduction"] = metrics.reduction(
                         r.metrics[f"{name}_rms"], p.metrics[f"{name}_rms"]
                     )
 
-    def ranking(self) -> list[tuple[str, float, int]]:
-        """(agent, mean J/J_passive over scenarios, scenarios) sorted best first."""
+    def _regret_tasks(self, agent: str) -> list[np.ndarray]:
+        """The agent's per-seed regrets, one array per scenario that has a bound."""
+        return [np.asarray(r.regret_per_seed) for r in self.rows if r.agent == agent and r.regret_per_seed]
+
+    def _scored_scenarios(self) -> list[str]:
+        """The scenarios every agent finished with a bound: the common ground of the regret table."""
+        scen = list(dict.fromkeys(r.scenario for r in self.rows))
+        done = [
+            s
+            for s in scen
+            if all(
+                any(r.agent == a and r.scenario == s and r.regret_per_seed for r in self.rows)
+                for a in self.agents
+            )
+        ]
+        return done
+
+    def summaries(self) -> list[AgentSummary]:
+        """Every agent's summary, best first: by regret where the bounds exist, else by J/J_passive."""
+        common = set(self._scored_scenarios())
         out = []
         for a in self.agents:
-            vals = [r.J_norm for r in self.rows if r.agent == a and math.isfinite(r.J_norm)]
-            out.append((a, float(np.mean(vals)) if vals else float("nan"), len(vals)))
-        return sorted(out, key=lambda x: (math.isnan(x[1]), x[1]))
+            norms = [r.J_norm for r in self.rows if r.agent == a and math.isfinite(r.J_norm)]
+            tasks = [
+                np.asarray(r.regret_per_seed) for r in self.rows if r.agent == a and r.scenario in common
+            ]
+            regret = iqm = None
+            if tasks:
+                regret = stats.stratified_bootstrap(
+                    tasks, stats.geometric_mean_of_task_means, reps=BOOTSTRAP_REPS, confidence=CONFIDENCE
+                )
+                iqm = stats.stratified_bootstrap(
+                    tasks, stats.iqm_of_runs, reps=BOOTSTRAP_REPS, confidence=CONFIDENCE
+                )
+            out.append(
+                AgentSummary(
+                    agent=a,
+                    regret=regret,
+                    regret_iqm=iqm,
+                    mean_J_over_passive=float(np.mean(norms)) if norms else float("nan"),
+                    scenarios=len(tasks) if tasks else len(norms),
+                )
+            )
+        with_regret = {s.agent: s.regret for s in out if s.regret is not None}
+        bands = stats.rank_bands(with_regret) if with_regret else {}
+
+        def key(s: AgentSummary) -> tuple[bool, float]:
+            v = s.regret.point if s.regret is not None else s.mean_J_over_passive
+            return (not math.isfinite(v), v if math.isfinite(v) else 0.0)
+
+        ordered = sorted(out, key=key)
+        if not bands:  # no bounds: the ranks of J/J_passive, without intervals
+            bands = {s.agent: (i, i) for i, s in enumerate(ordered, 1)}
+        return [dataclasses.replace(s, band=bands.get(s.agent, (0, 0))) for s in ordered]
+
+    def ranking(self) -> list[tuple[str, float, int]]:
+        """(agent, mean J/J_passive over scenarios, scenarios), in the order of :meth:`summaries`."""
+        return [(s.agent, s.mean_J_over_passive, s.scenarios) for s in self.summaries()]
+
+    def improvement(self) -> tuple[list[str], np.ndarray] | None:
+        """P(row agent's regret is below the column agent's), over the scenarios all agents share."""
+        common = set(self._scored_scenarios())
+        if not common:
+            return None
+        scores = {
+            a: [np.asarray(r.regret_per_seed) for r in self.rows if r.agent == a and r.scenario in common]
+            for a in self.agents
+        }
+        return list(scores), stats.improvement_matrix(scores)
 
     def markdown(self) -> str:
         lines = [f"# Leaderboard: suite `{self.suite.name}`", ""]
@@ -217,26 +405,76 @@ class Leaderboard:
             lines += ["*Partial: the run was interrupted; finished scenarios only.*", ""]
         for w in self.info.get("warnings", []):
             lines += [f"*Warning: {w}*", ""]
-        lines += ["| rank | agent | mean J / J_passive | scenarios |", "|---:|---|---:|---:|"]
-        for i, (a, v, n) in enumerate(self.ranking(), 1):
-            lines.append(f"| {i} | {a} | {v:.4g} | {n} |")
+        summaries = self.summaries()
+        pct = f"{CONFIDENCE:.0%}"
+        if any(s.regret is not None for s in summaries):
+            kinds = {b.kind for b in self.bounds.values()}
+            lines += [
+                f"Regret J/J\\* (1 is the clairvoyant optimum; {pct} stratified-bootstrap intervals over "
+                "seeds within scenarios). Agents whose intervals overlap share a rank band.",
+                "",
+                f"| rank | agent | J/J\\* (geometric mean) [{pct}] | IQM J/J\\* [{pct}] | mean J / J_passive | scenarios |",
+                "|---:|---|---:|---:|---:|---:|",
+            ]
+
+            def iv(i: stats.Interval | None) -> str:
+                if i is None:
+                    return "–"
+                if i.lo == i.hi:
+                    return f"{format_regret(i.point)} (no spread)"
+                return f"{format_regret(i.point)} [{format_regret(i.lo)}, {format_regret(i.hi)}]"
+
+            for s in summaries:
+                lines.append(
+                    f"| {stats.format_rank_band(s.band)} | {s.agent} | {iv(s.regret)} | {iv(s.regret_iqm)} "
+                    f"| {s.mean_J_over_passive:.4g} | {s.scenarios} |"
+                )
+            if "linearized" in kinds:
+                lines += [
+                    "",
+                    "*On the nonlinear plant J\\* is the optimum of the linearized car (each car's drawn "
+                    "parameters, no dead time): a reference point, not a bound.*",
+                ]
+        else:
+            lines += ["| rank | agent | mean J / J_passive | scenarios |", "|---:|---|---:|---:|"]
+            for s in summaries:
+                lines.append(
+                    f"| {stats.format_rank_band(s.band)} | {s.agent} | {s.mean_J_over_passive:.4g} | {s.scenarios} |"
+                )
         scen = list(dict.fromkeys(r.scenario for r in self.rows))
 
-        def table(title: str, cell: Callable[[Row], str]) -> list[str]:
+        def table(
+            title: str, cell: Callable[[Row], str], extra: tuple[str, Callable[[str], str]] | None = None
+        ) -> list[str]:
             """One per-scenario table: a row per scenario, a column per agent."""
-            out = ["", f"## {title}", "", "| scenario | " + " | ".join(self.agents) + " |"]
-            out.append("|---|" + "---:|" * len(self.agents))
+            head = [extra[0]] if extra else []
+            out = ["", f"## {title}", "", "| scenario | " + " | ".join([*head, *self.agents]) + " |"]
+            out.append("|---|" + "---:|" * (len(self.agents) + len(head)))
             for s in scen:
-                cells = []
+                cells = [extra[1](s)] if extra else []
                 for a in self.agents:
                     r = next((x for x in self.rows if x.agent == a and x.scenario == s), None)
                     cells.append("–" if r is None else cell(r))
                 out.append(f"| {s} | " + " | ".join(cells) + " |")
             return out
 
+        if self.bounds:
+
+            def j_star(s: str) -> str:
+                b = self.bounds.get(s)
+                if b is None:
+                    return "–"
+                mark = "" if b.kind == "exact" else " (lin.)"
+                return f"{np.mean(b.j_star):.6g}{mark}"
+
+            lines += table(
+                "Regret per scenario (mean J/J\\* over seeds; J\\*: mean over seeds)",
+                lambda r: format_regret(r.regret),
+                ("J*", j_star),
+            )
         lines += table(
             "Per scenario (mean J ± std over seeds; J / J_passive)",
-            lambda r: f"{r.J_mean:.4g} ± {format_spread(r.J_std, r.J_mean)} ({r.J_norm:.3g})",
+            lambda r: f"{r.J_mean:.6g}{format_spread_suffix(r.J_std, r.J_mean)} ({r.J_norm:.3g})",
         )
         if any("J_worst_decile" in r.metrics for r in self.rows):
             lines += table(
@@ -249,14 +487,65 @@ class Leaderboard:
                 f"{r.metrics['heave_rms']:.3g} / {r.metrics['pitch_rms']:.3g} / {r.metrics['roll_rms']:.3g}"
             ),
         )
+        lines += table(
+            "RMS reductions against passive (heave / pitch / roll, the paper's Table 7 form)",
+            lambda r: " / ".join(
+                f"{r.metrics.get(f'{name}_rms_reduction', float('nan')):.0%}" for name, _, _ in AXES
+            ),
+        )
+        poi = self.improvement()
+        if poi is not None and len(poi[0]) > 1:
+            names, m = poi
+            lines += [
+                "",
+                "## Probability of improvement (P(row's J/J\\* < column's), rliable's method)",
+                "",
+                "| agent | " + " | ".join(names) + " |",
+                "|---|" + "---:|" * len(names),
+            ]
+            for i, a in enumerate(names):
+                lines.append(
+                    f"| {a} | "
+                    + " | ".join("–" if i == j else f"{m[i, j]:.2f}" for j in range(len(names)))
+                    + " |"
+                )
+        if self.origins:
+            lines += [
+                "",
+                "## Agents",
+                "",
+                "| agent | source | files (SHA-256) | made for |",
+                "|---|---|---|---|",
+            ]
+            for a in self.agents:
+                o = self.origins.get(a, {})
+                files = (
+                    ", ".join(f"{f['name']} `{f['sha256'][:12]}`" for f in o.get("files", {}).values()) or "–"
+                )
+                suites = ", ".join(o.get("suites") or []) or "any"
+                lines.append(f"| {a} | {o.get('source', '–')} | {files} | {suites} |")
         prov = self.info
         lines += [
             "",
-            f"Seeds {self.seeds}; commit `{prov.get('git_commit', '?')}`"
+            f"Seeds {self.seeds}; suite hash `{prov.get('suite_hash', '?')}`; commit `{prov.get('git_commit', '?')}`"
             + (" (dirty)" if prov.get("git_dirty") else "")
             + f"; taps_gym {prov.get('versions', {}).get('taps_gym', '?')}.",
         ]
         return "\n".join(lines) + "\n"
+
+    def to_json(self) -> dict[str, Any]:
+        """The result file's content (``leaderboard.json``)."""
+        poi = self.improvement()
+        return {
+            "provenance": {**self.info, "origins": self.origins},
+            "complete": self.complete,
+            "ranking": [s.to_json() for s in self.summaries()],
+            "bounds": {k: b.to_dict() for k, b in self.bounds.items()},
+            "probability_of_improvement": None
+            if poi is None
+            else {"agents": poi[0], "matrix": poi[1].tolist()},
+            "rows": [r.to_json() for r in self.rows],
+        }
 
     def write(self) -> None:
         """Write CSV, JSON, Markdown and HTML with what is finished so far."""
@@ -272,28 +561,52 @@ class Leaderboard:
             w.writeheader()
             w.writerows(flat)
         tmp.replace(self.out / "leaderboard.csv")
-        doc = {
-            "provenance": self.info,
-            "complete": self.complete,
-            "ranking": [{"agent": a, "mean_J_over_passive": v, "scenarios": n} for a, v, n in self.ranking()],
-            "rows": [{**r.flat(), "J_per_seed": r.J_per_seed} for r in self.rows],
-        }
-        (self.out / "leaderboard.json").write_text(json.dumps(doc, indent=2, allow_nan=True))
+        (self.out / "leaderboard.json").write_text(json.dumps(self.to_json(), indent=2, allow_nan=True))
         md = self.markdown()
         (self.out / "leaderboard.md").write_text(md)
-        summary = None
-        if self.figures:
-            summary = plot_summary(self.rows, self.agents, self.out / "summary.png")
-        (self.out / "index.html").write_text(render_html(md, self.figures, self.out, summary))
+        top: dict[str, Path] = {}
+        profile = self.plot_regret_profile(self.out / "regret_profile.png")
+        if profile is not None:
+            top["regret profile"] = profile
+        poi = self.improvement()
+        if poi is not None and len(poi[0]) > 1:
+            top["probability of improvement"] = stats.plot_improvement_matrix(
+                poi[0], poi[1], self.out / "improvement.png", title="P(row better than column), J/J*"
+            )
+        summary = plot_summary(self.rows, self.agents, self.out / "summary.png") if self.rows else None
+        if summary is not None:
+            top["summary"] = summary
+        (self.out / "index.html").write_text(render_html(md, self.figures, self.out, top=top))
+
+    def plot_regret_profile(self, path: Path) -> Path | None:
+        """The performance profile of the regret: the fraction of runs within J/J* <= τ per agent."""
+        tasks = {a: self._regret_tasks(a) for a in self.agents}
+        tasks = {a: t for a, t in tasks.items() if t}
+        if not tasks:
+            return None
+        hi = max(float(np.max(np.concatenate(t))) for t in tasks.values())
+        taus = np.geomspace(1.0, max(hi * 1.05, 1.0 + 1e-3), 200)
+        profiles = {
+            a: (taus, *stats.performance_profile_interval(t, taus, reps=500, confidence=CONFIDENCE))
+            for a, t in tasks.items()
+        }
+        return stats.plot_performance_profile(profiles, path, xlabel="J / J*")
 
 
 def format_spread(std: float, mean: float) -> str:
-    """A seed spread for the tables: ``0`` when it is round-off (below 1e-9 of the mean), else 2 digits."""
+    """A seed spread for the tables: ``0`` when it is round-off (below 1e-6 of the mean: batched
+    float32 inference alone gives ~1e-8), else 2 digits."""
     if not math.isfinite(std):
         return "nan"
-    if std <= 1e-9 * max(abs(mean), 1e-300):
+    if std <= 1e-6 * max(abs(mean), 1e-300):
         return "0"
     return f"{std:.2g}"
+
+
+def format_spread_suffix(std: float, mean: float) -> str:
+    """`` ± spread`` for a cell, or nothing when the seeds did not spread (:func:`format_spread` is 0)."""
+    spread = format_spread(std, mean)
+    return "" if spread == "0" else f" ± {spread}"
 
 
 def _md_table_to_html(md: str) -> str:
@@ -323,8 +636,16 @@ def _md_table_to_html(md: str) -> str:
     return "\n".join(html)
 
 
-def render_html(md: str, figures: dict[str, Path], out: Path, summary: Path | None = None) -> str:
-    """A self-contained page: the summary figure, the tables, and every plot embedded as base64 (opens offline).
+def render_html(
+    md: str,
+    figures: dict[str, Path],
+    out: Path,
+    summary: Path | None = None,
+    top: dict[str, Path] | None = None,
+) -> str:
+    """A self-contained page: the figures of the whole suite (``top``: the regret profile, the
+    probability of improvement, the summary), the tables, and every scenario's plot, embedded as
+    base64 (opens offline).
 
     A figure path may be absolute, relative to the working directory (as ``run_leaderboard`` makes
     them from a relative ``out``), or relative to ``out``.
@@ -342,8 +663,20 @@ def render_html(md: str, figures: dict[str, Path], out: Path, summary: Path | No
         return f'<h3>{title}</h3><img alt="{title}" src="data:image/png;base64,{data}"/>'
 
     imgs = [embed(scen, path) for scen, path in figures.items()]
-    top = embed("summary", summary)
-    top = f"<h2>Summary: J / J_passive per scenario</h2>{top}" if top else ""
+    heads = {
+        "regret profile": "Performance profile of the regret J/J*",
+        "probability of improvement": "Probability of improvement",
+        "summary": "Summary: J / J_passive per scenario",
+    }
+    suite_figs = dict(top or {})
+    if summary is not None:
+        suite_figs.setdefault("summary", summary)
+    blocks = []
+    for name, path in suite_figs.items():
+        img = embed(name, path)
+        if img:
+            blocks.append(f"<h2>{heads.get(name, name)}</h2>{img}")
+    top_html = "".join(blocks)
     style = (
         "body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;margin:1em 0}"
         "td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
@@ -351,7 +684,7 @@ def render_html(md: str, figures: dict[str, Path], out: Path, summary: Path | No
     )
     return (
         f"<!doctype html><html><head><meta charset='utf-8'><title>taps-gym leaderboard</title>"
-        f"<style>{style}</style></head><body>{top}{_md_table_to_html(md)}<h2>Plots</h2>{''.join(imgs)}</body></html>"
+        f"<style>{style}</style></head><body>{top_html}{_md_table_to_html(md)}<h2>Plots</h2>{''.join(imgs)}</body></html>"
     )
 
 
@@ -475,11 +808,16 @@ def run_leaderboard(
     plots: bool = True,
     on_progress: Callable[[str, int, int], None] | None = None,
     executor: Executor | None = None,
+    bounds: bool = True,
 ) -> Leaderboard:
     """Evaluate ``agents`` on every scenario of ``suite``; write the outputs after every scenario.
 
     ``executor`` runs the evaluations (default :class:`LocalExecutor`; a
-    :class:`taps_gym.distributed.RayExecutor` fans them out over a Ray cluster).
+    :class:`taps_gym.distributed.RayExecutor` fans them out over a Ray cluster). With
+    ``bounds`` (the default) every scenario and seed gets its clairvoyant bound J*
+    (:func:`taps_gym.bound.cached_bounds`) and every run is scored by its regret J/J*; a
+    run that J* bounds and that costs less than J* fails the run
+    (:class:`taps_gym.bound.BoundViolation`, naming the agent, scenario and seed).
     """
     names = list(agents)
     if "passive" not in [parse_agent(a)[0] for a in names]:
@@ -494,6 +832,8 @@ def run_leaderboard(
     board = Leaderboard(suite=suite, agents=names, seeds=seed_list, out=out)
     board.info = provenance(suite, names, seed_list)
     board.info["warnings"] = notes
+    board.origins = {f.name: f.origin for f in factories}
+    timing = board.info.setdefault("seconds", {"bounds": 0.0, "agents": {f.name: 0.0 for f in factories}})
     runner: Executor = executor if executor is not None else LocalExecutor()
     handles = {
         (spec.key, f.name): runner.submit(suite, spec, f, seed_list) for spec in suite for f in factories
@@ -502,9 +842,19 @@ def run_leaderboard(
     done = 0
     try:
         for spec in suite:
+            bound = None
+            if bounds:
+                t0 = time.perf_counter()
+                bound = cached_bounds(spec, seed_list, scenario_hash(spec))
+                timing["bounds"] += time.perf_counter() - t0
+                board.bounds[spec.key] = bound
             trajs: dict[str, Trajectory] = {}
             for f in factories:
+                t0 = time.perf_counter()
                 row, traj = runner.result(handles[spec.key, f.name])
+                timing["agents"][f.name] += time.perf_counter() - t0
+                if bound is not None:
+                    attach_bound(row, bound, traj)
                 board.rows.append(row)
                 trajs[f.name] = traj
                 done += 1
@@ -519,18 +869,112 @@ def run_leaderboard(
     return board
 
 
+def load_result(path: str | Path) -> dict[str, Any]:
+    """A leaderboard result file (``leaderboard.json``, or the folder holding it), checked to be one."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "leaderboard.json"
+    try:
+        doc = json.loads(p.read_text())
+    except OSError as e:
+        raise ConfigError(f"cannot read the result {str(p)!r}: {e.strerror or e}") from None
+    except ValueError as e:
+        raise ConfigError(f"the result {str(p)!r} is not JSON: {e}") from None
+    if not isinstance(doc, dict) or "rows" not in doc or "provenance" not in doc:
+        raise ConfigError(f"{str(p)!r} is not a leaderboard result (no `rows` and `provenance`)")
+    return doc
+
+
+def merge_results(paths: Sequence[str | Path], out: Path | None) -> Leaderboard:
+    """One page from several runs of the same suite (``taps leaderboard --merge A B ...``).
+
+    The runs must agree on the suite hash and the seeds; the first names the suite, and each
+    agent must come from one run only. A mismatch is a :class:`~taps_gym.errors.ConfigError`
+    that names what differs (the scenario and field, or the seeds, or the agent).
+    """
+    if len(paths) < 2:
+        raise ConfigError(f"`--merge` needs two results or more, got {len(paths)}")
+    docs = [(str(p), load_result(p)) for p in paths]
+    first_name, first = docs[0]
+    prov0 = first["provenance"]
+    for name, doc in docs[1:]:
+        prov = doc["provenance"]
+        if prov.get("suite_hash") != prov0.get("suite_hash"):
+            raise ConfigError(
+                f"cannot merge {name!r} into {first_name!r}: different suites "
+                f"(suite hash {prov.get('suite_hash')} against {prov0.get('suite_hash')}; "
+                f"{_suite_difference(prov0, prov)})"
+            )
+        if list(prov.get("seeds", [])) != list(prov0.get("seeds", [])):
+            raise ConfigError(
+                f"cannot merge {name!r} into {first_name!r}: different seeds "
+                f"({prov.get('seeds')} against {prov0.get('seeds')})"
+            )
+    agents: list[str] = []
+    rows: list[Row] = []
+    origins: dict[str, Any] = {}
+    source: dict[str, str] = {}
+    for name, doc in docs:
+        run_agents = list(dict.fromkeys(r["agent"] for r in doc["rows"]))
+        for a in run_agents:
+            if a in source and a != "passive":
+                raise ConfigError(
+                    f"agent {a!r} is in both {source[a]!r} and {name!r}: merge runs of different agents"
+                )
+            if a in source:  # passive is in every run: keep the first run's rows
+                continue
+            source[a] = name
+            agents.append(a)
+            rows += [Row.from_json(r) for r in doc["rows"] if r["agent"] == a]
+            o = doc["provenance"].get("origins", {}).get(a)
+            if o is not None:
+                origins[a] = o
+    scen = [str(k) for k in prov0.get("scenarios", {})] or list(dict.fromkeys(r.scenario for r in rows))
+    suite = Suite(name=str(prov0.get("suite", "merged")), description="merged", scenarios=())
+    board = Leaderboard(suite=suite, agents=agents, seeds=list(prov0.get("seeds", [])), out=out)
+    board.rows = sorted(
+        rows,
+        key=lambda r: (scen.index(r.scenario) if r.scenario in scen else len(scen), agents.index(r.agent)),
+    )
+    board.bounds = {k: BoundResult.from_dict(v) for k, v in (first.get("bounds") or {}).items()}
+    board.origins = origins
+    board.info = {**prov0, "merged_from": [Path(n).name for n, _ in docs], "agents": agents}
+    board.complete = all(doc.get("complete") for _, doc in docs)
+    board.write()
+    return board
+
+
+def _suite_difference(a: dict[str, Any], b: dict[str, Any]) -> str:
+    """The first difference of two results' scenarios, in words."""
+    sa, sb = a.get("scenarios") or {}, b.get("scenarios") or {}
+    if list(sa) != list(sb):
+        return f"scenarios {list(sa)} against {list(sb)}"
+    for key in sa:
+        for field_name in sorted(set(sa[key]) | set(sb[key])):
+            if sa[key].get(field_name) != sb[key].get(field_name):
+                return f"scenario {key!r}: {field_name} {sa[key].get(field_name)!r} against {sb[key].get(field_name)!r}"
+    va, vb = a.get("versions", {}).get("taps_gym"), b.get("versions", {}).get("taps_gym")
+    if va != vb:
+        return f"taps_gym {va} against {vb}"
+    return "the scenario records agree; the hashes were made by different versions"
+
+
 def _slug(name: str) -> str:
     return name.replace("/", "__").replace("@", "_at_").replace("+", "_")
 
 
 __all__ = [
     "AgentFactory",
+    "AgentSummary",
     "Executor",
     "Leaderboard",
     "LocalExecutor",
     "Row",
+    "attach_bound",
     "available_agents",
     "evaluate",
+    "load_result",
+    "merge_results",
     "parse_agent",
     "plot_summary",
     "render_html",

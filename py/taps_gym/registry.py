@@ -44,6 +44,7 @@ __all__ = [
     "data_dir",
     "from_portable",
     "hyperparameter_file",
+    "onnx_manifest",
     "parse_agent",
     "policies_dir",
     "portable_path",
@@ -274,9 +275,13 @@ class AgentFactory:
     policy: Any = None
     """A policy's loaded object (``None`` for the built-in controllers): what a loop without an
     env, such as the deploy host, runs on the observation it builds."""
+    origin: dict[str, Any] = field(default_factory=dict)
+    """Where the agent comes from, for the result's provenance: ``source`` (built-in, shipped
+    policy, ONNX file, SB3 zip), each file it loads with its SHA-256, its manifest, its suites."""
 
     def __post_init__(self) -> None:
         self.label = self.label or self.name
+        self.origin = self.origin or {"spec": self.name, "source": "built-in"}
 
     def check_suite(self, suite: str) -> str | None:
         """A warning when the agent declares suites and ``suite`` is not one of them, else ``None``."""
@@ -300,16 +305,76 @@ def _policy_factory(name: str, policy: Any, label: str) -> AgentFactory:
     return AgentFactory(name, build, options, label, policy=policy)
 
 
-def _onnx_factory(name: str, onnx: Path) -> AgentFactory:
+#: The keys of an ONNX policy's manifest (:func:`onnx_manifest`).
+MANIFEST_KEYS = ("name", "suites", "observation", "source", "description")
+
+
+def onnx_manifest(onnx: Path) -> dict[str, Any] | None:
+    """The manifest beside an external ONNX policy, if there is one: ``NAME.json`` next to
+    ``NAME.onnx``, else ``manifest.json`` in its folder.
+
+    A manifest is a small JSON object: ``name`` (how the page names the policy), ``suites``
+    (what it was trained on), ``observation`` (the env options it reads: ``obs_mode``,
+    ``preview_steps``, ``scaled``), ``source`` (where it comes from: a paper, a repository, a
+    team) and ``description``. Unknown keys and wrong types are a ``ConfigError`` naming them.
+    """
+    for path in (onnx.with_suffix(".json"), onnx.parent / "manifest.json"):
+        if not path.is_file():
+            continue
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"the manifest {path.name!r} of {onnx.name!r} cannot be read: {e}") from None
+        if not isinstance(doc, dict):
+            raise ConfigError(
+                f"the manifest {path.name!r} must be a JSON object (keys: {', '.join(MANIFEST_KEYS)})"
+            )
+        unknown = sorted(set(doc) - set(MANIFEST_KEYS))
+        if unknown:
+            raise ConfigError(
+                f"the manifest {path.name!r} has unknown key(s) {', '.join(unknown)} (allowed: {', '.join(MANIFEST_KEYS)})"
+            )
+        for key, kind in (("name", str), ("source", str), ("description", str), ("observation", dict)):
+            if key in doc and not isinstance(doc[key], kind):
+                raise ConfigError(
+                    f"invalid value for `{key}` in the manifest {path.name!r}: {doc[key]!r} (allowed: a {kind.__name__})"
+                )
+        suites = doc.get("suites")
+        if suites is not None and not (isinstance(suites, list) and all(isinstance(x, str) for x in suites)):
+            raise ConfigError(
+                f"invalid value for `suites` in the manifest {path.name!r}: {suites!r} (allowed: a list of suite names)"
+            )
+        return {**doc, "file": path.name}
+    return None
+
+
+def _onnx_factory(name: str, onnx: Path, source: str = "ONNX file") -> AgentFactory:
     """An exported policy (``onnx:PATH``, a ``.onnx`` path, or a shipped policy without torch)."""
     from taps_gym import agents
+    from taps_gym.provenance import agent_origin
 
     if not onnx.is_file():
         raise ConfigError(f"agent {name!r}: no such ONNX file {str(onnx)!r}")
     policy = agents.OnnxPolicy(str(onnx))
+    manifest = onnx_manifest(onnx) if source == "ONNX file" else None
     label = f"{onnx.parent.name} (ONNX)" if onnx.name == "policy.onnx" else f"{onnx.stem} (ONNX)"
+    if manifest is not None:
+        # The file's own observation options are what the policy runs on; a manifest that
+        # says otherwise describes another policy.
+        for key, value in (manifest.get("observation") or {}).items():
+            have = policy.env_options.get(key)
+            if have is None or str(have).lower() != str(value).lower():
+                raise ConfigError(
+                    f"the manifest {manifest['file']!r} says `observation.{key}` = {value!r}, the ONNX "
+                    f"file {onnx.name!r} has {have!r} (allowed keys: {', '.join(policy.env_options)}, equal to the file's)"
+                )
+        label = f"{manifest['name']} (ONNX)" if manifest.get("name") else label
     factory = _policy_factory(name, policy, label)
-    factory.suites = list(getattr(policy, "suites", None) or []) or None
+    suites = (manifest or {}).get("suites") or list(getattr(policy, "suites", None) or [])
+    factory.suites = list(suites) or None
+    factory.origin = agent_origin(
+        name, {"onnx": onnx}, source=source, suites=factory.suites, manifest=manifest
+    )
     return factory
 
 
@@ -318,7 +383,12 @@ def _sb3_factory(name: str, path: Path) -> AgentFactory:
         from taps_gym.train import load_policy
 
         policy = load_policy(path)
-    return _policy_factory(name, policy, f"{policy.name} ({policy.algo.upper()})")
+    from taps_gym.provenance import agent_origin
+
+    factory = _policy_factory(name, policy, f"{policy.name} ({policy.algo.upper()})")
+    zip_path = path / "model.zip" if path.is_dir() else path
+    factory.origin = agent_origin(name, {"zip": zip_path} if zip_path.is_file() else None, source="SB3 zip")
+    return factory
 
 
 def resolve_agent(name: str, **defaults: Any) -> AgentFactory:
@@ -351,10 +421,11 @@ def resolve_agent(name: str, **defaults: Any) -> AgentFactory:
         if (shipped / "model.zip").is_file() and extras.available("rl"):
             factory = _sb3_factory(name, shipped)
         elif (onnx := _onnx_file(shipped)) is not None:
-            factory = _onnx_factory(name, onnx)
+            factory = _onnx_factory(name, onnx, source="shipped policy")
         else:
             raise MissingExtraError(f"the shipped policy {kind!r}", "rl")
         factory.suites = shipped_policy_suites(kind) or factory.suites
+        factory.origin = {**factory.origin, "source": "shipped policy", "suites": factory.suites}
         return factory
     path = Path(kind)
     if kind.endswith(".zip") or path.is_file() or (path.is_dir() and (path / "model.zip").is_file()):

@@ -576,10 +576,9 @@ def plot_performance_profile(
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="lower right")
     ax.set_title(title or "Performance profiles (shaded: confidence interval)")
-    fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
+    fig.savefig(out, bbox_inches="tight")
     plt.close(fig)
     return out
 
@@ -628,9 +627,8 @@ def plot_improvement_matrix(
     ax.set_ylabel("agent i")
     fig.colorbar(image, ax=ax, label="P(i better than j)")
     ax.set_title(title or "Probability of improvement P(row better than column)", fontsize=10)
-    fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
+    fig.savefig(out, bbox_inches="tight")
     plt.close(fig)
     return out
