@@ -33,10 +33,19 @@
 //!
 //! Why this method (measured 2026-12, 1500-step `sine/step`, release, one core): clarabel's
 //! KKT factorizations of ~100k rows cost 1.5–2 s per episode (13–16 iterations); the Riccati
-//! interior point takes 9–15 iterations of ~16 ms (one 22-state recursion, ~27k multiply-adds
-//! per step), 140–250 ms per episode, the same J* to 1e-10. A dual active-set method on the
-//! fixed factorization (sweeps as the dual Hessian's products) would be cheaper per iteration
-//! but its conditioning (extension and command limits active together) was not measured.
+//! interior point takes 9 (default preset) or 15 (vehicle) iterations, the same J* to 1e-10.
+//! Each recursion step reads A's and B's exact zeros (`Pattern`, checked at run time, dense
+//! products for a model without them): the car's A is block upper triangular (dense body and
+//! wheel rows, each actuator a 2 × 2 block), so of P·A the actuator rows are needed only over
+//! the actuator columns, and of AᵀPA only the lower triangle, all in fixed-width register
+//! accumulators over preallocated arrays: ~13k multiply-adds a step instead of ~28k, and
+//! 85–110 ms per episode (default) and 150–170 ms (vehicle) instead of 150–170 and 250–320 ms
+//! (1.6–2.0×, `examples/bound_speed.rs`, same loaded machine). Summed as column axpys with a
+//! store per entry the same flop cut was slower than nalgebra's dense products (200 ms). The
+//! sweeps' Aᵀp uses the pattern too, A x stays dense (not measured apart). A better starting
+//! point was not tried. A dual active-set method on the fixed factorization (sweeps as the
+//! dual Hessian's products) would be cheaper per iteration but its conditioning (extension and
+//! command limits active together) was not measured.
 //!
 //! **What it bounds.** J* is the least cost over every sequence of commands that keeps the
 //! plant's limits from acting, on the same car, road and reference: every agent whose run
@@ -450,6 +459,8 @@ struct Lq {
     x0: Vx,
     /// y_d(1..T).
     yd: Vec<Vy>,
+    /// The zero pattern of `a` and `b`, for the products of the recursion and the sweeps.
+    pat: Pattern,
 }
 
 impl Lq {
@@ -470,6 +481,7 @@ impl Lq {
         let hx = (hx + hx.transpose()) * 0.5;
         let hu = Mu::from_diagonal(&Vu::from(weights.r)) * 2.0;
         Self {
+            pat: Pattern::new(&a, &b),
             a,
             b,
             c,
@@ -509,6 +521,160 @@ impl Lq {
         }
         j
     }
+}
+
+/// The zero pattern of the model's A (22 × 22) and B (22 × 4), read from their exact zeros, so
+/// that the recursion skips what is zero. The car's A is block upper triangular: the body and
+/// wheel rows (0..14) are dense, each actuator's two rows (extension `UP+j`, speed `UPD+j`)
+/// depend only on that actuator's two states, and B's actuator rows only on its own command.
+/// Nothing is assumed: a row of A with more than [`Pattern::SPARSE_ROW`] nonzeros is treated as
+/// dense, so a dense A gives the dense products (in the same fixed-width kernels).
+#[derive(Debug, Clone)]
+struct Pattern {
+    /// A by rows: `ar[l][c]` = A[l, c].
+    ar: [[f64; NX]; NX],
+    /// The rows of A taken whole.
+    dense: Vec<usize>,
+    /// The nonzeros (row, column, value) of the other rows.
+    sparse: Vec<(usize, usize, f64)>,
+    /// Row i of A is zero in columns 0..TAIL_FROM: M = P A is needed there only from TAIL_FROM.
+    tail: [bool; NX],
+    /// The nonzeros (row, value) of A's columns, column c at `a_nz[a_ptr[c]..a_ptr[c + 1]]`.
+    a_nz: Vec<(usize, f64)>,
+    a_ptr: [usize; NX + 1],
+    /// The nonzeros (row, value) of B's columns, column j at `b_nz[b_ptr[j]..b_ptr[j + 1]]`.
+    b_nz: Vec<(usize, f64)>,
+    b_ptr: [usize; NU + 1],
+}
+
+/// The width of the last columns [`Pattern::tail`] rows of M = P A are formed over.
+const TAIL: usize = NX - UP;
+
+/// `y += a x` over a fixed width (kept in registers by the callers' accumulators).
+#[inline(always)]
+fn axpy<const L: usize>(a: f64, x: &[f64; L], y: &mut [f64; L]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        *y += a * x;
+    }
+}
+
+impl Pattern {
+    /// Rows of A with at most this many nonzeros are used entry by entry.
+    const SPARSE_ROW: usize = 4;
+
+    fn new(a: &Mx, b: &Mb) -> Self {
+        let ar: [[f64; NX]; NX] = std::array::from_fn(|l| std::array::from_fn(|c| a[(l, c)]));
+        let mut dense = Vec::new();
+        let mut sparse = Vec::new();
+        for (l, row) in ar.iter().enumerate() {
+            let nz = row.iter().filter(|v| **v != 0.0).count();
+            if nz > Self::SPARSE_ROW {
+                dense.push(l);
+            } else {
+                for (c, v) in row.iter().enumerate() {
+                    if *v != 0.0 {
+                        sparse.push((l, c, *v));
+                    }
+                }
+            }
+        }
+        let tail = std::array::from_fn(|i| ar[i].iter().take(NX - TAIL).all(|v| *v == 0.0));
+        let mut a_nz = Vec::new();
+        let mut a_ptr = [0; NX + 1];
+        for c in 0..NX {
+            for i in 0..NX {
+                if a[(i, c)] != 0.0 {
+                    a_nz.push((i, a[(i, c)]));
+                }
+            }
+            a_ptr[c + 1] = a_nz.len();
+        }
+        let mut b_nz = Vec::new();
+        let mut b_ptr = [0; NU + 1];
+        for j in 0..NU {
+            for i in 0..NX {
+                if b[(i, j)] != 0.0 {
+                    b_nz.push((i, b[(i, j)]));
+                }
+            }
+            b_ptr[j + 1] = b_nz.len();
+        }
+        Self {
+            ar,
+            dense,
+            sparse,
+            tail,
+            a_nz,
+            a_ptr,
+            b_nz,
+            b_ptr,
+        }
+    }
+
+    /// The nonzeros (row, value) of A's column `c`.
+    #[inline(always)]
+    fn a_col(&self, c: usize) -> &[(usize, f64)] {
+        self.a_nz
+            .get(self.a_ptr[c]..self.a_ptr[c + 1])
+            .unwrap_or(&[])
+    }
+
+    /// The nonzeros (row, value) of B's column `j`.
+    #[inline(always)]
+    fn b_col(&self, j: usize) -> &[(usize, f64)] {
+        self.b_nz
+            .get(self.b_ptr[j]..self.b_ptr[j + 1])
+            .unwrap_or(&[])
+    }
+
+    /// The last `L` entries of vᵀA = Σ_l v[l] A[l, :].
+    #[inline(always)]
+    fn vta<const L: usize>(&self, v: &[f64; NX]) -> [f64; L] {
+        let mut acc = [0.0; L];
+        for &l in &self.dense {
+            if let Some(row) = self.ar[l].last_chunk::<L>() {
+                axpy(v[l], row, &mut acc);
+            }
+        }
+        for &(l, c, a) in &self.sparse {
+            if let Some(y) = (c + L).checked_sub(NX).and_then(|i| acc.get_mut(i)) {
+                *y += v[l] * a;
+            }
+        }
+        acc
+    }
+
+    /// Aᵀ p.
+    fn a_tr_mul(&self, p: &Vx) -> Vx {
+        Vx::from(self.vta::<NX>(&p.data.0[0]))
+    }
+}
+
+/// One column of the lower triangle of P(k) = Q_k + AᵀM − KᵀK over its last `L` rows (which
+/// hold the diagonal): `col` holds Q_k and receives the sum.
+#[inline(always)]
+fn lower_column<const L: usize>(
+    pat: &Pattern,
+    c: usize,
+    m: &[[f64; NX]; NX],
+    kt: &[[f64; NX]; NU],
+    col: &mut [f64; NX],
+) {
+    let Some(dst) = col.last_chunk_mut::<L>() else {
+        return;
+    };
+    let mut acc = *dst;
+    for &(i, a) in pat.a_col(c) {
+        if let Some(mi) = m.get(i).and_then(|r| r.last_chunk::<L>()) {
+            axpy(a, mi, &mut acc);
+        }
+    }
+    for kj in kt {
+        if let Some(kw) = kj.last_chunk::<L>() {
+            axpy(-kj[c], kw, &mut acc);
+        }
+    }
+    *dst = acc;
 }
 
 /// Cholesky factor L (lower) of a positive definite 4 × 4 matrix.
@@ -590,37 +756,116 @@ impl Factor {
     }
 
     /// Factorizes with the stage Hessians `hx + ΔQ_k` (x(k), k = 1..T), `ΔS_k`, `hu + ΔR_k`
-    /// (u(k), k = 0..T−1), the Δ added by `stage(k, ΔQ, ΔS, ΔR)` onto the given matrices.
+    /// (u(k), k = 0..T−1), the Δ added by `stage(k, ΔQ, ΔS, ΔR)` onto the given matrices
+    /// (ΔQ symmetric).
+    ///
+    /// Each step forms only what the recursion needs, in preallocated fixed-width arrays summed
+    /// in registers, skipping A's and B's exact zeros ([`Pattern`]): PB by columns; R̃ = R +
+    /// Bᵀ(PB); S̃ = S + (PB)ᵀA by rows; K = L⁻¹S̃; M = P A by rows (for the car, its actuator
+    /// rows only over the actuator columns, all AᵀM needs of them); and of P(k) = Q_k + AᵀM −
+    /// KᵀK the lower triangle only (column c over a window of rows from at most c, as
+    /// Σ A[i, c] M[i, ·] over A's column c nonzeros), then mirrored: P exactly symmetric.
     fn factor<F>(&mut self, lq: &Lq, hx: &Mx, hu: &Mu, mut stage: F) -> Result<()>
     where
         F: FnMut(usize, &mut Mx, &mut Mux, &mut Mu),
     {
         let n = lq.steps();
+        let pat = &lq.pat;
         let mut p = *hx;
         let mut s = Mux::zeros();
         let mut r = Mu::zeros();
         stage(n, &mut p, &mut s, &mut r);
-        for k in (0..n).rev() {
-            let pb: Mb = p * lq.b;
-            let mut q = *hx;
+        // Symmetric from here on: each column of P is its row.
+        mirror_lower(&mut p);
+        let mut next = Mx::zeros();
+        let mut m = [[0.0; NX]; NX];
+        let mut pb = [[0.0; NX]; NU];
+        let mut kt = [[0.0; NX]; NU];
+        for (k, (se_k, l_k)) in self.se.iter_mut().zip(self.l.iter_mut()).enumerate().rev() {
+            next.copy_from(hx);
             let mut s = Mux::zeros();
             let mut r = *hu;
-            stage(k, &mut q, &mut s, &mut r);
-            let re = r + lq.b.tr_mul(&pb);
-            let se = s + pb.tr_mul(&lq.a);
-            let l = chol(&re).ok_or_else(|| AgentError::Numerical {
+            stage(k, &mut next, &mut s, &mut r);
+            let pc = &p.data.0;
+            // PB by columns: Σ B[l, j] P[:, l].
+            for (j, col) in pb.iter_mut().enumerate() {
+                let mut acc = [0.0; NX];
+                for &(l, b) in pat.b_col(j) {
+                    if let Some(pl) = pc.get(l) {
+                        axpy(b, pl, &mut acc);
+                    }
+                }
+                *col = acc;
+            }
+            // R̃ = R + Bᵀ(PB), its lower triangle, mirrored.
+            for j in 0..NU {
+                for j2 in 0..=j {
+                    let mut v = 0.0;
+                    for &(l, b) in pat.b_col(j) {
+                        v += b * pb[j2][l];
+                    }
+                    r[(j, j2)] += v;
+                }
+            }
+            for j in 0..NU {
+                for j2 in j + 1..NU {
+                    r[(j, j2)] = r[(j2, j)];
+                }
+            }
+            // S̃ = S + (PB)ᵀA by rows, into kt.
+            for (j, row) in kt.iter_mut().enumerate() {
+                *row = pat.vta::<NX>(&pb[j]);
+                for (c, v) in row.iter_mut().enumerate() {
+                    *v += s[(j, c)];
+                    se_k[(j, c)] = *v;
+                }
+            }
+            let l = chol(&r).ok_or_else(|| AgentError::Numerical {
                 what: "the clairvoyant bound's Riccati recursion",
                 detail: format!("R + BᵀPB is not positive definite at step {k}"),
             })?;
-            if k > 0 {
-                let pa = p * lq.a;
-                let mut kt = se;
-                lsolve(&l, &mut kt);
-                let next = q + lq.a.tr_mul(&pa) - kt.tr_mul(&kt);
-                p = (next + next.transpose()) * 0.5;
+            *l_k = l;
+            if k == 0 {
+                break;
             }
-            self.se[k] = se;
-            self.l[k] = l;
+            // K = L⁻¹ S̃ by rows (forward substitution on kt in place).
+            for j in 0..NU {
+                let (done, rest) = kt.split_at_mut(j);
+                let Some(row) = rest.first_mut() else {
+                    continue;
+                };
+                for (j2, src) in done.iter().enumerate() {
+                    axpy(-l[(j, j2)], src, row);
+                }
+                let d = 1.0 / l[(j, j)];
+                for v in row.iter_mut() {
+                    *v *= d;
+                }
+            }
+            // M = P A by rows.
+            for (i, mi) in m.iter_mut().enumerate() {
+                if pat.tail[i] {
+                    if let Some(dst) = mi.last_chunk_mut::<TAIL>() {
+                        *dst = pat.vta::<TAIL>(&pc[i]);
+                    }
+                } else {
+                    *mi = pat.vta::<NX>(&pc[i]);
+                }
+            }
+            // P(k) = Q_k + AᵀM − KᵀK, lower triangle by columns: column c over its last L rows,
+            // L ≥ NX − c, and L ≤ TAIL from column UP on (where M's tail rows enter).
+            for (c, col) in next.data.0.iter_mut().enumerate() {
+                match c {
+                    0..=3 => lower_column::<22>(pat, c, &m, &kt, col),
+                    4..=7 => lower_column::<18>(pat, c, &m, &kt, col),
+                    8..=11 => lower_column::<14>(pat, c, &m, &kt, col),
+                    12..=13 => lower_column::<10>(pat, c, &m, &kt, col),
+                    14..=17 => lower_column::<8>(pat, c, &m, &kt, col),
+                    _ => lower_column::<4>(pat, c, &m, &kt, col),
+                }
+            }
+            mirror_lower(&mut next);
+            std::mem::swap(&mut p, &mut next);
         }
         Ok(())
     }
@@ -636,7 +881,7 @@ impl Factor {
             if k > 0 {
                 let mut y = re;
                 cholsolve(&self.l[k], &mut y);
-                p = gx[k] + lq.a.tr_mul(&p) - self.se[k].tr_mul(&y);
+                p = gx[k] + lq.pat.a_tr_mul(&p) - self.se[k].tr_mul(&y);
             }
         }
         let mut x = Vx::zeros();
@@ -648,6 +893,15 @@ impl Factor {
             du[k] = u;
             x = lq.a * x + lq.b * u;
             dx[k + 1] = x;
+        }
+    }
+}
+
+/// Copies the lower triangle of `m` onto its upper one.
+fn mirror_lower(m: &mut Mx) {
+    for c in 1..NX {
+        for r in 0..c {
+            m[(r, c)] = m[(c, r)];
         }
     }
 }
@@ -1161,4 +1415,166 @@ pub fn clairvoyant_bound(
         max_violation: limits.violation(&signals.x0, &u, &xs),
         u,
     })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    /// The recursion of [`Factor::factor`] in plain dense products, as the reference.
+    fn dense_factor<F>(lq: &Lq, hx: &Mx, hu: &Mu, mut stage: F) -> (Vec<Mux>, Vec<Mu>)
+    where
+        F: FnMut(usize, &mut Mx, &mut Mux, &mut Mu),
+    {
+        let n = lq.steps();
+        let (mut se_all, mut l_all) = (vec![Mux::zeros(); n], vec![Mu::identity(); n]);
+        let mut p = *hx;
+        let (mut s, mut r) = (Mux::zeros(), Mu::zeros());
+        stage(n, &mut p, &mut s, &mut r);
+        for k in (0..n).rev() {
+            let pb: Mb = p * lq.b;
+            let mut q = *hx;
+            let mut s = Mux::zeros();
+            let mut r = *hu;
+            stage(k, &mut q, &mut s, &mut r);
+            let re = r + lq.b.tr_mul(&pb);
+            let se = s + pb.tr_mul(&lq.a);
+            let l = chol(&re).unwrap();
+            if k > 0 {
+                let mut kt = se;
+                lsolve(&l, &mut kt);
+                let next = q + lq.a.tr_mul(&(p * lq.a)) - kt.tr_mul(&kt);
+                p = (next + next.transpose()) * 0.5;
+            }
+            se_all[k] = se;
+            l_all[k] = l;
+        }
+        (se_all, l_all)
+    }
+
+    /// A small episode on a model `(a, b)` with the cost of the default weights.
+    fn episode(a: Mx, b: Mb, steps: usize) -> Lq {
+        let model = DiscreteModel::new(&taps_env_core::VehicleParams::default(), 0.01).unwrap();
+        let c = Mc::from_fn(|i, j| model.c[(i, j)]);
+        let w = CostWeights::default();
+        let qy = Vy::from(w.q);
+        let hx = c.tr_mul(&Mc::from_fn(|i, j| qy[i] * c[(i, j)])) * 2.0;
+        Lq {
+            pat: Pattern::new(&a, &b),
+            a,
+            b,
+            c,
+            hx: (hx + hx.transpose()) * 0.5,
+            hu: Mu::from_diagonal(&Vu::from(w.r)) * 2.0,
+            qy,
+            d: vec![Vx::zeros(); steps],
+            x0: Vx::zeros(),
+            yd: vec![Vy::zeros(); steps],
+        }
+    }
+
+    /// The pattern-aware factorization and sweeps equal the dense ones, with stage terms like
+    /// the interior point's (diagonal weights and a move row's cross term).
+    fn check(lq: &Lq, what: &str) {
+        let n = lq.steps();
+        let stage = |k: usize, q: &mut Mx, s: &mut Mux, r: &mut Mu| {
+            let w = 1.0 + (k % 7) as f64;
+            for j in 0..NU {
+                q[(UP + j, UP + j)] += w;
+                r[(j, j)] += 0.5 * w;
+                for c in 0..NX {
+                    let v = 0.01 * w * lq.a[(UP + j, c)];
+                    s[(j, c)] += v;
+                }
+            }
+        };
+        let mut f = Factor::new(n);
+        f.factor(lq, &lq.hx, &lq.hu, stage).unwrap();
+        let (se, l) = dense_factor(lq, &lq.hx, &lq.hu, stage);
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + b.abs());
+        for k in 0..n {
+            for (a, b) in f.se[k].iter().zip(se[k].iter()) {
+                assert!(close(*a, *b), "{what}: S̃ at step {k}: {a} vs {b}");
+            }
+            for (a, b) in f.l[k].iter().zip(l[k].iter()) {
+                assert!(close(*a, *b), "{what}: L at step {k}: {a} vs {b}");
+            }
+        }
+        let gx: Vec<Vx> = (0..=n)
+            .map(|k| Vx::from_fn(|i, _| ((i + k) % 5) as f64 - 2.0))
+            .collect();
+        let gu: Vec<Vu> = (0..n)
+            .map(|k| Vu::from_fn(|j, _| ((j + k) % 3) as f64))
+            .collect();
+        let (mut dx, mut du) = (vec![Vx::zeros(); n + 1], vec![Vu::zeros(); n]);
+        f.solve(lq, &gx, &gu, &mut dx, &mut du);
+        // The same sweep through the dense Aᵀ.
+        let mut p = gx[n];
+        let mut re = vec![Vu::zeros(); n];
+        for k in (0..n).rev() {
+            re[k] = gu[k] + lq.b.tr_mul(&p);
+            if k > 0 {
+                let mut y = re[k];
+                cholsolve(&l[k], &mut y);
+                p = gx[k] + lq.a.tr_mul(&p) - se[k].tr_mul(&y);
+            }
+        }
+        let mut x = Vx::zeros();
+        for k in 0..n {
+            let mut u = se[k] * x + re[k];
+            cholsolve(&l[k], &mut u);
+            let u = -u;
+            assert!(
+                (u - du[k]).amax() <= 1e-9 * (1.0 + u.amax()),
+                "{what}: u at {k}"
+            );
+            x = lq.a * x + lq.b * u;
+        }
+    }
+
+    #[test]
+    fn the_pattern_is_the_cars_block_structure_and_the_factor_is_the_dense_one() {
+        for params in [
+            taps_env_core::VehicleParams::default(),
+            taps_env_core::VehicleParams::vehicle(),
+        ] {
+            let model = DiscreteModel::new(&params, 0.01).unwrap();
+            let a = Mx::from_fn(|i, j| model.ad[(i, j)]);
+            let b = Mb::from_fn(|i, j| model.bd[(i, j)]);
+            let lq = episode(a, b, 40);
+            assert_eq!(lq.pat.dense, (0..UP).collect::<Vec<_>>());
+            assert_eq!(lq.pat.sparse.len(), 2 * 2 * NU);
+            assert!((0..NX).all(|i| lq.pat.tail[i] == (i >= UP)));
+            check(&lq, "car");
+        }
+    }
+
+    #[test]
+    fn a_dense_model_falls_back_to_the_dense_products() {
+        // A deterministic dense A (no zero anywhere, stable) and B.
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            0.05 + 0.9 * ((state >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        let a = Mx::from_fn(|i, j| if i == j { 0.5 } else { 0.0 } + 0.02 * next());
+        let b = Mb::from_fn(|_, _| next());
+        let lq = episode(a, b, 40);
+        assert_eq!(lq.pat.dense.len(), NX);
+        assert!(lq.pat.sparse.is_empty() && lq.pat.tail.iter().all(|t| !t));
+        check(&lq, "dense");
+        // A dense row among the actuator rows: no tail for it, the rest unchanged.
+        let model = DiscreteModel::new(&taps_env_core::VehicleParams::default(), 0.01).unwrap();
+        let mut a = Mx::from_fn(|i, j| model.ad[(i, j)]);
+        for c in 0..NX {
+            a[(UPD + 1, c)] += 1e-3 * next();
+        }
+        let b = Mb::from_fn(|i, j| model.bd[(i, j)] + if i == UP { 1e-3 } else { 0.0 });
+        let lq = episode(a, b, 40);
+        assert!(!lq.pat.tail[UPD + 1] && lq.pat.tail[UPD]);
+        check(&lq, "one dense actuator row");
+    }
 }

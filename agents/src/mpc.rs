@@ -1,5 +1,6 @@
 //! Model predictive control (paper eqs. 23–30): the condensed QP over a horizon
-//! N, solved with clarabel.
+//! N, solved by the dual active-set solver of [`crate::qp`] (clarabel as the
+//! reference and the fallback).
 //!
 //! Decision `U = [u(k|k); …; u(k+N−1|k)]` (4N). With the internal model of eq. 9
 //! the predictions are `X = M x + O U + N_w W` (eq. 28) with the errata fixed:
