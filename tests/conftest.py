@@ -12,6 +12,7 @@ import os
 import re
 import shutil
 import subprocess
+import tempfile
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -39,6 +40,10 @@ Q_DEFAULT = np.diag([4e4, 0.04, 4e4, 0.04, 4e4, 0.04])
 R_DEFAULT = 100.0 * np.eye(4)
 
 NX, NU, NW, NY = 22, 4, 4, 6
+
+# The clairvoyant bounds the tests compute are cached in a folder of this run, never in the
+# user's ~/.cache (a test must not read what another run or build wrote).
+os.environ["TAPS_CACHE_DIR"] = tempfile.mkdtemp(prefix="taps-test-cache-")
 # State indices (docs/design.md §2, eq. 7).
 Z, ZD, TH, THD, PH, PHD = range(6)
 ZW, ZWD, UP, UPD = 6, 10, 14, 18

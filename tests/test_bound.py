@@ -11,7 +11,7 @@ import clarabel
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import foh_gamma1, numpy_model, zoh
+from conftest import foh_gamma1, numpy_model, write_profile, zoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from taps_gym import bound as bd
@@ -128,6 +128,16 @@ def test_the_bound_is_the_dense_qp_optimum_on_every_road_kind(name, preset):
     assert got.j_star[0] == pytest.approx(want, rel=1e-6), (got.method, got.j_star[0], want)
     assert got.lower[0] <= got.j_star[0] * (1 + 1e-12)
     assert got.max_violation[0] < 1e-7
+
+
+def test_the_bound_is_the_dense_qp_optimum_on_a_measured_profile(tmp_path):
+    x = np.arange(0.0, 40.0, 0.05)
+    rows = np.column_stack([x, 0.04 * np.sin(2.1 * x) + 0.01 * np.sin(7.3 * x), 0.03 * np.cos(1.7 * x)])
+    path = write_profile(tmp_path / "profile.csv", rows)
+    spec = _spec("profile/step", 1.5, road_options={"path": str(path)})
+    got = bd.clairvoyant_bound(spec, [0], signals=True)
+    want = dense_bound(got.signals[0], spec.dt, *_weights(spec))
+    assert got.j_star[0] == pytest.approx(want, rel=1e-6), (got.method, got.j_star[0], want)
 
 
 def test_the_episode_the_bound_reads_is_the_envs_own():

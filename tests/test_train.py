@@ -188,6 +188,11 @@ def test_train_resume_and_load(tmp_path):
     assert cfg["train_env"]["reward_scale"] == REWARD_SCALE and cfg["versions"]["stable_baselines3"]
     assert cfg["eval"]["history"] and all("cost_ratio_vs_mpc" in e for e in cfg["eval"]["history"])
     assert any("J/J_mpc" in line for line in lines)
+    # Before any training episode ends the line says so, never "nan" (3 cars, 200-step episodes:
+    # the first evaluation at 256 steps comes before any episode has ended).
+    progress = [line for line in lines if "train ep J" in line]
+    assert progress and not any("nan" in line for line in progress), progress
+    assert "no episode ended yet" in progress[0]
     assert (out / "model.zip").is_file() and (out / "vecnormalize.pkl").is_file()
     assert list((out / "tb").glob("ppo_1/events.out.tfevents.*"))
     assert (out / "best" / "model.zip").is_file()

@@ -20,13 +20,15 @@ What it bounds (docs/design.md, "The clairvoyant bound"):
 * On the **nonlinear plant** J* is that of the linearization about the level car, without
   the dead time: a reference point labelled ``linearized``, not a bound.
 
-Bounds are cached per suite hash (:func:`taps_gym.provenance.suite_hash`) in
-``$TAPS_CACHE_DIR`` (default ``~/.cache/taps-gym``), so a second leaderboard run on the same
-suite does not pay for them again.
+Bounds are cached per scenario hash (:func:`taps_gym.provenance.scenario_hash`: the resolved
+scenario and the package version) and build of the compiled core, in ``$TAPS_CACHE_DIR``
+(default ``~/.cache/taps-gym``), so a second leaderboard run on the same suite does not pay for
+them again.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import time
@@ -39,6 +41,7 @@ import numpy as np
 
 from taps_gym import _core
 from taps_gym.errors import TapsError
+from taps_gym.provenance import file_digest
 from taps_gym.scenarios import ScenarioSpec
 
 __all__ = [
@@ -186,7 +189,7 @@ def cached_bounds(
     """:func:`clairvoyant_bound` of ``spec`` for ``seeds``, through the cache file of
     ``scenario_hash`` (the hash of the resolved scenario and the package version): seeds
     found there are read, the others computed and added."""
-    path = cache_dir() / f"{scenario_hash}-v{BOUND_FORMAT}.json"
+    path = cache_dir() / f"{scenario_hash}-{_core_digest()}-v{BOUND_FORMAT}.json"
     seeds = [int(s) for s in seeds]
     per_seed: dict[int, dict[str, Any]] = {}
     if use_cache and path.is_file():
@@ -211,6 +214,16 @@ def cached_bounds(
                 pass
     cols = {k: [per_seed[s][k] for s in seeds] for k in _PER_SEED}
     return BoundResult.from_dict({**cols, "seeds": seeds, "scenario": spec.key, "kind": bound_kind(spec)})
+
+
+@functools.cache
+def _core_digest() -> str:
+    """The first 12 hex digits of the compiled core's SHA-256: a cache entry is only read by the
+    build that wrote it (a rebuild that changes the model or the bound changes the key)."""
+    try:
+        return file_digest(_core.__file__)[:12]
+    except (OSError, TypeError):  # no file behind the module: no cache shared across processes
+        return f"pid{os.getpid()}"
 
 
 #: The per-seed entries of a bound, as a cache file keeps them.

@@ -325,8 +325,13 @@ class Leaderboard:
             r.J_norm = r.J_mean / p.J_mean if p is not None and p.J_mean else float("nan")
             for name, _, _ in AXES:
                 if p is not None and f"{name}_rms" in r.metrics:
-                    r.metrics[f"{name}_rms_reduction"] = metrics.reduction(
-                        r.metrics[f"{name}_rms"], p.metrics[f"{name}_rms"]
+                    base = p.metrics[f"{name}_rms"]
+                    # A passive RMS of round-off (roll on a road the same under both tracks, any
+                    # axis on a flat road) has no reduction to report.
+                    r.metrics[f"{name}_rms_reduction"] = (
+                        metrics.reduction(r.metrics[f"{name}_rms"], base)
+                        if abs(base) > 1e-9
+                        else float("nan")
                     )
 
     def _regret_tasks(self, agent: str) -> list[np.ndarray]:
@@ -490,7 +495,7 @@ class Leaderboard:
         lines += table(
             "RMS reductions against passive (heave / pitch / roll, the paper's Table 7 form)",
             lambda r: " / ".join(
-                f"{r.metrics.get(f'{name}_rms_reduction', float('nan')):.0%}" for name, _, _ in AXES
+                _percent(r.metrics.get(f"{name}_rms_reduction", float("nan"))) for name, _, _ in AXES
             ),
         )
         poi = self.improvement()
@@ -591,6 +596,10 @@ class Leaderboard:
             for a, t in tasks.items()
         }
         return stats.plot_performance_profile(profiles, path, xlabel="J / J*")
+
+
+def _percent(v: float) -> str:
+    return f"{v:.0%}" if math.isfinite(v) else "–"
 
 
 def format_spread(std: float, mean: float) -> str:

@@ -123,9 +123,14 @@ def _make_callbacks():
             self.logger.record("eval/cost_ratio_vs_passive", ratio_p)
             for name, p in per.items():
                 self.logger.record(f"eval_scenario/{name}", p["vs_mpc"])
-            ep_cost = float(np.mean(self._ep_costs)) if self._ep_costs else float("nan")
+            # The mean J of the training episodes that ended since the last line; before the
+            # first episode ends (episodes longer than the evaluation interval) there is none,
+            # said as such rather than as NaN.
+            ep_text = "– (no episode ended yet)"
             if self._ep_costs:
+                ep_cost = float(np.mean(self._ep_costs))
                 self.logger.record("rollout/ep_cost_mean", ep_cost)
+                ep_text = f"{ep_cost:.4g} ({len(self._ep_costs)} episodes)"
             self._ep_costs.clear()
             self.logger.record("time/eval_seconds", time.perf_counter() - t0)
             self.logger.dump(self.num_timesteps)
@@ -146,7 +151,7 @@ def _make_callbacks():
                 self.log(
                     f"{self.tag}{self.num_timesteps:>10,d} steps {time.perf_counter() - self._t0:7.0f} s   "
                     f"J/J_mpc {ratio:8.3g} (gmean {ratio_gm:.3g})   J/J_passive {ratio_p:.3g}   "
-                    f"train ep J {ep_cost:.4g}{'   *best' if best else ''}"
+                    f"train ep J {ep_text}{'   *best' if best else ''}"
                 )
             return entry
 
