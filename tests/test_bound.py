@@ -240,9 +240,13 @@ def test_bounds_are_cached_per_scenario_hash(tmp_path, monkeypatch):
     assert list(bd.cached_bounds(spec, [0, 1], "h1").j_star) == list(first.j_star)
 
 
-def test_bad_seeds_are_named():
+def test_bad_seeds_and_threads_are_named():
     with pytest.raises(ConfigError, match="seed"):
         bd.clairvoyant_bound(_spec("flat/step", 1.0), [-1])
+    with pytest.raises(ConfigError, match="`threads`: 0"):
+        bd.clairvoyant_bound(_spec("flat/step", 1.0), [0], threads=0)
+    one = bd.clairvoyant_bound(_spec("sine/step", 1.0), [0, 1], threads=1)
+    assert list(one.j_star) == list(bd.clairvoyant_bound(_spec("sine/step", 1.0), [0, 1]).j_star)
 
 
 # --------------------------------------------------------------------------- the leaderboard on the bound

@@ -443,7 +443,21 @@ pub fn clairvoyant_bound<'py>(
     let mut cfg = sim.config().clone();
     // One car per seed, stepped by nobody: its own threads are not needed.
     cfg.threads = Some(1);
-    let pool = pool(threads)?;
+    let pool =
+        match threads {
+            Some(0) => return Err(Class::Config.err(
+                "invalid value for `threads`: 0 (allowed: an integer >= 1, or None for all cores)"
+                    .into(),
+            )),
+            // One thread is a pool of one (rayon's global pool would take every core).
+            Some(1) => Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .build()
+                    .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))?,
+            ),
+            other => pool(other)?,
+        };
     let episode = |seed: u64| -> Result<taps_env_core::EpisodeSignals, PyErr> {
         let mut car = BatchSim::new(cfg.clone(), 1).map_err(env_err)?;
         let mut obs = vec![0.0f32; car.layout().dim];
