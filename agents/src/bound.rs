@@ -558,6 +558,27 @@ fn axpy<const L: usize>(a: f64, x: &[f64; L], y: &mut [f64; L]) {
     }
 }
 
+/// The nonzeros of a NX × C matrix by columns, `(row, value)`; `ptr` (C + 1 entries) gets
+/// each column's start (CSC).
+fn column_nonzeros<const C: usize>(
+    m: &SMatrix<f64, NX, C>,
+    ptr: &mut [usize],
+) -> Vec<(usize, f64)> {
+    let mut nz = Vec::new();
+    for (c, col) in m.column_iter().enumerate() {
+        nz.extend(
+            col.iter()
+                .enumerate()
+                .filter(|(_, v)| **v != 0.0)
+                .map(|(i, v)| (i, *v)),
+        );
+        if let Some(p) = ptr.get_mut(c + 1) {
+            *p = nz.len();
+        }
+    }
+    nz
+}
+
 impl Pattern {
     /// Rows of A with at most this many nonzeros are used entry by entry.
     const SPARSE_ROW: usize = 4;
@@ -579,26 +600,10 @@ impl Pattern {
             }
         }
         let tail = std::array::from_fn(|i| ar[i].iter().take(NX - TAIL).all(|v| *v == 0.0));
-        let mut a_nz = Vec::new();
         let mut a_ptr = [0; NX + 1];
-        for c in 0..NX {
-            for i in 0..NX {
-                if a[(i, c)] != 0.0 {
-                    a_nz.push((i, a[(i, c)]));
-                }
-            }
-            a_ptr[c + 1] = a_nz.len();
-        }
-        let mut b_nz = Vec::new();
+        let a_nz = column_nonzeros(a, &mut a_ptr);
         let mut b_ptr = [0; NU + 1];
-        for j in 0..NU {
-            for i in 0..NX {
-                if b[(i, j)] != 0.0 {
-                    b_nz.push((i, b[(i, j)]));
-                }
-            }
-            b_ptr[j + 1] = b_nz.len();
-        }
+        let b_nz = column_nonzeros(b, &mut b_ptr);
         Self {
             ar,
             dense,

@@ -407,6 +407,15 @@ impl OnnxAgent {
     }
 }
 
+/// Fixed-width rows (T × W) as a 2-D float64 array.
+fn rows_to_py<'py, const W: usize>(
+    py: Python<'py>,
+    rows: &[[f64; W]],
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let flat: Vec<f64> = rows.iter().flatten().copied().collect();
+    flat.to_pyarray(py).reshape([rows.len(), W])
+}
+
 /// The clairvoyant bound J* (`taps_agents::bound`) of the episodes that `sim`'s scenario gives
 /// with `seeds` (one car each, as a batch of that size would reset them), GIL released,
 /// seeds in parallel. Returns per-seed arrays (`j_star`, `tracking`, `control`, `lower`,
@@ -521,8 +530,7 @@ pub fn clairvoyant_bound<'py>(
     if plans {
         let list = pyo3::types::PyList::empty(py);
         for (b, _) in &bounds {
-            let flat: Vec<f64> = b.u.iter().flatten().copied().collect();
-            list.append(flat.to_pyarray(py).reshape([b.u.len(), NU])?)?;
+            list.append(rows_to_py(py, &b.u)?)?;
         }
         d.set_item("plans", list)?;
     }
@@ -531,18 +539,8 @@ pub fn clairvoyant_bound<'py>(
         for e in &episodes {
             let s = PyDict::new(py);
             s.set_item("x0", e.x0.to_vec().to_pyarray(py))?;
-            let road: Vec<f64> = e.road.iter().flatten().copied().collect();
-            s.set_item(
-                "road",
-                road.to_pyarray(py)
-                    .reshape([e.road.len(), taps_env_core::model::NW])?,
-            )?;
-            let refs: Vec<f64> = e.reference.iter().flatten().copied().collect();
-            s.set_item(
-                "reference",
-                refs.to_pyarray(py)
-                    .reshape([e.reference.len(), taps_env_core::model::NY])?,
-            )?;
+            s.set_item("road", rows_to_py(py, &e.road)?)?;
+            s.set_item("reference", rows_to_py(py, &e.reference)?)?;
             s.set_item("params", crate::sim::params_to_py(py, &e.params)?)?;
             list.append(s)?;
         }

@@ -404,13 +404,19 @@ class Leaderboard:
         }
         return list(scores), stats.improvement_matrix(scores)
 
-    def markdown(self) -> str:
+    def markdown(
+        self,
+        summaries: list[AgentSummary] | None = None,
+        poi: tuple[list[str], np.ndarray] | None = None,
+    ) -> str:
+        """The page as Markdown; ``summaries`` and ``poi`` are :meth:`summaries` and
+        :meth:`improvement` when the caller has them (they bootstrap: computed once per write)."""
         lines = [f"# Leaderboard: suite `{self.suite.name}`", ""]
         if not self.complete:
             lines += ["*Partial: the run was interrupted; finished scenarios only.*", ""]
         for w in self.info.get("warnings", []):
             lines += [f"*Warning: {w}*", ""]
-        summaries = self.summaries()
+        summaries = self.summaries() if summaries is None else summaries
         pct = f"{CONFIDENCE:.0%}"
         if any(s.regret is not None for s in summaries):
             kinds = {b.kind for b in self.bounds.values()}
@@ -498,7 +504,7 @@ class Leaderboard:
                 _percent(r.metrics.get(f"{name}_rms_reduction", float("nan"))) for name, _, _ in AXES
             ),
         )
-        poi = self.improvement()
+        poi = self.improvement() if poi is None else poi
         if poi is not None and len(poi[0]) > 1:
             names, m = poi
             lines += [
@@ -538,13 +544,18 @@ class Leaderboard:
         ]
         return "\n".join(lines) + "\n"
 
-    def to_json(self) -> dict[str, Any]:
-        """The result file's content (``leaderboard.json``)."""
-        poi = self.improvement()
+    def to_json(
+        self,
+        summaries: list[AgentSummary] | None = None,
+        poi: tuple[list[str], np.ndarray] | None = None,
+    ) -> dict[str, Any]:
+        """The result file's content (``leaderboard.json``); arguments as for :meth:`markdown`."""
+        summaries = self.summaries() if summaries is None else summaries
+        poi = self.improvement() if poi is None else poi
         return {
             "provenance": {**self.info, "origins": self.origins},
             "complete": self.complete,
-            "ranking": [s.to_json() for s in self.summaries()],
+            "ranking": [s.to_json() for s in summaries],
             "bounds": {k: b.to_dict() for k, b in self.bounds.items()},
             "probability_of_improvement": None
             if poi is None
@@ -566,14 +577,15 @@ class Leaderboard:
             w.writeheader()
             w.writerows(flat)
         tmp.replace(self.out / "leaderboard.csv")
-        (self.out / "leaderboard.json").write_text(json.dumps(self.to_json(), indent=2, allow_nan=True))
-        md = self.markdown()
+        summaries, poi = self.summaries(), self.improvement()
+        doc = self.to_json(summaries, poi)
+        (self.out / "leaderboard.json").write_text(json.dumps(doc, indent=2, allow_nan=True))
+        md = self.markdown(summaries, poi)
         (self.out / "leaderboard.md").write_text(md)
         top: dict[str, Path] = {}
         profile = self.plot_regret_profile(self.out / "regret_profile.png")
         if profile is not None:
             top["regret profile"] = profile
-        poi = self.improvement()
         if poi is not None and len(poi[0]) > 1:
             top["probability of improvement"] = stats.plot_improvement_matrix(
                 poi[0], poi[1], self.out / "improvement.png", title="P(row better than column), J/J*"
